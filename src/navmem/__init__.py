@@ -1,0 +1,7 @@
+"""navmem: vision-language navigation agents with long visual memory.
+
+An embedded CPU simulator of procedural houses, the data pipelines of the seed papers,
+compressed-memory and hierarchical-memory models, and a resumable evaluation harness.
+"""
+
+__version__ = "0.1.0"

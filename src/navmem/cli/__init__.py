@@ -1,0 +1,1 @@
+"""The `navmem <verb>` command line."""

@@ -1,0 +1,1 @@
+"""Data generation: episode samplers, enrichment, validation, the dataset store and loaders."""

@@ -1,0 +1,1 @@
+"""Evaluation: resumable parallel rollouts, metrics files and reports."""

@@ -1,0 +1,1 @@
+"""Visual memory: the compression tokenizer and the streaming KV-cache memory."""

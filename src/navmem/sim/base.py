@@ -1,0 +1,146 @@
+"""Simulator protocol and the plain data that crosses it.
+
+Conventions (Habitat's): metres, y up, the agent stands on the floor (position y = 0) and looks
+along -z at heading 0. `heading` is the yaw about +y in radians; TURN_LEFT increases it, so the
+forward vector is (-sin h, 0, -cos h). Episodes store the heading as a quaternion [x, y, z, w]
+= [0, sin(h/2), 0, cos(h/2)]; `heading_to_quaternion` / `quaternion_to_heading` convert.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+
+from navmem.errors import NavmemError
+
+if TYPE_CHECKING:
+    from navmem.tasks.episode import Episode
+
+Vec3 = tuple[float, float, float]
+
+
+class Action(IntEnum):
+    """Discrete actions, numbered as in Habitat's VLN-CE task."""
+
+    STOP = 0
+    MOVE_FORWARD = 1
+    TURN_LEFT = 2
+    TURN_RIGHT = 3
+
+    @staticmethod
+    def parse(value: object) -> Action:
+        """An Action from an int, a name ("move_forward") or an Action; NavmemError otherwise."""
+        if isinstance(value, Action):
+            return value
+        if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+            try:
+                return Action(int(value))
+            except ValueError:
+                pass
+        if isinstance(value, str) and value.upper() in Action.__members__:
+            return Action[value.upper()]
+        names = ", ".join(a.name for a in Action)
+        raise NavmemError(f"unknown action {value!r}; expected one of {names} or 0-{len(Action) - 1}")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Sensor and actuation settings of a simulator."""
+
+    width: int = 128
+    height: int = 128
+    hfov_deg: float = 90.0
+    camera_height: float = 1.25
+    forward_step: float = 0.25
+    turn_deg: float = 15.0
+    agent_radius: float = 0.18
+    grid_cell: float = 0.05
+    renderer: str = "auto"  # "auto" (moderngl, numpy if EGL fails), "gl" or "numpy"
+    max_depth: float = 10.0  # depth beyond this (or no hit) reads as max_depth
+
+
+@dataclass(frozen=True)
+class AgentState:
+    """Where the agent is: base position on the floor and heading (radians, see module doc)."""
+
+    position: Vec3
+    heading: float
+
+    @property
+    def rotation(self) -> tuple[float, float, float, float]:
+        """The heading as a quaternion [x, y, z, w]."""
+        return heading_to_quaternion(self.heading)
+
+
+@dataclass
+class Observation:
+    """One sensor reading. `instruction` and `subgoal` are filled by the task layer, not the simulator."""
+
+    rgb: np.ndarray  # (H, W, 3) uint8
+    depth: np.ndarray  # (H, W) float32, metres along the optical axis
+    semantic: np.ndarray  # (H, W) int32 instance ids, -1 where nothing was hit
+    state: AgentState
+    collided: bool = False
+    instruction: str = ""
+    subgoal: int = 0
+    info: dict = field(default_factory=dict)
+
+
+class Simulator(Protocol):
+    """What agents, samplers and the evaluation harness need from a simulator."""
+
+    config: SimConfig
+
+    def reset(self, episode: Episode) -> Observation:
+        """Load the episode's scene if needed and place the agent at its start."""
+        ...
+
+    def step(self, action: Action) -> Observation:
+        """Apply one action and observe."""
+        ...
+
+    def set_state(self, state: AgentState) -> Observation:
+        """Teleport the agent (samplers use this) and observe."""
+        ...
+
+    def state(self) -> AgentState:
+        """The current agent state."""
+        ...
+
+    def geodesic_distance(self, a: Vec3, b: Vec3 | Sequence[Vec3]) -> float:
+        """Shortest walkable distance from a to b (or the nearest of several b); inf if unreachable."""
+        ...
+
+    def snap(self, p: Vec3) -> Vec3 | None:
+        """The nearest navigable point to p, or None when none lies close by."""
+        ...
+
+    def close(self) -> None:
+        """Release renderer resources."""
+        ...
+
+
+def heading_to_quaternion(heading: float) -> tuple[float, float, float, float]:
+    """Yaw about +y as a unit quaternion [x, y, z, w]."""
+    return (0.0, math.sin(heading / 2.0), 0.0, math.cos(heading / 2.0))
+
+
+def quaternion_to_heading(q: Sequence[float]) -> float:
+    """Yaw about +y of a quaternion [x, y, z, w]; NavmemError if it is not a rotation about y."""
+    if len(q) != 4:
+        raise NavmemError(f"rotation {list(q)!r} is not a quaternion [x, y, z, w]")
+    x, y, z, w = (float(v) for v in q)
+    norm = math.sqrt(x * x + y * y + z * z + w * w)
+    if norm < 1e-9 or abs(x) / norm > 1e-4 or abs(z) / norm > 1e-4:
+        raise NavmemError(f"rotation {list(q)!r} is not a unit rotation about the y axis")
+    return 2.0 * math.atan2(y / norm, w / norm)
+
+
+def forward_vector(heading: float) -> np.ndarray:
+    """Unit vector the agent faces at this heading (in the xz plane)."""
+    return np.array([-math.sin(heading), 0.0, -math.cos(heading)])
