@@ -1,0 +1,227 @@
+"""Tiny, offline stand-ins for the real checkpoints: a tokenizer and random-weight navigators.
+
+No weights can be downloaded in tests, so everything here is built from code:
+
+* `tiny_tokenizer()` — a byte-level BPE tokenizer trained in-process on a fixed navigation corpus,
+  pre-tokenised with Qwen2's split pattern, carrying Qwen's special tokens (`<|im_start|>`,
+  `<|vision_start|>`, `<|image_pad|>`, ...) plus `<coordinate>` / `</coordinate>`, and a chat
+  template with Qwen2.5-VL's layout. Same call → same vocabulary (BPE training is deterministic).
+* `tiny_qwen_config(...)`, `tiny_backbone_config(...)` — miniature Qwen2.5-VL / DINOv3 configs with the
+  real architecture (window attention, full-attention block, M-RoPE sections, registers).
+* `tiny_navigator(rate, seed, **overrides)` — a `QwenNavigator` with random weights from those configs.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import TYPE_CHECKING
+
+import torch
+
+if TYPE_CHECKING:
+    from transformers import PreTrainedTokenizerFast
+
+    from navmem.models.qwen_nav import QwenNavigator
+
+# Qwen2's special tokens, in Qwen's own order, then navmem's answer tags.
+QWEN_SPECIAL_TOKENS = (
+    "<|endoftext|>",
+    "<|im_start|>",
+    "<|im_end|>",
+    "<|object_ref_start|>",
+    "<|object_ref_end|>",
+    "<|box_start|>",
+    "<|box_end|>",
+    "<|quad_start|>",
+    "<|quad_end|>",
+    "<|vision_start|>",
+    "<|vision_end|>",
+    "<|vision_pad|>",
+    "<|image_pad|>",
+    "<|video_pad|>",
+)
+COORDINATE_TOKENS = ("<coordinate>", "</coordinate>")
+
+# Qwen2's pre-tokenisation regex (digits split one by one, newlines grouped), so segment-wise and
+# whole-string tokenisation agree the way they do for the real tokenizer.
+QWEN2_SPLIT_PATTERN = (
+    r"(?i:'s|'t|'re|'ve|'m|'ll|'d)|[^\r\n\p{L}\p{N}]?\p{L}+|\p{N}| ?[^\s\p{L}\p{N}]+[\r\n]*"
+    r"|\s*[\r\n]+|\s+(?!\S)|\s+"
+)
+
+# The chat template of Qwen2.5-VL, reduced to text and images (what navmem uses).
+QWEN_CHAT_TEMPLATE = (
+    "{% for message in messages %}"
+    "{% if loop.first and message['role'] != 'system' %}"
+    "<|im_start|>system\nYou are a helpful assistant.<|im_end|>\n{% endif %}"
+    "<|im_start|>{{ message['role'] }}\n"
+    "{% if message['content'] is string %}{{ message['content'] }}<|im_end|>\n"
+    "{% else %}{% for content in message['content'] %}"
+    "{% if content['type'] == 'image' %}<|vision_start|><|image_pad|><|vision_end|>"
+    "{% elif content['type'] == 'text' %}{{ content['text'] }}{% endif %}"
+    "{% endfor %}<|im_end|>\n{% endif %}{% endfor %}"
+    "{% if add_generation_prompt %}<|im_start|>assistant\n{% endif %}"
+)
+
+_CORPUS_WORDS = (
+    "You are a navigation agent in an indoor house. Find the goal object described by the instruction. "
+    "Go to the chair in the kitchen. Find a bed in the bedroom. Walk to the sofa next to the table. "
+    "Instruction: Frame pose x z heading metres degrees. Where should you go next? Answer with the "
+    "frontier or the target as a coordinate. The next frontier is at the target is at "
+    "toilet tv plant sink refrigerator oven bathroom living room dining hallway office door window"
+)
+
+
+def _corpus() -> list[str]:
+    """Fixed training text: prompt words plus every kind of number a pose or answer holds."""
+    lines = [_CORPUS_WORDS] * 4
+    lines += [f"x={x / 4:.2f}, z={-x / 3:.2f}, heading={x * 15 % 360}" for x in range(-40, 41)]
+    lines += [f"<coordinate>{x / 10:.1f}, {-x / 7:.1f}</coordinate>" for x in range(-30, 31)]
+    return lines
+
+
+@functools.lru_cache(maxsize=4)
+def _tokenizer_json(vocab_size: int) -> str:
+    """The serialised backend tokenizer (cached: training takes a few milliseconds, still)."""
+    from tokenizers import Regex, Tokenizer, decoders, models, pre_tokenizers, trainers
+
+    tok = Tokenizer(models.BPE())
+    tok.pre_tokenizer = pre_tokenizers.Sequence(
+        [
+            pre_tokenizers.Split(Regex(QWEN2_SPLIT_PATTERN), behavior="isolated"),
+            pre_tokenizers.ByteLevel(add_prefix_space=False, use_regex=False),
+        ]
+    )
+    tok.decoder = decoders.ByteLevel()
+    trainer = trainers.BpeTrainer(
+        vocab_size=vocab_size,
+        special_tokens=list(QWEN_SPECIAL_TOKENS),
+        initial_alphabet=pre_tokenizers.ByteLevel.alphabet(),
+        show_progress=False,
+    )
+    tok.train_from_iterator(_corpus(), trainer=trainer)
+    tok.add_tokens(list(COORDINATE_TOKENS))
+    return tok.to_str()
+
+
+def tiny_tokenizer(vocab_size: int = 600) -> PreTrainedTokenizerFast:
+    """An offline tokenizer with Qwen's special tokens, `<coordinate>` tags and chat template."""
+    from tokenizers import Tokenizer
+    from transformers import PreTrainedTokenizerFast
+
+    backend = Tokenizer.from_str(_tokenizer_json(vocab_size))
+    tokenizer = PreTrainedTokenizerFast(
+        tokenizer_object=backend,
+        eos_token="<|im_end|>",
+        pad_token="<|endoftext|>",
+        extra_special_tokens=list(QWEN_SPECIAL_TOKENS[1:]),
+        chat_template=QWEN_CHAT_TEMPLATE,
+    )
+    # Qwen2_5_VLProcessor reads these attributes when present.
+    tokenizer.image_token = "<|image_pad|>"
+    tokenizer.video_token = "<|video_pad|>"
+    return tokenizer
+
+
+def tiny_qwen_config(vocab_size: int | None = None, **overrides: object) -> object:
+    """A miniature `Qwen2_5_VLConfig` with token ids matching `tiny_tokenizer()`.
+
+    Overrides go to the text config (hidden_size, num_hidden_layers, num_attention_heads, ...), or
+    to the vision config when prefixed `vision_` (vision_hidden_size, vision_depth, ...).
+    """
+    from transformers import Qwen2_5_VLConfig
+
+    tok = tiny_tokenizer()
+    ids = {t: tok.convert_tokens_to_ids(t) for t in QWEN_SPECIAL_TOKENS}
+    vocab = vocab_size or (-(-len(tok) // 64) * 64)
+    vision = {
+        "depth": 2,
+        "hidden_size": 32,
+        "intermediate_size": 64,
+        "num_heads": 2,
+        "out_hidden_size": None,
+        "patch_size": 14,
+        "spatial_merge_size": 2,
+        "temporal_patch_size": 2,
+        "window_size": 112,
+        "fullatt_block_indexes": [1],
+    }
+    text = {
+        "vocab_size": vocab,
+        "hidden_size": 64,
+        "intermediate_size": 128,
+        "num_hidden_layers": 2,
+        "num_attention_heads": 4,
+        "num_key_value_heads": 2,
+        "max_position_embeddings": 4096,
+        "rope_parameters": None,
+        "bos_token_id": ids["<|endoftext|>"],
+        "eos_token_id": ids["<|im_end|>"],
+        "pad_token_id": ids["<|endoftext|>"],
+    }
+    for key, value in overrides.items():
+        if key.startswith("vision_"):
+            vision[key[len("vision_") :]] = value
+        else:
+            text[key] = value
+    vision["out_hidden_size"] = text["hidden_size"]
+    head_dim = int(text["hidden_size"]) // int(text["num_attention_heads"])
+    if text["rope_parameters"] is None:
+        # M-RoPE splits head_dim/2 frequencies into (temporal, height, width) sections.
+        half = head_dim // 2
+        t_sec = half // 4
+        h_sec = (half - t_sec) // 2
+        text["rope_parameters"] = {
+            "rope_type": "default",
+            "rope_theta": 1_000_000.0,
+            "mrope_section": [t_sec, h_sec, half - t_sec - h_sec],
+        }
+    return Qwen2_5_VLConfig(
+        text_config=text,
+        vision_config=vision,
+        image_token_id=ids["<|image_pad|>"],
+        video_token_id=ids["<|video_pad|>"],
+        vision_start_token_id=ids["<|vision_start|>"],
+        vision_end_token_id=ids["<|vision_end|>"],
+        tie_word_embeddings=False,
+    )
+
+
+def tiny_backbone_config(**overrides: object) -> object:
+    """A miniature DINOv3 ViT config (patch 16, 4 register tokens)."""
+    from transformers import DINOv3ViTConfig
+
+    kwargs: dict[str, object] = {
+        "patch_size": 16,
+        "hidden_size": 32,
+        "intermediate_size": 64,
+        "num_hidden_layers": 2,
+        "num_attention_heads": 2,
+        "num_register_tokens": 4,
+        "image_size": 224,
+    }
+    kwargs.update(overrides)
+    return DINOv3ViTConfig(**kwargs)
+
+
+def tiny_navigator(rate: int = 16, seed: int = 0, **overrides: object) -> QwenNavigator:
+    """A `QwenNavigator` with random weights (depends only on `seed`), from the tiny configs.
+
+    Overrides: text-config fields (hidden_size=256, num_hidden_layers=4, ...), `vision_*` fields,
+    `backbone_*` fields for the DINOv3 config, and `hidden_channels` / `frame_size` for the navigator.
+    """
+    from navmem.models.backbone import FrozenBackbone
+    from navmem.models.qwen_nav import QwenNavigator
+
+    nav_keys = {"hidden_channels", "frame_size", "lm_training"}
+    nav_kwargs = {k: overrides.pop(k) for k in list(overrides) if k in nav_keys}
+    bb_kwargs = {k[len("backbone_") :]: overrides.pop(k) for k in list(overrides) if k.startswith("backbone_")}
+    config = tiny_qwen_config(**overrides)
+    from transformers import Qwen2_5_VLForConditionalGeneration
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        vlm = Qwen2_5_VLForConditionalGeneration(config)
+    vlm.eval()
+    backbone = FrozenBackbone.from_config(tiny_backbone_config(**bb_kwargs), seed=seed + 1) if rate != 1 else None
+    return QwenNavigator.build(vlm, backbone, rate=rate, seed=seed + 2, **nav_kwargs)

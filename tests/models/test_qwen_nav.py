@@ -1,0 +1,152 @@
+"""Navigator behaviour: save/load round trips, clear errors, what trains, the training loss."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from navmem.errors import NavmemError
+from navmem.models.prompt import build_navigation_prompt, format_answer
+from navmem.models.qwen_nav import QwenNavigator
+from navmem.models.tiny import tiny_navigator
+
+
+def _batch(tok, nav, frames, answer="The target is at <coordinate>1.25, -3.50</coordinate>."):
+    h, w = frames.shape[-2:]
+    poses = [((0.5 * i, 0.0, -0.25 * i), 0.1 * i) for i in range(frames.shape[0])]
+    return build_navigation_prompt(tok, "find the sofa", poses, nav.tokens_per_frame(h, w), answer=answer)
+
+
+@pytest.mark.parametrize("rate,lm", [(16, "full"), (4, "lora"), (1, "full")])
+def test_save_then_load_gives_identical_outputs(tmp_path, tok, frames_of, rate, lm):
+    nav = tiny_navigator(rate=rate, seed=5, lm_training=lm)
+    if lm == "lora":  # make the adapters non-trivial (B starts at zero)
+        with torch.no_grad():
+            for name, p in nav.named_parameters():
+                if "lora_B" in name:
+                    p.normal_(0, 0.02)
+    nav.eval()
+    frames = frames_of(2, 64, 96, seed=rate)
+    prompt = _batch(tok, nav, frames)
+    with torch.no_grad():
+        before = nav(prompt.input_ids[None], frames).logits
+    nav.save_pretrained(tmp_path / "ckpt")
+    assert (tmp_path / "ckpt" / "navigator.json").is_file()
+    loaded = QwenNavigator.from_pretrained(tmp_path / "ckpt")
+    with torch.no_grad():
+        after = loaded(prompt.input_ids[None], frames).logits
+    assert torch.equal(before, after)
+    assert loaded.rate == rate and loaded.config.lm_training == lm
+    # Saving again over the same directory replaces it atomically.
+    loaded.save_pretrained(tmp_path / "ckpt")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt"]
+
+
+def test_saved_vlm_is_a_stock_checkpoint(tmp_path):
+    from transformers import Qwen2_5_VLForConditionalGeneration
+
+    nav = tiny_navigator(rate=16, seed=1, lm_training="lora")
+    nav.save_pretrained(tmp_path / "ckpt")
+    stock = Qwen2_5_VLForConditionalGeneration.from_pretrained(tmp_path / "ckpt" / "vlm")
+    key = "model.language_model.layers.0.self_attn.q_proj.weight"
+    base = nav.vlm.model.language_model.layers[0].self_attn.q_proj.base_layer.weight
+    assert torch.equal(stock.state_dict()[key], base)
+
+
+def test_missing_compressor_weights_is_a_clear_error(tmp_path):
+    nav = tiny_navigator(rate=16, seed=1)
+    nav.save_pretrained(tmp_path / "ckpt")
+    (tmp_path / "ckpt" / "compressor.safetensors").unlink()
+    with pytest.raises(NavmemError, match="no compressor weights"):
+        QwenNavigator.from_pretrained(tmp_path / "ckpt")
+    # A stock Qwen directory (no navigator.json) only loads as the 1x navigator.
+    with pytest.raises(NavmemError, match="no compressor weights"):
+        QwenNavigator.from_pretrained(tmp_path / "ckpt" / "vlm")
+    plain = QwenNavigator.from_pretrained(tmp_path / "ckpt" / "vlm", rate=1)
+    assert plain.rate == 1 and plain.compressor is None
+
+
+def test_corrupt_navigator_json_names_the_field(tmp_path):
+    nav = tiny_navigator(rate=4, seed=1)
+    nav.save_pretrained(tmp_path / "ckpt")
+    meta_file = tmp_path / "ckpt" / "navigator.json"
+    meta = json.loads(meta_file.read_text())
+    meta["rate"] = 8
+    meta_file.write_text(json.dumps(meta))
+    with pytest.raises(NavmemError, match="rate 8"):
+        QwenNavigator.from_pretrained(tmp_path / "ckpt")
+
+
+def test_wrong_frames_are_clear_errors(tok, navigator, frames_of):
+    nav = tiny_navigator(rate=16, seed=1, frame_size=(64, 96))
+    with pytest.raises(NavmemError, match="64x96"):
+        nav.visual_tokens(frames_of(1, 64, 80))
+    with pytest.raises(NavmemError, match=r"\(N, 3, H, W\)"):
+        nav.visual_tokens(torch.rand(3, 64, 96))
+    with pytest.raises(NavmemError, match=r"\[0, 1\]"):
+        nav.visual_tokens(frames_of(1, 64, 96) * 255)
+    with pytest.raises(NavmemError, match="smaller than one backbone patch"):
+        navigator(16).visual_tokens(frames_of(1, 8, 64))
+    # Placeholders and frames must agree.
+    frames = frames_of(2, 64, 96)
+    prompt = _batch(tok, nav, frames)
+    with pytest.raises(NavmemError, match="2 image runs"):
+        nav.segment_embeddings(prompt.input_ids, frames[:1], 0)
+
+
+def test_what_trains():
+    nav = tiny_navigator(rate=16, seed=2, lm_training="full")
+    trainable = {n for n, p in nav.named_parameters() if p.requires_grad}
+    assert all(n.startswith(("compressor.", "vlm.model.language_model.", "vlm.lm_head.")) for n in trainable)
+    assert any(n.startswith("compressor.") for n in trainable)
+    assert not any(p.requires_grad for p in nav.backbone.parameters())
+    nav.train()
+    assert not nav.backbone.training and nav.compressor.training
+
+    lora = tiny_navigator(rate=16, seed=2, lm_training="lora")
+    names = {n for n, p in lora.named_parameters() if p.requires_grad}
+    lm_names = {n for n in names if n.startswith("vlm.")}
+    assert lm_names and all("lora_" in n for n in lm_names)
+
+    frozen = tiny_navigator(rate=16, seed=2, lm_training="frozen", )
+    frozen.configure_training("frozen", train_vision=True)
+    names = {n for n, p in frozen.named_parameters() if p.requires_grad}
+    assert any(n.startswith("vlm.model.visual.blocks.") for n in names)
+    assert not any(n.startswith("vlm.model.language_model.") for n in names)
+    with pytest.raises(NavmemError, match="lm_training"):
+        frozen.configure_training("half")
+
+
+def test_loss_counts_only_the_answer_and_trains_the_compressor(tok, frames_of):
+    nav = tiny_navigator(rate=16, seed=3)
+    frames = frames_of(2, 64, 96)
+    prompt = _batch(tok, nav, frames, answer=format_answer("frontier", 0.5, -1.0))
+    out = nav(prompt.input_ids[None], frames, labels=prompt.labels[None])
+    # Independent loss: next-token cross entropy on the answer positions only.
+    logits = out.logits[0, :-1]
+    target = prompt.labels[1:]
+    keep = target != -100
+    expected = F.cross_entropy(logits[keep], target[keep])
+    assert torch.allclose(out.loss, expected, atol=1e-6)
+    out.loss.backward()
+    assert nav.compressor.proj.weight.grad is not None and nav.compressor.proj.weight.grad.abs().sum() > 0
+    assert all(p.grad is None for p in nav.backbone.parameters())
+
+
+def test_batched_forward_with_padding_matches_single_rows(tok, frames_of):
+    nav = tiny_navigator(rate=16, seed=4).eval()
+    frames = frames_of(3, 64, 96)
+    long_p = _batch(tok, nav, frames[:2]).input_ids
+    short_p = _batch(tok, nav, frames[2:]).input_ids
+    pad = long_p.numel() - short_p.numel()
+    ids = torch.stack([long_p, torch.cat([short_p, torch.full((pad,), tok.pad_token_id)])])
+    mask = torch.stack([torch.ones_like(long_p), torch.cat([torch.ones_like(short_p), torch.zeros(pad, dtype=torch.long)])])
+    with torch.no_grad():
+        both = nav(ids, frames, attention_mask=mask).logits
+        first = nav(long_p[None], frames[:2]).logits
+        second = nav(short_p[None], frames[2:]).logits
+    assert (both[0] - first[0]).abs().max() < 1e-5
+    assert (both[1, : short_p.numel()] - second[0]).abs().max() < 1e-5
