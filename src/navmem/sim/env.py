@@ -1,0 +1,159 @@
+"""A gymnasium environment over the embedded simulator, for RL libraries.
+
+Actions are `Discrete(4)` numbered as `Action`. Observations are a dict of the three images plus
+the agent's position (x, y, z) and heading (radians in [-pi, pi]). The reward is the decrease of
+the geodesic distance to the current goal, plus `success_bonus` when STOP is called inside the
+goal's radius. STOP ends a single-goal episode; in a chained episode a successful STOP moves on
+to the next sub-goal and only the last one (or an unsuccessful STOP) ends it. Episodes are
+truncated after `max_steps` actions.
+
+`reset(seed=...)` picks the episode with the environment's own generator, so one seed gives one
+sequence of episodes; `options={"episode_index": i}` or `{"episode_id": ...}` picks one directly.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from navmem.errors import NavmemError
+from navmem.sim.base import Action, Observation, SimConfig, Simulator
+from navmem.tasks.episode import Episode
+
+
+class NavmemEnv(gym.Env):
+    """Point-goal / object-goal navigation on navmem episodes (see module doc)."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        episodes: Sequence[Episode],
+        config: SimConfig = SimConfig(),
+        seed: int | None = None,
+        max_steps: int = 500,
+        success_bonus: float = 2.5,
+        simulator: Simulator | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        """Episodes to draw from; `simulator` defaults to an EmbeddedSimulator with `config`."""
+        if not episodes:
+            raise NavmemError("NavmemEnv needs at least one episode")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise NavmemError(f"render_mode {render_mode!r} is not one of {self.metadata['render_modes']}")
+        if simulator is None:
+            from navmem.sim.embedded import EmbeddedSimulator
+
+            simulator = EmbeddedSimulator(config)
+        self.sim = simulator
+        self.config = simulator.config
+        self.episodes = list(episodes)
+        self.max_steps = int(max_steps)
+        self.success_bonus = float(success_bonus)
+        self.render_mode = render_mode
+        self._initial_seed = seed
+        h, w = self.config.height, self.config.width
+        self.action_space = spaces.Discrete(len(Action))
+        self.observation_space = spaces.Dict({
+            "rgb": spaces.Box(0, 255, (h, w, 3), dtype=np.uint8),
+            "depth": spaces.Box(0.0, float(self.config.max_depth), (h, w), dtype=np.float32),
+            "semantic": spaces.Box(-1, np.iinfo(np.int32).max, (h, w), dtype=np.int32),
+            "position": spaces.Box(-np.inf, np.inf, (3,), dtype=np.float32),
+            "heading": spaces.Box(-np.pi, np.pi, (1,), dtype=np.float32),
+        })
+        self.episode: Episode | None = None
+        self._subgoal = 0
+        self._steps = 0
+        self._distance = math.inf
+        self._last: Observation | None = None
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Start an episode: chosen by options, else drawn with the environment's generator."""
+        if seed is None and self._initial_seed is not None:
+            seed, self._initial_seed = self._initial_seed, None  # the constructor's seed seeds the first reset
+        super().reset(seed=seed)
+        options = options or {}
+        if "episode_index" in options:
+            index = int(options["episode_index"])
+            if not 0 <= index < len(self.episodes):
+                raise NavmemError(f"episode_index {index} out of range 0-{len(self.episodes) - 1}")
+        elif "episode_id" in options:
+            ids = [e.episode_id for e in self.episodes]
+            if options["episode_id"] not in ids:
+                raise NavmemError(f"no episode with id {options['episode_id']!r}")
+            index = ids.index(options["episode_id"])
+        else:
+            index = int(self.np_random.integers(len(self.episodes)))
+        self.episode = self.episodes[index]
+        self._subgoal = 0
+        self._steps = 0
+        self._last = self.sim.reset(self.episode)
+        self._distance = self._goal_distance()
+        return self._obs(self._last), self._info(success=False)
+
+    def step(self, action: int | Action) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        """Apply one action: (observation, reward, terminated, truncated, info)."""
+        if self.episode is None:
+            raise NavmemError("step before reset: call env.reset() first")
+        act = Action.parse(int(action) if isinstance(action, np.ndarray) else action)
+        self._last = self.sim.step(act)
+        self._steps += 1
+        reward, terminated, success = 0.0, False, False
+        if act == Action.STOP:
+            goal = self.episode.goals[self._subgoal]
+            success = self._distance < goal.radius
+            if success:
+                reward += self.success_bonus
+            if success and self._subgoal + 1 < len(self.episode.goals):
+                self._subgoal += 1
+                self._distance = self._goal_distance()
+            else:
+                terminated = True
+        else:
+            new = self._goal_distance()
+            if math.isfinite(new) and math.isfinite(self._distance):
+                reward += self._distance - new
+            self._distance = new
+        truncated = not terminated and self._steps >= self.max_steps
+        return self._obs(self._last), float(reward), terminated, truncated, self._info(success, self._last.collided)
+
+    def render(self) -> np.ndarray | None:
+        """The last RGB frame in "rgb_array" mode, else None."""
+        if self.render_mode == "rgb_array" and self._last is not None:
+            return self._last.rgb
+        return None
+
+    def close(self) -> None:
+        """Release the simulator."""
+        self.sim.close()
+
+    def _goal_distance(self) -> float:
+        assert self.episode is not None
+        return self.sim.geodesic_distance(self.sim.state().position, self.episode.goals[self._subgoal].position)
+
+    def _obs(self, obs: Observation) -> dict[str, np.ndarray]:
+        return {
+            "rgb": obs.rgb,
+            "depth": obs.depth.astype(np.float32, copy=False),
+            "semantic": obs.semantic.astype(np.int32, copy=False),
+            "position": np.asarray(obs.state.position, dtype=np.float32),
+            "heading": np.array([math.remainder(obs.state.heading, 2 * math.pi)], dtype=np.float32),
+        }
+
+    def _info(self, success: bool, collided: bool = False) -> dict[str, Any]:
+        assert self.episode is not None
+        return {
+            "episode_id": self.episode.episode_id,
+            "subgoal": self._subgoal,
+            "distance_to_goal": self._distance,
+            "success": success,
+            "collided": collided,
+            "steps": self._steps,
+        }
