@@ -1,0 +1,39 @@
+"""`navmem house`: files written into a temporary directory."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from navmem.cli.main import main
+from navmem.scene.generate import generate_house
+from navmem.scene.house import House
+
+
+def test_house_verb_without_views(tmp_path: Path) -> None:
+    assert main(["house", "--seed", "0", "--rooms", "4", "--views", "0", "--out", str(tmp_path / "h")]) == 0
+    assert House.load(tmp_path / "h" / "house.json") == generate_house(0, num_rooms=4)
+    img = np.asarray(Image.open(tmp_path / "h" / "topdown.png"))
+    assert img.ndim == 3 and img.shape[2] == 3
+    assert not list((tmp_path / "h").glob("*.tmp"))
+
+
+def test_house_verb_bad_rooms(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["house", "--seed", "0", "--rooms", "40", "--views", "0", "--out", str(tmp_path)]) == 2
+    assert "num_rooms must be an integer in 4..12, got 40" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(importlib.util.find_spec("navmem.sim.embedded") is None, reason="simulator not available")
+def test_house_verb_with_views(tmp_path: Path) -> None:
+    out = tmp_path / "v"
+    rc = main(["house", "--seed", "0", "--rooms", "4", "--views", "2", "--size", "48", "--renderer", "numpy",
+               "--out", str(out)])
+    assert rc == 0
+    for k in range(2):
+        view = np.asarray(Image.open(out / f"view_{k}.png"))
+        assert view.shape == (48, 48, 3)
+        assert view.std() > 5  # a picture, not a blank
