@@ -1,0 +1,151 @@
+"""`navmem demo`: move-to episodes in a few unseen houses, three baselines evaluated, one report.
+
+It generates single-step and 3-segment move-to episodes in val_unseen houses, evaluates the random,
+oracle and frontier agents into `OUT/<agent>/` (each a normal, resumable `navmem eval` run) and
+writes `OUT/report.md` comparing them. Rerunning resumes: the episodes are regenerated
+deterministically (same bytes), so finished agents are skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+HELP = "generate a few houses' move-to episodes, evaluate random/oracle/frontier, write a comparison report"
+
+DEFAULT_AGENTS = ("random", "oracle", "frontier")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of the verb (defaults finish in a few minutes on 2 cores)."""
+    parser.add_argument("--out", default="runs/demo", help="output directory (default runs/demo)")
+    parser.add_argument("--houses", type=int, default=6, help="number of val_unseen houses (default 6)")
+    parser.add_argument("--per-house", type=int, default=5, help="single-step episodes per house (default 5)")
+    parser.add_argument("--chain-houses", type=int, default=3, help="houses with one 3-segment episode (default 3)")
+    parser.add_argument("--segments", type=int, default=3, help="segments of the chained episodes (default 3)")
+    parser.add_argument("--agents", default=",".join(DEFAULT_AGENTS), help="comma-separated agent names")
+    parser.add_argument("--workers", type=int, default=2, help="evaluation workers (default 2)")
+    parser.add_argument("--size", type=int, default=128, help="frame size in pixels (default 128)")
+    parser.add_argument("--seed", type=int, default=0, help="episode and agent seed (default 0)")
+    parser.add_argument("--max-steps", type=int, default=500, help="step budget per episode (default 500)")
+    parser.add_argument("--report-samples", type=int, default=4, help="episodes pictured per agent (default 4)")
+
+
+def unseen_house_seeds(count: int) -> list[int]:
+    """The first `count` house seeds of the val_unseen split."""
+    from navmem.data.moveto import split_of
+
+    seeds: list[int] = []
+    seed = 0
+    while len(seeds) < count:
+        if split_of(seed) == "val_unseen":
+            seeds.append(seed)
+        seed += 1
+    return seeds
+
+
+def make_episodes(args: argparse.Namespace) -> list[Any]:
+    """Single-step episodes in every house plus chains in the first few, with unique ids."""
+    from dataclasses import replace
+
+    from navmem.data.moveto import sample_moveto_episodes
+
+    seeds = unseen_house_seeds(args.houses)
+    episodes = list(sample_moveto_episodes(seeds, args.per_house, 1, args.seed, size=args.size))
+    if args.chain_houses > 0 and args.segments > 1:
+        chains = sample_moveto_episodes(seeds[: args.chain_houses], 1, args.segments, args.seed + 1, size=args.size)
+        taken = {e.episode_id for e in episodes}
+        for e in chains:
+            # The sampler's ids are unique within one call; keep them unique across the two calls.
+            episodes.append(e if e.episode_id not in taken else replace(e, episode_id=f"chain_{e.episode_id}"))
+    return episodes
+
+
+def comparison_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """A markdown table: one row per agent."""
+    lines = [
+        "| agent | episodes | success | SPL | oracle success | navigation error (m) | chain sub-goal success |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | --- |",
+    ]
+    for r in rows:
+        m = r["metrics"]
+        subs = ", ".join(f"{s:.2f}" for s in m.get("subgoal_success", [])) or "-"
+        ne = "n/a" if m["navigation_error"] is None else f"{m['navigation_error']:.2f}"
+        lines.append(
+            f"| [{r['agent']}]({r['agent']}/report.md) | {m['num_episodes']} | {m['success_rate']:.3f} | "
+            f"{m['spl']:.3f} | {m['oracle_success_rate']:.3f} | {ne} | {subs} |"
+        )
+    return lines
+
+
+def run(args: argparse.Namespace) -> int:
+    """Generate, evaluate, report."""
+    from navmem.errors import NavmemError
+    from navmem.eval.backend import default_backend
+    from navmem.eval.runfiles import atomic_write_text
+    from navmem.eval.runner import EvalConfig, evaluate
+    from navmem.sim.base import SimConfig
+    from navmem.tasks.episode import save_episodes
+
+    agents = [a.strip() for a in args.agents.split(",") if a.strip()]
+    known = default_backend().agent_names
+    unknown = [a for a in agents if a not in known]
+    if not agents or unknown:
+        raise NavmemError(f"--agents {args.agents!r}: unknown agent(s) {unknown}; choose from {', '.join(known)}")
+    if args.houses < 1 or args.per_house < 1:
+        raise NavmemError(f"--houses and --per-house must be >= 1, got {args.houses} and {args.per_house}")
+
+    out = Path(args.out)
+    start = time.perf_counter()
+    episodes = make_episodes(args)
+    if not episodes:
+        raise NavmemError("the sampler found no episodes in the demo houses")
+    out.mkdir(parents=True, exist_ok=True)
+    episodes_path = out / "episodes.json.gz"
+    save_episodes(episodes_path, episodes)
+    chains = sum(1 for e in episodes if e.is_multi_step)
+    print(f"navmem demo: {len(episodes)} episodes ({chains} chained) in {args.houses} houses "
+          f"[{time.perf_counter() - start:.1f} s]", file=sys.stderr, flush=True)
+
+    rows = []
+    for agent in agents:
+        t0 = time.perf_counter()
+        config = EvalConfig(
+            agent=agent, seed=args.seed, max_steps=args.max_steps, sim=SimConfig(width=args.size, height=args.size)
+        )
+        metrics = evaluate(episodes_path, out / agent, config, workers=args.workers,
+                           report_samples=args.report_samples)
+        assert metrics is not None  # evaluate returns None only when stopped early
+        rows.append({"agent": agent, "metrics": metrics, "seconds": time.perf_counter() - t0})
+        print(f"navmem demo: {agent}: success {metrics['success_rate']:.3f}, SPL {metrics['spl']:.3f} "
+              f"[{rows[-1]['seconds']:.1f} s]", file=sys.stderr, flush=True)
+
+    lines = [
+        "# navmem demo",
+        "",
+        f"{len(episodes)} move-to episodes ({chains} with {args.segments} segments) in {args.houses} "
+        f"val_unseen houses, seed {args.seed}, {args.size}x{args.size} frames, {args.max_steps} steps max.",
+        "",
+        *comparison_lines(rows),
+        "",
+    ]
+    for r in rows:
+        lines += [f"## {r['agent']}", "", f"Full report: [{r['agent']}/report.md]({r['agent']}/report.md)", ""]
+        images = sorted((out / r["agent"] / "report").glob("*_map.png"))
+        for img in images[:2]:
+            lines += [f"![{r['agent']}: {img.stem}]({r['agent']}/report/{img.name})", ""]
+    atomic_write_text(out / "report.md", "\n".join(lines))
+    summary = {r["agent"]: {k: r["metrics"][k] for k in ("success_rate", "spl", "oracle_success_rate")} for r in rows}
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, sort_keys=True) + "\n")
+
+    print(f"{'agent':<10} {'SR':>6} {'SPL':>6} {'OS':>6} {'NE':>6}")
+    for r in rows:
+        m = r["metrics"]
+        ne = float("nan") if m["navigation_error"] is None else m["navigation_error"]
+        print(f"{r['agent']:<10} {m['success_rate']:6.3f} {m['spl']:6.3f} {m['oracle_success_rate']:6.3f} {ne:6.2f}")
+    print(f"report: {out / 'report.md'}  ({time.perf_counter() - start:.1f} s)")
+    return 0

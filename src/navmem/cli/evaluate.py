@@ -1,0 +1,57 @@
+"""`navmem eval`: evaluate an agent on an episode file into a resumable run directory."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+HELP = "evaluate an agent on episodes (resumable, parallel); writes results.jsonl, metrics.json, report.md"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of the verb."""
+    parser.add_argument("--agent", required=True, help="agent name (random, oracle, frontier)")
+    parser.add_argument("--episodes", required=True, help="episodes file (.json.gz or .json)")
+    parser.add_argument("--out", required=True, help="run directory; rerunning the same command resumes it")
+    parser.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
+    parser.add_argument("--seed", type=int, default=0, help="run seed; each episode's agent seed derives from it")
+    parser.add_argument("--max-steps", type=int, default=500, help="step budget per episode (default 500)")
+    parser.add_argument("--report-samples", type=int, default=4, help="episodes pictured in report.md")
+    parser.add_argument("--size", type=int, default=128, help="frame width and height in pixels (default 128)")
+    parser.add_argument("--renderer", default="auto", choices=("auto", "gl", "numpy"), help="renderer backend")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run (or resume) the evaluation and print the headline metrics."""
+    from navmem.errors import NavmemError
+    from navmem.eval.runner import EvalConfig, evaluate
+    from navmem.sim.base import SimConfig
+
+    if args.size < 16:
+        raise NavmemError(f"--size must be at least 16 pixels, got {args.size}")
+    config = EvalConfig(
+        agent=args.agent,
+        seed=args.seed,
+        max_steps=args.max_steps,
+        sim=SimConfig(width=args.size, height=args.size, renderer=args.renderer),
+    )
+    start = time.perf_counter()
+    metrics = evaluate(
+        args.episodes,
+        args.out,
+        config,
+        workers=args.workers,
+        report_samples=args.report_samples,
+        log=lambda msg: print(f"navmem eval: {msg}", file=sys.stderr, flush=True),
+    )
+    assert metrics is not None  # None only for stop_after runs, which the CLI does not make
+    headline = {
+        k: metrics[k] for k in ("num_episodes", "success_rate", "spl", "oracle_success_rate", "navigation_error")
+    }
+    if "subgoal_success" in metrics:
+        headline["subgoal_success"] = metrics["subgoal_success"]
+    headline["seconds"] = round(time.perf_counter() - start, 2)
+    print(json.dumps(headline))
+    return 0

@@ -1,0 +1,45 @@
+"""Where the evaluation gets its simulator and agents from.
+
+The runner never imports a simulator or agent module by name in its own code paths: it calls the
+factories of a `Backend`. The default one builds the embedded simulator and the baseline agents;
+tests pass a backend of small doubles. Factories must be module-level callables because spawned
+workers receive the backend by pickling.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from navmem.sim.base import SimConfig
+
+
+def embedded_simulator(config: SimConfig) -> Any:
+    """The embedded CPU simulator; it loads each episode's house on reset."""
+    from navmem.sim.embedded import EmbeddedSimulator
+
+    return EmbeddedSimulator(config)
+
+
+def baseline_agent(name: str, sim: Any, seed: int) -> Any:
+    """One of the agents of `navmem.agents.factory`."""
+    from navmem.agents.factory import build_agent
+
+    return build_agent(name, sim, seed)
+
+
+@dataclass(frozen=True)
+class Backend:
+    """Factories for simulators and agents, and the agent names they accept."""
+
+    sim_factory: Callable[[SimConfig], Any]
+    agent_factory: Callable[[str, Any, int], Any]
+    agent_names: tuple[str, ...]
+
+
+def default_backend() -> Backend:
+    """The embedded simulator and the agents of `navmem.agents.factory.AGENT_NAMES`."""
+    from navmem.agents.factory import AGENT_NAMES
+
+    return Backend(embedded_simulator, baseline_agent, tuple(AGENT_NAMES))

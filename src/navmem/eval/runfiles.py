@@ -1,0 +1,127 @@
+"""The files of an evaluation run directory: `run.json` and the append-only `results.jsonl`.
+
+`results.jsonl` is written by one process, one line per finished episode, each flushed and
+fsynced, so after a crash every newline-terminated line is a complete record. Only the bytes
+after the last newline can be torn; `read_results(repair=True)` cuts them off so appending
+continues on a clean line.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO, Any
+
+from navmem.errors import NavmemError
+
+RESULTS_NAME = "results.jsonl"
+RUN_CONFIG_NAME = "run.json"
+LOCK_NAME = "run.lock"
+
+# Fields of run.json that must agree for two invocations to share a results file.
+COMPARED_FIELDS = ("agent", "seed", "max_steps", "sim", "episodes_sha256")
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write `text` to `path` through a temporary file and a rename."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    tmp.replace(path)
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write `data` to `path` through a temporary file and a rename."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    tmp.replace(path)
+
+
+@contextlib.contextmanager
+def run_lock(run_dir: Path) -> Iterator[None]:
+    """Hold an exclusive lock on the run directory: two writers would record episodes twice.
+
+    The kernel drops the lock when its holder dies, so a killed run never leaves it stale.
+    """
+    fh = open(run_dir / LOCK_NAME, "a+")
+    try:
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise NavmemError(f"{run_dir}: another navmem eval is writing this run directory") from None
+        yield
+    finally:
+        fh.close()
+
+
+def append_record(fh: IO[str], record: dict[str, Any]) -> None:
+    """Append one JSON line and make it durable before returning."""
+    fh.write(json.dumps(record) + "\n")
+    fh.flush()
+    os.fsync(fh.fileno())
+
+
+def check_run_config(run_dir: Path, expected: dict[str, Any]) -> None:
+    """Refuse to resume into a run made with another agent, seed, budget, sensors or episode list."""
+    config_path = run_dir / RUN_CONFIG_NAME
+    results_path = run_dir / RESULTS_NAME
+    if not config_path.exists():
+        if results_path.exists() and results_path.stat().st_size > 0:
+            raise NavmemError(f"{results_path}: results without {RUN_CONFIG_NAME}; not a navmem eval run")
+        return
+    try:
+        found = json.loads(config_path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise NavmemError(f"{config_path}: unreadable run config ({exc})") from None
+    if not isinstance(found, dict):
+        raise NavmemError(f"{config_path}: expected a JSON object")
+    # JSON turns tuples into lists; compare in that form.
+    want = json.loads(json.dumps({k: expected[k] for k in COMPARED_FIELDS}))
+    diffs = [k for k in COMPARED_FIELDS if found.get(k) != want[k]]
+    if diffs:
+        details = "; ".join(f"{k}: run has {found.get(k)!r}, now {want[k]!r}" for k in diffs)
+        raise NavmemError(
+            f"{run_dir}: refusing to mix runs, this run directory was made with a different "
+            f"{', '.join(diffs)} ({details}); use another --out"
+        )
+
+
+def read_results(path: Path, known_ids: set[str], repair: bool) -> dict[str, dict[str, Any]]:
+    """Finished records by episode id. A torn last line is ignored (and cut off if `repair`).
+
+    A corrupt complete line, a duplicate id or an id outside the episode list is an error: it
+    means the file was not written by this run.
+    """
+    if not path.exists():
+        return {}
+    data = path.read_bytes()
+    end = data.rfind(b"\n") + 1  # bytes after the last newline were never completed
+    records: dict[str, dict[str, Any]] = {}
+    for lineno, raw in enumerate(data[:end].splitlines(), start=1):
+        if not raw.strip():
+            continue
+        try:
+            record = json.loads(raw)
+            episode_id = str(record["episode_id"])
+        except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as exc:
+            raise NavmemError(f"{path}:{lineno}: corrupt result line ({exc})") from None
+        if episode_id not in known_ids:
+            raise NavmemError(f"{path}:{lineno}: episode {episode_id!r} is not in the episode list")
+        if episode_id in records:
+            raise NavmemError(f"{path}:{lineno}: episode {episode_id!r} recorded twice")
+        records[episode_id] = record
+    if repair and end < len(data):
+        with open(path, "r+b") as fh:
+            fh.truncate(end)
+            fh.flush()
+            os.fsync(fh.fileno())
+    return records

@@ -1,0 +1,57 @@
+"""`navmem demo` end to end: a reduced run by default, the full default demo when `-m slow`."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+pytest.importorskip("navmem.data.moveto")
+pytest.importorskip("navmem.sim.embedded")
+pytest.importorskip("navmem.agents.factory")
+
+from navmem.cli.main import main  # noqa: E402
+
+
+def check_demo(out, agents, capsys) -> dict:
+    printed = capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    assert sorted(summary) == sorted(agents)
+    report = (out / "report.md").read_text()
+    for agent in agents:
+        metrics = json.loads((out / agent / "metrics.json").read_text())
+        assert metrics["success_rate"] == summary[agent]["success_rate"]
+        assert f"[{agent}]({agent}/report.md)" in report
+        assert (out / agent / "report.md").exists()
+        assert agent in printed
+    return summary
+
+
+def test_small_demo(tmp_path, capsys):
+    out = tmp_path / "demo"
+    args = ["demo", "--out", str(out), "--houses", "2", "--per-house", "2", "--chain-houses", "1",
+            "--agents", "random,oracle", "--size", "64", "--report-samples", "1"]
+    assert main(args) == 0
+    summary = check_demo(out, ["random", "oracle"], capsys)
+    assert summary["oracle"]["success_rate"] == 1.0
+    oracle = json.loads((out / "oracle" / "metrics.json").read_text())
+    assert oracle["num_chain_episodes"] >= 1 and oracle["spl"] >= 0.9
+    # A rerun resumes: the episodes regenerate byte-identically and every agent's run is complete.
+    before = (out / "oracle" / "results.jsonl").read_bytes()
+    assert main(args) == 0
+    assert (out / "oracle" / "results.jsonl").read_bytes() == before
+
+
+def test_unknown_agent(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path / "d"), "--agents", "random,nobody"]) == 2
+    assert "unknown agent" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()
+
+
+@pytest.mark.slow
+def test_full_demo(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out)]) == 0
+    summary = check_demo(out, ["random", "oracle", "frontier"], capsys)
+    assert summary["oracle"]["success_rate"] == 1.0
+    assert summary["random"]["success_rate"] < summary["frontier"]["success_rate"]
