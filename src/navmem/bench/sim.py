@@ -1,0 +1,243 @@
+"""simulator speed: steps/s and render fps per renderer and resolution, geodesic field and follower times.
+
+`navmem bench sim` prints one JSON line per measurement:
+
+- per renderer (gl, numpy) and resolution (128, 224): `steps_per_s`, full `EmbeddedSimulator.step`
+  calls (move, collide, render RGB + depth + semantic), and `render_fps`, the renderer alone,
+  in the same process, on the same poses the walk visited;
+- `distance_field`: milliseconds for one geodesic distance field on a large (12-room) house, each
+  from a different source so the grid's field cache never answers;
+- `follower`: milliseconds per `ShortestPathFollower.next_action` while it drives the agent to
+  goals, with and without the calls that build a new goal's field.
+
+The walk is a seeded random walk with a realistic action mix (`RandomWalk`: mostly forward, turns
+in short runs, turning away after a collision); it bumps into walls now and then, which exercises
+the sliding collision path.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+from typing import Any
+
+import numpy as np
+
+DEFAULT_RENDERERS = "gl,numpy"
+DEFAULT_RESOLUTIONS = "128,224"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `navmem bench sim`."""
+    parser.add_argument("--steps", type=int, default=500, help="simulator steps per renderer and resolution")
+    parser.add_argument("--renderers", default=DEFAULT_RENDERERS, help="comma-separated: gl, numpy")
+    parser.add_argument("--resolutions", default=DEFAULT_RESOLUTIONS, help="comma-separated square image sizes")
+    parser.add_argument("--seed", type=int, default=0, help="house and walk seed")
+    parser.add_argument("--repeats", type=int, default=3, help="timed passes per measurement; the best counts")
+    parser.add_argument("--field-runs", type=int, default=10, help="distance fields to time on the large house")
+    parser.add_argument("--follower-steps", type=int, default=300, help="follower calls to time")
+    parser.add_argument("--json", action="store_true", help="JSON lines (the default output; kept for scripts)")
+
+
+class RandomWalk:
+    """A seeded walk with a realistic action mix: runs of 1-4 forward steps (70%) and runs of 1-6
+    turns (30%), as an agent scanning or rounding a corner; after a collision it turns away for
+    2-7 steps, so it bumps into walls now and then without grinding against them."""
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        """The walk draws every choice from `rng`."""
+        self.rng = rng
+        self._queue: list[int] = []
+
+    def next(self, collided: bool) -> int:
+        """The next action (an `Action` value), given whether the last step collided."""
+        from navmem.sim.base import Action
+
+        if collided:
+            turn = Action.TURN_LEFT if self.rng.random() < 0.5 else Action.TURN_RIGHT
+            self._queue = [int(turn)] * int(self.rng.integers(2, 8))
+        if not self._queue:
+            if self.rng.random() < 0.7:
+                self._queue = [int(Action.MOVE_FORWARD)] * int(self.rng.integers(1, 5))
+            else:
+                turn = Action.TURN_LEFT if self.rng.random() < 0.5 else Action.TURN_RIGHT
+                self._queue = [int(turn)] * int(self.rng.integers(1, 7))
+        return self._queue.pop()
+
+
+def _start_state(sim: Any, rng: np.random.Generator) -> Any:
+    from navmem.sim.base import AgentState
+
+    point = sim.navgrid.sample_navigable(rng, island=sim.navgrid.largest_island)
+    return AgentState(tuple(float(v) for v in point), float(rng.uniform(-math.pi, math.pi)))
+
+
+def bench_renderer(
+    house: Any, renderer: str, resolution: int, steps: int, seed: int, repeats: int = 3
+) -> dict[str, Any]:
+    """Time `steps` simulator steps with one renderer, then the renderer alone on the same poses.
+
+    The walk is recorded once (its choices react to collisions), then replayed `repeats` times
+    from the same start; the best pass counts, as `timeit` does, because on a shared machine the
+    slower passes measure the neighbours rather than the code.
+    """
+    from navmem.sim.base import Action, SimConfig
+    from navmem.sim.embedded import EmbeddedSimulator
+    from navmem.sim.renderer import make_renderer
+
+    config = SimConfig(width=resolution, height=resolution, renderer=renderer)
+    rng = np.random.default_rng(seed)
+    sim = EmbeddedSimulator(config, house)
+    try:
+        start = _start_state(sim, rng)
+        sim.set_state(start)
+        walk = RandomWalk(rng)
+        actions: list[Action] = []
+        collided = False
+        for _ in range(steps):
+            actions.append(Action(walk.next(collided)))
+            collided = bool(sim.step(actions[-1]).collided)  # also warms caches and the GL pipeline
+        step_s = math.inf
+        for _ in range(max(1, repeats)):
+            sim.set_state(start)
+            states = []
+            collisions = 0
+            t0 = time.perf_counter()
+            for action in actions:
+                obs = sim.step(action)
+                collisions += obs.collided
+                states.append(obs.state)
+            step_s = min(step_s, time.perf_counter() - t0)
+    finally:
+        sim.close()
+    rend = make_renderer(house, config)
+    try:
+        rend.render(states[0])
+        render_s = math.inf
+        for _ in range(max(1, repeats)):
+            t0 = time.perf_counter()
+            for s in states:
+                rend.render(s)
+            render_s = min(render_s, time.perf_counter() - t0)
+        device = getattr(rend, "device", "cpu (numpy)")
+    finally:
+        rend.close()
+    boxes = sum(len(o.parts) for o in house.objects)
+    return {
+        "bench": "sim",
+        "renderer": renderer,
+        "resolution": resolution,
+        "steps_per_s": round(steps / step_s, 1),
+        "render_fps": round(steps / render_s, 1),
+        "steps": steps,
+        "repeats": max(1, repeats),
+        "collision_rate": round(collisions / steps, 3),
+        "boxes": boxes,
+        "device": device,
+    }
+
+
+def bench_distance_field(house: Any, runs: int, seed: int) -> dict[str, Any]:
+    """Milliseconds per geodesic distance field on the simulator's grid, each from a fresh source."""
+    from navmem.sim.base import SimConfig
+    from navmem.sim.embedded import EmbeddedSimulator
+
+    sim = EmbeddedSimulator(SimConfig(width=8, height=8, renderer="numpy"), house)  # its grid settings
+    grid = sim.navgrid
+    sim.close()
+    rng = np.random.default_rng(seed)
+    island = grid.largest_island
+    times = []
+    for _ in range(runs):
+        source = grid.sample_navigable(rng, island=island)
+        t0 = time.perf_counter()
+        grid.distance_field(source)
+        times.append(time.perf_counter() - t0)
+    return {
+        "bench": "sim",
+        "measure": "distance_field",
+        "rooms": len(house.rooms),
+        "grid_shape": list(grid.shape),
+        "runs": runs,
+        "ms_mean": round(1e3 * float(np.mean(times)), 2),
+        "ms_median": round(1e3 * float(np.median(times)), 2),
+    }
+
+
+def bench_follower(house: Any, calls: int, seed: int) -> dict[str, Any]:
+    """Milliseconds per follower decision while driving a simulator to a sequence of goals."""
+    from navmem.sim.base import Action, SimConfig
+    from navmem.sim.embedded import EmbeddedSimulator
+
+    # rendering is not what is measured here: keep the images tiny
+    sim = EmbeddedSimulator(SimConfig(width=8, height=8, renderer="numpy"), house)
+    rng = np.random.default_rng(seed)
+    island = sim.navgrid.largest_island
+    times: list[float] = []
+    first_of_goal: list[bool] = []
+    try:
+        state = sim.set_state(_start_state(sim, rng)).state
+        goal = sim.navgrid.sample_navigable(rng, island=island)
+        new_goal = True
+        while len(times) < calls:
+            t0 = time.perf_counter()
+            action = sim.follower.next_action(state, goal, 0.2)
+            times.append(time.perf_counter() - t0)
+            first_of_goal.append(new_goal)
+            new_goal = False
+            if action == Action.STOP:
+                goal = sim.navgrid.sample_navigable(rng, island=island)
+                new_goal = True
+                continue
+            state = sim.step(action).state
+    finally:
+        sim.close()
+    arr = np.array(times)
+    steady = arr[~np.array(first_of_goal)]
+    return {
+        "bench": "sim",
+        "measure": "follower_step",
+        "calls": calls,
+        "goals": int(sum(first_of_goal)),
+        "ms_mean": round(1e3 * float(arr.mean()), 3),
+        "ms_steady_median": round(1e3 * float(np.median(steady)), 3) if steady.size else None,
+    }
+
+
+def _emit(record: dict[str, Any]) -> None:
+    print(json.dumps(record), flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run every measurement and print JSON lines; a renderer that cannot start prints an error line."""
+    from navmem.errors import NavmemError
+    from navmem.scene.generate import generate_house
+
+    renderers = [r.strip() for r in args.renderers.split(",") if r.strip()]
+    for r in renderers:
+        if r not in ("gl", "numpy"):
+            raise NavmemError(f"--renderers: unknown renderer {r!r}; expected gl and/or numpy")
+    try:
+        resolutions = [int(r) for r in args.resolutions.split(",") if r.strip()]
+    except ValueError:
+        raise NavmemError(f"--resolutions {args.resolutions!r}: expected comma-separated integers") from None
+    if args.steps < 1:
+        raise NavmemError(f"--steps {args.steps}: expected at least 1")
+    house = generate_house(args.seed)
+    _emit({"bench": "sim", "measure": "setup", "house_seed": args.seed, "rooms": len(house.rooms),
+           "boxes": sum(len(o.parts) for o in house.objects), "cpu_count": os.cpu_count()})
+    status = 0
+    for renderer in renderers:
+        for res in resolutions:
+            try:
+                _emit(bench_renderer(house, renderer, res, args.steps, args.seed, args.repeats))
+            except NavmemError as exc:  # e.g. no EGL here: report it, measure the rest
+                _emit({"bench": "sim", "renderer": renderer, "resolution": res, "error": str(exc)})
+                status = 1
+    large = generate_house(args.seed, num_rooms=12)
+    _emit(bench_distance_field(large, args.field_runs, args.seed))
+    _emit(bench_follower(large, args.follower_steps, args.seed))
+    return status
