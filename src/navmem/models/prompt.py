@@ -29,10 +29,10 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import torch
-from torch import LongTensor
+if TYPE_CHECKING:  # torch loads lazily: data pipelines format answers without paying its import
+    from torch import LongTensor
 
 from navmem.errors import NavmemError
 from navmem.sim.base import AgentState
@@ -163,6 +163,8 @@ def build_navigation_prompt(
     question: str = DEFAULT_QUESTION,
 ) -> NavPrompt:
     """The seed's sequence for `len(poses)` frames; with `answer`, training labels mask all else."""
+    import torch
+
     ids = prompt_prefix_ids(tokenizer, instruction, system)
     for pose in poses:
         ids += frame_segment_ids(tokenizer, pose, tokens_per_frame)
