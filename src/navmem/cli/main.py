@@ -20,6 +20,8 @@ VERBS: dict[str, str] = {
     "eval": "navmem.cli.evaluate",
     "demo": "navmem.cli.demo",
     "bench": "navmem.cli.bench",
+    "generate": "navmem.cli.generate",
+    "primitives": "navmem.cli.primitives",
 }
 
 

@@ -1,0 +1,158 @@
+"""`navmem generate {vlmb,frontier,lifelong}`: sharded, resumable training-data generation into a dataset store.
+
+Each pipeline's options are built from the fields of its dataclass config (`--field-name VALUE`,
+booleans as `--flag/--no-flag`, tuples as several values, the fields of a nested dataclass config as
+`--field-sub-field`); only options given on the command line override the config's defaults, and
+`--seed` sets its `seed`. Rerunning the same command resumes
+a killed run; the closing summary gives kept and rejected counts and samples per minute.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import types
+import typing
+from dataclasses import dataclass
+from typing import Any
+
+from navmem.errors import NavmemError
+
+HELP = "generate a training dataset (vlmb, frontier or lifelong) into DIR, sharded by house, resumable"
+
+_SCALARS = (int, float, str)
+
+
+@dataclass(frozen=True)
+class ConfigOption:
+    """One command-line option derived from one config field."""
+
+    dest: str
+    flag: str
+    kind: type  # int, float, str or bool
+    many: bool  # a tuple/list field: several values
+    default: Any
+    help: str
+
+
+def _unwrap_optional(hint: Any) -> Any:
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if len(args) == 1:
+            return args[0]
+    return hint
+
+
+def config_options(config_class: type, prefix: str = "") -> list[ConfigOption]:
+    """The options of a dataclass config: its scalar, boolean and tuple-of-scalar fields except `seed`,
+    and those of its nested dataclass fields (one level, dest "field__sub"); other fields keep defaults.
+    """
+    hints = typing.get_type_hints(config_class)
+    options = []
+    for f in dataclasses.fields(config_class):
+        if (f.name == "seed" and not prefix) or not f.init:
+            continue
+        hint = _unwrap_optional(hints.get(f.name))
+        if dataclasses.is_dataclass(hint) and not prefix:
+            options.extend(config_options(hint, prefix=f.name))
+            continue
+        origin = typing.get_origin(hint)
+        many = origin in (tuple, list)
+        kind = typing.get_args(hint)[0] if many and typing.get_args(hint) else hint
+        if kind not in _SCALARS + (bool,) or (many and kind is bool):
+            continue
+        default = f.default if f.default is not dataclasses.MISSING else (
+            f.default_factory() if f.default_factory is not dataclasses.MISSING else None)  # type: ignore[misc]
+        text = f.metadata.get("help", f.name.replace("_", " "))
+        dest = f"{prefix}__{f.name}" if prefix else f.name
+        options.append(ConfigOption(dest, "--" + dest.replace("__", "-").replace("_", "-"), kind, many, default,
+                                    f"{text} (default: {default})"))
+    return options
+
+
+def build_config(config_class: type, overrides: dict[str, Any], seed: int | None) -> Any:
+    """The config with `overrides` (field, or "field__sub" of a nested config, -> value) and `seed`."""
+    values = {k: v for k, v in overrides.items() if "__" not in k}
+    nested: dict[str, dict[str, Any]] = {}
+    for key, value in overrides.items():
+        if "__" in key:
+            parent, sub = key.split("__", 1)
+            nested.setdefault(parent, {})[sub] = value
+    names = {f.name for f in dataclasses.fields(config_class)}
+    if seed is not None:
+        if "seed" not in names:
+            raise NavmemError(f"{config_class.__name__} has no seed field; --seed does not apply")
+        values["seed"] = seed
+    hints = typing.get_type_hints(config_class)
+    for parent, subs in nested.items():
+        values[parent] = build_config(_unwrap_optional(hints[parent]), subs, None)
+    for name, value in list(values.items()):
+        if typing.get_origin(_unwrap_optional(hints.get(name))) is tuple and isinstance(value, list):
+            values[name] = tuple(value)
+    try:
+        return config_class(**values)
+    except (TypeError, ValueError) as exc:
+        raise NavmemError(f"bad option for {config_class.__name__}: {exc}") from None
+
+
+def parse_houses(text: str) -> range:
+    """'A:B' -> house seeds A..B-1; NavmemError for a malformed or empty range."""
+    from navmem.cli.episodes import parse_house_range
+
+    houses = parse_house_range(text)
+    if len(houses) == 0:
+        raise NavmemError(f"--houses {text!r} selects no house (B must be greater than A)")
+    return houses
+
+
+def _common(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--houses", required=True, help="house seeds A:B (B excluded), e.g. 0:100")
+    parser.add_argument("--out", required=True, help="dataset directory (rerun the same command to resume)")
+    parser.add_argument("--workers", type=int, default=1, help="worker processes, one simulator each (default 1)")
+    parser.add_argument("--seed", type=int, default=None, help="sampling seed (default: the config's)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--json", action="store_true", help="print the closing summary as one JSON line too")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """One sub-command per pipeline, each with the common options and those of its config."""
+    from navmem.data.generation import PIPELINES, resolve_pipeline
+
+    sub = parser.add_subparsers(dest="pipeline", metavar="{" + ",".join(PIPELINES) + "}", required=True)
+    for name in PIPELINES:
+        try:
+            spec = resolve_pipeline(name)
+        except NavmemError:
+            spec = None  # not built in this install: the verb says so when run
+        p = sub.add_parser(name, help=f"the {name} pipeline", argument_default=argparse.SUPPRESS)
+        _common(p)
+        if spec is None:
+            continue
+        group = p.add_argument_group(f"{spec.config_class.__name__} options")
+        for opt in config_options(spec.config_class):
+            if opt.kind is bool:
+                group.add_argument(opt.flag, dest=opt.dest, action=argparse.BooleanOptionalAction, help=opt.help)
+            else:
+                group.add_argument(opt.flag, dest=opt.dest, type=opt.kind, nargs="+" if opt.many else None,
+                                   metavar=opt.kind.__name__.upper(), help=opt.help)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Build the config, generate (or resume), print the closing summary."""
+    from navmem.data.generation import generate_dataset, resolve_pipeline
+
+    spec = resolve_pipeline(args.pipeline)
+    houses = parse_houses(args.houses)
+    workers = getattr(args, "workers", 1)
+    if workers < 1:
+        raise NavmemError(f"--workers must be >= 1, got {workers}")
+    given = vars(args)
+    overrides = {o.dest: given[o.dest] for o in config_options(spec.config_class) if o.dest in given}
+    config = build_config(spec.config_class, overrides, getattr(args, "seed", None))
+    summary = generate_dataset(spec, houses, config, args.out, workers=workers,
+                               progress=not getattr(args, "quiet", False))
+    print(summary.format())
+    if getattr(args, "json", False):
+        print(json.dumps(summary.to_dict(), sort_keys=True))
+    return 0

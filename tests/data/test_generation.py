@@ -1,0 +1,312 @@
+"""Sharded generation: determinism, resume after SIGKILL, worker processes, job checks, the CLI.
+
+`generate_shard` below is a small real pipeline (the follower walks between random navigable points
+of a generated house, every visited pose rendered), so the driver is tested independently of the
+vlmb/frontier/lifelong pipelines.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from navmem.data.generation import GenerationSummary, PipelineSpec, generate_dataset, resolve_pipeline
+from navmem.data.shard import Shard
+from navmem.data.store import open_dataset, shard_dir
+from navmem.errors import NavmemError
+from navmem.sim.base import AgentState
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent.parent
+
+
+@dataclass(frozen=True)
+class WalkConfig:
+    """The test pipeline's settings."""
+
+    seed: int = 0
+    episodes: int = 3
+    max_steps: int = 8
+    size: int = 32
+    min_distance: float = 1.0
+
+
+def generate_shard(house_seed: int, config: WalkConfig, sim) -> Shard:
+    """Walk the follower towards random points; one sample per step (memory = frames so far)."""
+    if config.episodes < 1:
+        raise NavmemError(f"episodes must be >= 1, got {config.episodes}")
+    rng = np.random.default_rng([config.seed, house_seed])
+    grid = sim.navgrid
+    shard = Shard(house_seed=house_seed, rejected=Counter())
+    for k in range(config.episodes):
+        start, goal = grid.sample_navigable(rng), grid.sample_navigable(rng)
+        heading = float(rng.uniform(-math.pi, math.pi))
+        d = sim.geodesic_distance(start, goal)
+        if not math.isfinite(d):
+            shard.rejected["unreachable goal"] += 1
+            continue
+        if d < config.min_distance:
+            shard.rejected["goal too close"] += 1
+            continue
+        actions, states = sim.follower.rollout(AgentState(start, heading), goal, 0.5, config.max_steps)
+        eid = f"walk-{house_seed:05d}-{k:03d}"
+        frames = np.stack([sim.set_state(s, check=False).rgb for s in states[:-1]])
+        shard.frames[eid] = frames
+        instruction = f"walk to {goal[0]:.2f}, {goal[2]:.2f}"
+        shard.episodes.append(dict(
+            episode_id=eid, house_seed=house_seed, scene_id=sim.house.scene_id, split="train",
+            pipeline="vlmb", instruction=instruction, num_steps=len(actions),
+            info_json=json.dumps({"geodesic": d}),
+        ))
+        for t, (a, s) in enumerate(zip(actions, states)):
+            shard.steps.append(dict(
+                episode_id=eid, step_index=t, x=s.position[0], y=s.position[1], z=s.position[2],
+                heading=s.heading, action=int(a), frame_index=t,
+            ))
+            shard.samples.append(dict(
+                sample_id=f"{eid}-{t:03d}", episode_id=eid, pipeline="vlmb", instruction=instruction,
+                goal_kind="moveto", goal_category="point", answer=f"<coordinate>{goal[0]:.2f}, {goal[2]:.2f}</coordinate>",
+                answer_kind="target", answer_x=float(goal[0]), answer_y=float(goal[2]),
+                memory_frames=list(range(t + 1)), target_action=int(a), goal_image_frame=-1,
+                extra_json="{}",
+            ))
+    return shard
+
+
+WALK = PipelineSpec("walk", generate_shard, WalkConfig)
+
+
+@dataclass(frozen=True)
+class OuterConfig:
+    """A config with a nested one, for the CLI's option builder."""
+
+    seed: int = 0
+    walk: WalkConfig = WalkConfig()
+    tags: tuple[str, ...] = ()
+    fast: bool = False
+
+
+@dataclass(frozen=True)
+class WalkConfigNoSeed:
+    """A config without a seed field."""
+
+    episodes: int = 1
+
+
+def dataset_fingerprint(root: Path) -> dict:
+    """Everything that must match between two runs: tables, manifest, and every frame's bytes."""
+    ds = open_dataset(root)
+    out = {"info": ds.info, "episodes": ds.episodes.to_pylist(), "samples": ds.samples.to_pylist(),
+           "steps": ds.steps.to_pylist()}
+    import pyarrow.parquet as pq
+
+    out["frames"] = [pq.read_table(p).to_pylist() for p in ds.shard_files("frames")]
+    return out
+
+
+def test_generate_in_process_writes_a_readable_dataset(tmp_path: Path) -> None:
+    summary = generate_dataset(WALK, [0, 1], WalkConfig(), tmp_path / "ds", workers=1, progress=False)
+    assert isinstance(summary, GenerationSummary)
+    ds = open_dataset(tmp_path / "ds")
+    assert summary.samples == ds.samples.num_rows == ds.info["counts"]["samples"] > 0
+    assert summary.samples_generated == summary.samples and summary.houses_generated == 2
+    assert summary.episodes + sum(summary.rejected.values()) == 2 * WalkConfig().episodes
+    assert summary.samples_per_minute > 0 and summary.dataset_bytes > 0
+    assert "samples/min" in summary.format()
+    # Frames are the simulator's renders, pixel for pixel (PNG is lossless): re-render one step.
+    from navmem.sim.base import SimConfig
+    from navmem.sim.embedded import EmbeddedSimulator
+
+    sim = EmbeddedSimulator(SimConfig(width=32, height=32))
+    sim.load_scene("house_00001")
+    steps = [r for r in ds.steps.to_pylist() if r["episode_id"].startswith("walk-00001")]
+    row = steps[-1]
+    obs = sim.set_state(AgentState((row["x"], row["y"], row["z"]), row["heading"]), check=False)
+    np.testing.assert_array_equal(ds.frame(row["episode_id"], row["frame_index"]), obs.rgb)
+    sim.close()
+    # A second run over a complete dataset generates nothing and leaves it unchanged.
+    before = dataset_fingerprint(tmp_path / "ds")
+    again = generate_dataset(WALK, [0, 1], WalkConfig(), tmp_path / "ds", workers=1, progress=False)
+    assert again.houses_generated == 0 and again.houses_resumed == 2 and again.samples == summary.samples
+    assert dataset_fingerprint(tmp_path / "ds") == before
+
+
+def test_workers_match_in_process_and_half_written_shards_are_redone(tmp_path: Path) -> None:
+    generate_dataset(WALK, [2, 3, 4], WalkConfig(), tmp_path / "one", workers=1, progress=False)
+    # A killed run's leftovers: a half-written temporary shard and a missing shard (house 3).
+    generate_dataset(WALK, [2, 3, 4], WalkConfig(), tmp_path / "two", workers=1, progress=False)
+    two = tmp_path / "two"
+    (two / "meta" / "info.json").unlink()
+    import shutil
+
+    shutil.move(shard_dir(two, 3), two / "data" / ".tmp-shard-00003.999")
+    (two / "data" / ".tmp-shard-00003.999" / "samples.parquet").write_bytes(b"half")
+    with pytest.raises(NavmemError, match="info.json"):
+        open_dataset(two)
+    summary = generate_dataset(WALK, [2, 3, 4], WalkConfig(), two, workers=2, progress=False)
+    assert summary.houses_generated == 1 and summary.houses_resumed == 2
+    assert not list((two / "data").glob(".tmp-*"))
+    assert dataset_fingerprint(two) == dataset_fingerprint(tmp_path / "one")
+
+
+def test_a_different_job_in_the_same_directory_is_refused(tmp_path: Path) -> None:
+    generate_dataset(WALK, [0], WalkConfig(), tmp_path, workers=1, progress=False)
+    with pytest.raises(NavmemError, match="generation.json.*differs in config"):
+        generate_dataset(WALK, [0], WalkConfig(seed=1), tmp_path, workers=1, progress=False)
+    with pytest.raises(NavmemError, match="house_seeds"):
+        generate_dataset(WALK, [0, 1], WalkConfig(), tmp_path, workers=1, progress=False)
+    # A job that failed before finishing any shard (a bad option) may be replaced by a corrected one.
+    fresh = tmp_path / "fresh"
+    with pytest.raises(NavmemError, match="pipeline walk, house 0: episodes must be >= 1"):
+        generate_dataset(WALK, [0], WalkConfig(episodes=0), fresh, workers=1, progress=False)
+    assert not list((fresh / "data").glob("*"))
+    assert generate_dataset(WALK, [0], WalkConfig(), fresh, workers=1, progress=False).houses_generated == 1
+
+
+def test_bad_arguments() -> None:
+    with pytest.raises(NavmemError, match="unknown pipeline 'nope'"):
+        resolve_pipeline("nope")
+    with pytest.raises(NavmemError, match="WalkConfig"):
+        generate_dataset(WALK, [0], object(), "/tmp/never", progress=False)
+    with pytest.raises(NavmemError, match="distinct"):
+        generate_dataset(WALK, [1, 1], WalkConfig(), "/tmp/never", progress=False)
+
+
+_DRIVER = """
+import sys
+sys.path.insert(0, {here!r})
+from test_generation import WALK, WalkConfig
+from navmem.data.generation import generate_dataset
+generate_dataset(WALK, range(5, 9), WalkConfig(episodes=3, max_steps=10), sys.argv[1], workers=2, progress=False)
+"""
+
+
+def _run_driver(out: Path, kill_after_shards: int | None) -> None:
+    cmd = [sys.executable, "-c", _DRIVER.format(here=str(HERE)), str(out)]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    if kill_after_shards is None:
+        _, err = proc.communicate(timeout=240)
+        assert proc.returncode == 0, err.decode()
+        return
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and proc.poll() is None:
+        if len(list((out / "data").glob("shard-*"))) >= kill_after_shards:
+            break
+        time.sleep(0.02)
+    assert proc.poll() is None, "the run finished before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)  # the driver only: its workers must die with it
+    proc.communicate(timeout=60)
+    assert proc.returncode == -signal.SIGKILL
+
+
+def test_sigkill_then_rerun_equals_an_uninterrupted_run(tmp_path: Path) -> None:
+    _run_driver(tmp_path / "whole", None)
+    killed = tmp_path / "killed"
+    _run_driver(killed, kill_after_shards=1)
+    assert not (killed / "meta" / "info.json").exists()
+    finished_at_kill = {p.name for p in (killed / "data").glob("shard-*")}
+    assert 1 <= len(finished_at_kill) < 4
+    time.sleep(0.5)  # an orphaned worker would finish and rename its shard in this time
+    _run_driver(killed, None)
+    assert dataset_fingerprint(killed) == dataset_fingerprint(tmp_path / "whole")
+
+
+def test_cli_generate_parses_houses_and_options() -> None:
+    import argparse
+
+    from navmem.cli import generate as cli
+
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    with pytest.raises(NavmemError, match="--houses"):
+        cli.parse_houses("3:x")
+    assert list(cli.parse_houses("2:5")) == [2, 3, 4]
+    spec_options = cli.config_options(WalkConfig)
+    assert {"episodes", "max_steps", "size", "min_distance"} <= {o.dest for o in spec_options}
+    config = cli.build_config(WalkConfig, {"episodes": 5, "min_distance": 2.5}, seed=7)
+    assert config == WalkConfig(seed=7, episodes=5, min_distance=2.5)
+    # One level of nesting: the fields of a dataclass field become --field-sub options.
+    nested = cli.config_options(OuterConfig)
+    assert {o.flag for o in nested} == {"--walk-episodes", "--walk-max-steps", "--walk-size",
+                                        "--walk-min-distance", "--walk-seed", "--tags", "--fast"}
+    built = cli.build_config(OuterConfig, {"walk__episodes": 2, "tags": ["a", "b"], "fast": True}, seed=3)
+    assert built == OuterConfig(seed=3, walk=WalkConfig(episodes=2), tags=("a", "b"), fast=True)
+    with pytest.raises(NavmemError, match="no seed field"):
+        cli.build_config(WalkConfigNoSeed, {}, seed=1)
+
+
+def test_sim_config_of_reads_the_pipeline_configs() -> None:
+    from navmem.data.generation import sim_config_of
+    from navmem.sim.base import SimConfig
+
+    assert sim_config_of(WalkConfig(size=48)) == SimConfig(width=48, height=48)
+    assert sim_config_of(OuterConfig()) == SimConfig()
+
+    @dataclass(frozen=True)
+    class WithMethod:
+        frame_size: int = 40
+
+        def sim_config(self) -> SimConfig:
+            return SimConfig(width=self.frame_size, height=self.frame_size, hfov_deg=79.0)
+
+    assert sim_config_of(WithMethod()) == SimConfig(width=40, height=40, hfov_deg=79.0)
+
+
+def _real_pipeline() -> tuple[str, list[str]]:
+    """A built pipeline and small options for it (the CLI runs real pipelines only)."""
+    if (REPO / "src" / "navmem" / "data" / "frontier.py").exists():
+        return "frontier", ["--episodes-per-house", "1", "--max-steps", "40", "--size", "32"]
+    if (REPO / "src" / "navmem" / "data" / "vlmb.py").exists():
+        return "vlmb", []
+    pytest.skip("no real pipeline built yet")
+
+
+def _cli(out: Path, houses: str, workers: int, options: list[str], name: str) -> list[str]:
+    return [sys.executable, "-m", "navmem.cli.main", "generate", name, "--houses", houses, "--out", str(out),
+            "--workers", str(workers), "--quiet", "--json", *options]
+
+
+def test_cli_kill_9_then_same_command_equals_an_uninterrupted_run(tmp_path: Path) -> None:
+    name, options = _real_pipeline()
+    # The uninterrupted run, in this process (the same config the command line builds).
+    import argparse
+
+    from navmem.cli import generate as cli
+
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    args = parser.parse_args([name, "--houses", "0:4", "--out", str(tmp_path / "whole"), *options])
+    spec = resolve_pipeline(name)
+    given = vars(args)
+    overrides = {o.dest: given[o.dest] for o in cli.config_options(spec.config_class) if o.dest in given}
+    generate_dataset(spec, range(4), cli.build_config(spec.config_class, overrides, None), tmp_path / "whole",
+                     workers=1, progress=False)
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen(_cli(killed, "0:4", 1, options, name), cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and proc.poll() is None and not list((killed / "data").glob("shard-*")):
+        time.sleep(0.02)
+    assert proc.poll() is None, "the run finished before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=60)
+    assert not (killed / "meta" / "info.json").exists()
+    again = subprocess.run(_cli(killed, "0:4", 1, options, name), cwd=REPO, capture_output=True, text=True,
+                           timeout=300)
+    assert again.returncode == 0, again.stderr
+    assert "samples/min" in again.stdout and "rejected:" in again.stdout
+    summary = json.loads(again.stdout.strip().splitlines()[-1])
+    assert summary["pipeline"] == name and summary["houses_resumed"] >= 1
+    assert summary["samples"] == open_dataset(killed).samples.num_rows
+    assert dataset_fingerprint(killed) == dataset_fingerprint(tmp_path / "whole")
