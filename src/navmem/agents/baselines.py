@@ -1,0 +1,304 @@
+"""Baseline agents behind the Agent protocol: random, oracle (shortest-path follower) and frontier.
+
+All three follow the multi-step convention of `agents/base.py`: no reset between sub-goals,
+`obs.subgoal` names the current one and STOP ends it.
+
+* `RandomAgent`: uniform over MOVE_FORWARD / TURN_LEFT / TURN_RIGHT, STOP with probability `p_stop`
+  (default 0.02, the share of STOP in VLN-CE's training actions that its random baseline samples).
+  Its Generator is re-seeded on every `reset` from (seed, episode id), so an episode's actions do not
+  depend on which episodes ran before it (the evaluation runs episodes on several workers).
+* `OracleAgent`: the simulator's shortest-path follower towards the true current sub-goal; the
+  follower itself stops inside the radius. An upper bound, not a fair competitor.
+* `FrontierAgent`: a classical modular agent (map, frontier exploration, detection, planning) that
+  never reads the goal's position. Perception of *what* it sees is ground truth: the semantic
+  observation's instance ids are mapped to categories through the house's object list, as a perfect
+  object detector would. *Where* things are comes only from depth and pose (`agents/mapping.py`).
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from navmem.agents.mapping import CostField, MapConfig, OccupancyMap, Plan, backproject
+from navmem.errors import NavmemError
+from navmem.sim.base import Action, AgentState, Observation, Simulator
+from navmem.tasks.episode import Episode
+
+_MOVES = (Action.MOVE_FORWARD, Action.TURN_LEFT, Action.TURN_RIGHT)
+
+
+def episode_rng(seed: int, episode_id: str) -> np.random.Generator:
+    """A Generator that depends only on (seed, episode id): stable across processes and run orders."""
+    return np.random.default_rng([int(seed), zlib.crc32(episode_id.encode("utf-8"))])
+
+
+def _current_goal_index(episode: Episode | None, obs: Observation) -> int:
+    if episode is None:
+        raise NavmemError("agent.act called before agent.reset(episode)")
+    if not 0 <= obs.subgoal < len(episode.goals):
+        raise NavmemError(
+            f"episode {episode.episode_id}: sub-goal index {obs.subgoal} out of range (it has {len(episode.goals)} goals)"
+        )
+    return obs.subgoal
+
+
+class RandomAgent:
+    """Uniformly random moves; STOP with a small probability per step."""
+
+    def __init__(self, seed: int = 0, p_stop: float = 0.02) -> None:
+        """`p_stop` is the chance of STOP at each step (the rest is split evenly over the three moves)."""
+        if not 0.0 <= p_stop <= 1.0:
+            raise NavmemError(f"p_stop must lie in [0, 1], got {p_stop}")
+        self.seed = int(seed)
+        self.p_stop = float(p_stop)
+        self.rng = np.random.default_rng(self.seed)
+
+    def reset(self, episode: Episode) -> None:
+        """Re-seed from (seed, episode id)."""
+        self.rng = episode_rng(self.seed, episode.episode_id)
+
+    def act(self, obs: Observation) -> Action:
+        """One random action."""
+        if self.rng.random() < self.p_stop:
+            return Action.STOP
+        return _MOVES[int(self.rng.integers(len(_MOVES)))]
+
+
+class OracleAgent:
+    """The shortest-path follower towards the true current sub-goal (uses privileged information)."""
+
+    def __init__(self, sim: Simulator) -> None:
+        """Follow on `sim`'s navigation grid (read at every step: the simulator may load another house)."""
+        self.sim = sim
+        self.episode: Episode | None = None
+
+    def reset(self, episode: Episode) -> None:
+        """Remember the episode's goals."""
+        self.episode = episode
+
+    def act(self, obs: Observation) -> Action:
+        """The follower's next action; STOP inside the goal's radius."""
+        goal = self.episode.goals[_current_goal_index(self.episode, obs)]  # type: ignore[union-attr]
+        return self.sim.follower.next_action(obs.state, goal.position, goal.radius)  # type: ignore[attr-defined]
+
+
+def category_of_instruction(instruction: str) -> str:
+    """The target category of a move-to instruction ("move to the coffee table." -> "coffee table")."""
+    text = instruction.strip().lower().rstrip(".!")
+    for prefix in ("move to the ", "go to the ", "move to ", "go to "):
+        if text.startswith(prefix):
+            return text[len(prefix):].strip()
+    return text
+
+
+@dataclass(frozen=True)
+class FrontierConfig:
+    """Tunables of the frontier agent."""
+
+    stop_distance: float = 1.0  # stop once the map path to the standing cell is shorter than this
+    goal_search: float = 2.0  # how far from the object's centre estimate to look for a standing cell
+    lookahead: float = 0.6  # metres along the planned path to the steering waypoint
+    heading_tolerance_deg: float = 9.0  # move forward when the waypoint lies within this angle
+    relaxed_inflation: float = 0.12  # fallback obstacle margin when the normal one leaves no path
+    stuck_window: int = 8  # steps over which little progress with collisions counts as stuck
+    map: MapConfig = MapConfig()
+
+
+class FrontierAgent:
+    """Map from depth, explore the nearest frontier, walk to the named object once seen (module doc).
+
+    Goal estimate: the centre of the bounding box of the object's observed points, then the nearest
+    known-free cell of the agent's own map where it could stand with the object in sight (the rule
+    that makes a goal out of an object, A.1's snap, on the agent's map). It walks there and stops
+    once its map path is shorter than `stop_distance` (capped by the task's radius): the true goal's
+    standing point may lie on a side of a large object it has not seen, so it gets close rather than
+    stopping at the radius' edge. The true goal position is never read.
+    """
+
+    def __init__(self, sim: Simulator, seed: int = 0, config: FrontierConfig = FrontierConfig()) -> None:
+        """Uses `sim.config` (intrinsics) and `sim.house` (instance id -> category, the detector)."""
+        self.sim = sim
+        self.config = config
+        self.seed = int(seed)
+        self.rng = np.random.default_rng(self.seed)
+        self.episode: Episode | None = None
+        self.map: OccupancyMap | None = None
+        self._categories: dict[int, str] = {}
+        self._house_seed: int | None = None
+        self._subgoal = -1
+        self._category = ""
+        self._radius = 3.0
+        self._target_id: int | None = None
+        self._points = np.zeros((0, 2))
+        self._recent: list[tuple[float, float, bool]] = []
+        self._escape: list[Action] = []
+        self._settled: tuple[float, float] | None = None  # object centre estimate when last ready to stop
+        self.stats: dict[str, int] = {"steps": 0, "detections": 0, "no_plan": 0, "escapes": 0}
+
+    # --- protocol --------------------------------------------------------------------------------
+    def reset(self, episode: Episode) -> None:
+        """New episode: empty map centred on the start, categories of the simulator's current house."""
+        self.episode = episode
+        self.rng = episode_rng(self.seed, episode.episode_id)
+        self.map = OccupancyMap(episode.start_position, self.sim.config, self.config.map)
+        self._subgoal = -1
+        self._target_id = None
+        self._points = np.zeros((0, 2))
+        self._recent = []
+        self._escape = []
+        self._settled = None
+        self.stats = {k: 0 for k in self.stats}
+
+    def act(self, obs: Observation) -> Action:
+        """Integrate the view, update the target, then steer along the plan (or stop)."""
+        index = _current_goal_index(self.episode, obs)
+        assert self.map is not None
+        self._refresh_categories()
+        if index != self._subgoal:  # a new sub-goal: keep the map, forget the old target
+            self._subgoal = index
+            goal = self.episode.goals[index]  # type: ignore[union-attr]
+            self._category = category_of_instruction(obs.instruction or goal.instruction)
+            self._radius = float(goal.radius)  # the task's success radius (part of the task, not the answer)
+            self._target_id = None
+            self._points = np.zeros((0, 2))
+            self.stats["no_plan"] = 0
+        self.stats["steps"] += 1
+        state = obs.state
+        self.map.integrate(obs.depth, state)
+        if obs.collided:
+            # Something the map missed is right ahead (often a part below the camera's view): record
+            # it so the plan goes around; the relaxed-margin retry keeps doorways open regardless.
+            reach = self.sim.config.agent_radius + self.config.map.cell
+            self.map.mark_occupied(state.position[0] - reach * math.sin(state.heading),
+                                   state.position[2] - reach * math.cos(state.heading))
+        self._detect(obs)
+        if self._stuck(obs):
+            # Pressed against something the map does not show: turn away a random amount, then step.
+            self.stats["escapes"] += 1
+            turn = Action.TURN_LEFT if self.rng.random() < 0.5 else Action.TURN_RIGHT
+            self._escape = [turn] * int(self.rng.integers(3, 9)) + [Action.MOVE_FORWARD] * 2
+        if self._escape:
+            return self._escape.pop(0)
+        plan = None
+        # Plan with the normal safety margin; if the map boxes the agent in (surface cells seen a
+        # cell too close), retry with a thinner one before giving up.
+        for inflation in (None, self.config.relaxed_inflation):
+            field = self.map.cost_field(state.position, allow_unknown=True, inflation=inflation)
+            if field is None:
+                return Action.STOP  # walked off the map's extent: nothing sensible left to do
+            if len(self._points):
+                plan, standing = self._goal_plan(field)
+                if plan is not None and standing and plan.cost <= min(self.config.stop_distance, self._radius):
+                    return self._look(state) or Action.STOP
+                if plan is not None:
+                    self._settled = None
+            if plan is None:
+                target = field.nearest(self.map.frontiers())
+                plan = None if target is None else field.plan_to(target, self.config.lookahead)
+            if plan is not None:
+                break
+        if plan is None:
+            self.stats["no_plan"] += 1
+            if self.stats["no_plan"] > 48:
+                return Action.STOP  # nothing reachable left to explore and the object never showed up
+            return Action.TURN_LEFT  # look around: turning reveals new space
+        return self._steer(state.position, state.heading, plan.waypoint)
+
+    # --- parts -----------------------------------------------------------------------------------
+    def _refresh_categories(self) -> None:
+        house = self.sim.house  # type: ignore[attr-defined]
+        if house.seed != self._house_seed:
+            self._categories = {o.instance_id: o.category for o in house.objects}
+            self._house_seed = house.seed
+
+    def _goal_plan(self, field: CostField) -> tuple[Plan | None, bool]:
+        """A plan towards the target object, and whether it leads to a standing cell in sight of it.
+
+        The standing cell is the reachable known-free cell nearest to the centre of the observed
+        points with a clear line of sight to that centre. Without one yet, the plan approaches the
+        observed points (unknown cells allowed) until the map shows where to stand.
+        """
+        assert self.map is not None
+        cx, cz = self._centre()
+        own = self.map.disc_targets(self._points, 0.05)  # the object's own cells do not block sight
+        cell = self.map.standing_cell(field, cx, cz, self.config.goal_search, own, self._points)
+        if cell is not None:
+            plan = field.plan_to(cell, self.config.lookahead)
+            if plan is not None:
+                return plan, True
+        near = field.nearest(self.map.disc_targets(self._points, 1.0) & ~self.map.blocked())
+        return (None if near is None else field.plan_to(near, self.config.lookahead)), False
+
+    def _centre(self) -> tuple[float, float]:
+        lo, hi = self._points.min(axis=0), self._points.max(axis=0)
+        return float(lo[0] + hi[0]) / 2.0, float(lo[1] + hi[1]) / 2.0
+
+    def _look(self, state: AgentState) -> Action | None:
+        """Before stopping, face the object and check that its centre estimate has settled.
+
+        At first sight an object may show only a corner at the image edge; facing it adds the rest,
+        which moves the estimate (and then the standing cell). None means: settled, stop now.
+        """
+        cx, cz = self._centre()
+        want = math.atan2(-(cx - state.position[0]), -(cz - state.position[2]))
+        err = math.remainder(want - state.heading, 2.0 * math.pi)
+        if abs(err) > math.radians(30.0):
+            return Action.TURN_LEFT if err > 0 else Action.TURN_RIGHT
+        prev, self._settled = self._settled, (cx, cz)
+        if prev is not None and math.hypot(cx - prev[0], cz - prev[1]) < 0.25:
+            return None
+        return Action.TURN_LEFT if err > 0 else Action.TURN_RIGHT  # one more look (turn, then re-check)
+
+    def _stuck(self, obs: Observation) -> bool:
+        """True when the last few steps collided and barely moved: time for an escape manoeuvre."""
+        p = obs.state.position
+        self._recent = (self._recent + [(p[0], p[2], bool(obs.collided))])[-self.config.stuck_window:]
+        if self._escape or len(self._recent) < self.config.stuck_window:
+            return False
+        xs = [r[0] for r in self._recent]
+        zs = [r[1] for r in self._recent]
+        hits = sum(r[2] for r in self._recent)
+        moved = math.hypot(max(xs) - min(xs), max(zs) - min(zs))
+        if hits >= self.config.stuck_window // 2 and moved < 0.3:
+            self._recent = []
+            return True
+        return False
+
+    def _detect(self, obs: Observation) -> None:
+        """Find the instruction's category in the semantic view; lock onto one instance, collect its points."""
+        sem = obs.semantic
+        if self._target_id is None:
+            ids, counts = np.unique(sem[sem >= 0], return_counts=True)
+            best = [(int(c), int(i)) for i, c in zip(ids, counts) if self._categories.get(int(i)) == self._category]
+            if not best:
+                return
+            # The most visible instance of the category: at the start view it is the only one (A.1).
+            self._target_id = max(best)[1]
+            self.stats["detections"] += 1
+        mask = sem == self._target_id
+        if not mask.any():
+            return
+        pts = backproject(np.where(mask, obs.depth, np.nan), obs.state, self.sim.config)
+        pts = pts[np.isfinite(pts[:, 0])][:, [0, 2]]
+        if len(pts) > 400:  # a thinned sample is enough for distances at map resolution
+            pts = pts[self.rng.choice(len(pts), 400, replace=False)]
+        # One point per map cell: the set stays as small as the object and keeps every view's part.
+        merged = np.concatenate([self._points, pts])
+        row, col = self.map.world_to_cell(merged[:, 0], merged[:, 1])  # type: ignore[union-attr]
+        _, first = np.unique(row * self.map.size + col, return_index=True)  # type: ignore[union-attr]
+        self._points = merged[np.sort(first)]
+
+    def _steer(self, position: tuple[float, float, float], heading: float, waypoint: tuple[float, float]) -> Action:
+        """Turn towards the waypoint, or step forward once facing it."""
+        dx, dz = waypoint[0] - position[0], waypoint[1] - position[2]
+        if math.hypot(dx, dz) < 1e-6:
+            return Action.TURN_LEFT
+        want = math.atan2(-dx, -dz)  # forward = (-sin h, -cos h)
+        err = math.remainder(want - heading, 2.0 * math.pi)
+        if abs(err) <= math.radians(self.config.heading_tolerance_deg):
+            return Action.MOVE_FORWARD
+        return Action.TURN_LEFT if err > 0 else Action.TURN_RIGHT

@@ -1,0 +1,455 @@
+"""An agent-side occupancy map built from depth and pose, its frontiers, and a planner over it.
+
+This is the perception-and-planning half of the classical modular baseline (`FrontierAgent`):
+
+* **Back-projection.** Each depth pixel (u, v) is lifted with the pinhole intrinsics of `SimConfig`
+  (horizontal FOV `hfov_deg`, square pixels so the vertical focal length equals the horizontal one,
+  pixel centres at i + 0.5, z-depth along the optical axis, camera at `camera_height`) into the world
+  frame of `sim/base.py` (forward = (-sin h, 0, -cos h), right = (cos h, 0, -sin h), y up).
+* **Occupancy.** A world-fixed 2-D grid centred on the episode start. A point whose height lies in the
+  agent's body range (`obstacle_min_height`, `obstacle_max_height`) marks its cell OCCUPIED; cells along
+  the ray to every floor point and every body-range point are FREE; the rest stays UNKNOWN. OCCUPIED is
+  sticky and wins over FREE: a ray can pass *over* a low table on its way to the floor behind it, and the
+  table's own top pixels then mark it. Points above the body range (ceiling, upper walls) and pixels with
+  no hit (depth at `max_depth`) add nothing, because their rays say nothing about the body range.
+  Because there is no camera pitch, every pixel of one image column shares one bearing on the floor
+  plan, so free space is traced once per column up to the farthest informative point of that column.
+* **Frontiers.** Traversable cells (FREE and farther than the inflation radius from any OCCUPIED cell)
+  with an UNKNOWN 4-neighbour; clusters smaller than `min_frontier_cells` are ignored as noise.
+* **Planning.** Fast marching (scikit-fmm) from a set of target cells over a cost map, on the crop of
+  the grid that holds what is known (plus a margin), then steepest descent from the agent's cell to a
+  look-ahead waypoint. Unknown cells may be allowed at a higher cost (optimistic planning towards a goal
+  seen in the distance); obstacles inflated by the agent radius are never entered.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import skfmm
+from scipy import ndimage
+
+from navmem.sim.base import AgentState, SimConfig
+
+UNKNOWN = np.int8(0)
+FREE = np.int8(1)
+OCCUPIED = np.int8(2)
+
+_NEIGHBOURS_8 = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    """Geometry of the agent's map."""
+
+    cell: float = 0.05  # metres per cell (0.1 narrows 0.9 m doorways to a cell or two after inflation)
+    extent: float = 48.0  # side of the square map in metres, centred on the episode start
+    obstacle_min_height: float = 0.1  # points lower than this are floor
+    obstacle_max_height: float = 1.5  # points higher than this are above the agent's body
+    sight_band: tuple[float, float] = (1.6, 2.05)  # points in this band mark "tall" cells that block sight
+    inflation: float = 0.2  # agent radius plus a safety margin, metres
+    stride: int = 2  # integrate every stride-th pixel in each direction (columns are always all traced)
+    min_frontier_cells: int = 3
+
+
+def camera_focal(config: SimConfig) -> float:
+    """Focal length in pixels (square pixels: the vertical FOV follows from the aspect ratio)."""
+    return (config.width / 2.0) / math.tan(math.radians(config.hfov_deg) / 2.0)
+
+
+def backproject(depth: np.ndarray, state: AgentState, config: SimConfig, stride: int = 1) -> np.ndarray:
+    """World points (N, 3) of the depth pixels (every `stride`-th row and column), row-major order."""
+    h, w = depth.shape
+    f = camera_focal(config)
+    rows = np.arange(0, h, stride)
+    cols = np.arange(0, w, stride)
+    d = depth[np.ix_(rows, cols)].astype(np.float64)
+    xn = (cols + 0.5 - w / 2.0) / f  # right, per unit depth
+    yn = -(rows + 0.5 - h / 2.0) / f  # up, per unit depth
+    fwd = np.array([-math.sin(state.heading), 0.0, -math.cos(state.heading)])
+    right = np.array([math.cos(state.heading), 0.0, -math.sin(state.heading)])
+    px, _, pz = state.position
+    cam = np.array([px, config.camera_height, pz])
+    lateral = d * xn[None, :]
+    up = d * yn[:, None]
+    pts = cam + d[..., None] * fwd + lateral[..., None] * right
+    pts[..., 1] = config.camera_height + up
+    return pts.reshape(-1, 3)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Where to steer next (world x, z) and the path cost (metres) from the agent to the target."""
+
+    waypoint: tuple[float, float]
+    cost: float
+
+
+class CostField:
+    """Path cost from the agent over a crop of the map (`OccupancyMap.cost_field`), and paths on it."""
+
+    def __init__(self, cost: np.ndarray, rs: slice, cs: slice, agent: tuple[int, int], omap: OccupancyMap) -> None:
+        """Wrap a cost crop whose cell (0, 0) is map cell (rs.start, cs.start)."""
+        self.cost, self.rs, self.cs, self.agent, self.map = cost, rs, cs, agent, omap
+
+    def at(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """Costs at map cells (inf outside the crop)."""
+        r = np.asarray(rows) - self.rs.start
+        c = np.asarray(cols) - self.cs.start
+        ok = (r >= 0) & (r < self.cost.shape[0]) & (c >= 0) & (c < self.cost.shape[1])
+        out = np.full(np.shape(r), np.inf)
+        out[ok] = self.cost[r[ok], c[ok]]
+        return out
+
+    def nearest(self, targets: np.ndarray) -> tuple[int, int] | None:
+        """The target cell (map indices, from a full-size mask) with the lowest finite cost."""
+        sub = targets[self.rs, self.cs]
+        if not sub.any():
+            return None
+        masked = np.where(sub, self.cost, np.inf)
+        i = int(np.argmin(masked))
+        if not np.isfinite(masked.flat[i]):
+            return None
+        r, c = divmod(i, self.cost.shape[1])
+        return r + self.rs.start, c + self.cs.start
+
+    def plan_to(self, target: tuple[int, int], lookahead: float) -> Plan | None:
+        """Steering waypoint `lookahead` metres along the cheapest path to a map cell; None if unreachable."""
+        cost = float(self.at(np.array([target[0]]), np.array([target[1]]))[0])
+        if not np.isfinite(cost):
+            return None
+        local = (target[0] - self.rs.start, target[1] - self.cs.start)
+        path = descend(self.cost, local, max_cells=self.cost.size)  # from the target down to the agent
+        k = max(1, int(round(lookahead / self.map.config.cell)))
+        r, c = path[max(0, len(path) - 1 - k)]
+        return Plan(self.map.cell_to_world(r + self.rs.start, c + self.cs.start), cost)
+
+
+class OccupancyMap:
+    """A world-fixed UNKNOWN / FREE / OCCUPIED grid (see the module docstring)."""
+
+    def __init__(self, center: tuple[float, float, float], sim_config: SimConfig, config: MapConfig = MapConfig()):
+        self.config = config
+        self.sim_config = sim_config
+        self.size = int(math.ceil(config.extent / config.cell))
+        self.origin = (center[0] - config.extent / 2.0, center[2] - config.extent / 2.0)  # world (x, z) of cell (0, 0)
+        self.grid = np.zeros((self.size, self.size), dtype=np.int8)
+        # Cells where something taller than the camera was seen (walls, wardrobes): they block sight.
+        # The band stops below door headers and ceilings, which hang over free floor.
+        self.tall = np.zeros((self.size, self.size), dtype=bool)
+        self._traversable: np.ndarray | None = None  # caches, dropped whenever the grid changes
+        self._blocked: dict[float, np.ndarray] = {}
+
+    # --- coordinates -------------------------------------------------------------------------
+    def world_to_cell(self, x: float | np.ndarray, z: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(row, col) indices of world floor points; row follows +z, col follows +x (may lie off the map)."""
+        col = np.floor((np.asarray(x) - self.origin[0]) / self.config.cell).astype(np.int64)
+        row = np.floor((np.asarray(z) - self.origin[1]) / self.config.cell).astype(np.int64)
+        return row, col
+
+    def cell_to_world(self, row: int, col: int) -> tuple[float, float]:
+        """World (x, z) of a cell's centre."""
+        return (self.origin[0] + (col + 0.5) * self.config.cell, self.origin[1] + (row + 0.5) * self.config.cell)
+
+    def inside(self, row: np.ndarray, col: np.ndarray) -> np.ndarray:
+        """Mask of indices that lie on the map."""
+        return (row >= 0) & (row < self.size) & (col >= 0) & (col < self.size)
+
+    # --- integration ---------------------------------------------------------------------------
+    def integrate(self, depth: np.ndarray, state: AgentState) -> None:
+        """Add one depth image seen from `state` (see the module docstring for the rules)."""
+        cfg, sc = self.config, self.sim_config
+        h, w = depth.shape
+        f = camera_focal(sc)
+        valid = depth < sc.max_depth * 0.999  # no hit reads as max_depth: no information
+        # Heights of every pixel: camera height plus the vertical offset of its ray at that depth.
+        yn = -(np.arange(h) + 0.5 - h / 2.0) / f
+        height = sc.camera_height + depth * yn[:, None]
+        floor = valid & (height < cfg.obstacle_min_height)
+        body = valid & (height >= cfg.obstacle_min_height) & (height <= cfg.obstacle_max_height)
+
+        # Free space: one trace per column up to its farthest floor or body-range point.
+        xn = (np.arange(w) + 0.5 - w / 2.0) / f
+        horiz = depth * np.sqrt(1.0 + xn**2)[None, :]  # horizontal range of each pixel's point
+        reach_floor = np.where(floor, horiz, 0.0).max(axis=0)
+        reach_body = np.where(body, horiz - cfg.cell, 0.0).max(axis=0)  # stop short of the obstacle
+        reach = np.maximum(reach_floor, reach_body)
+        bearing = state.heading - np.arctan(xn)  # columns to the right turn the bearing clockwise
+        step = cfg.cell * 0.5
+        s = np.arange(0.0, float(reach.max()) + step, step)
+        if s.size:
+            use = s[:, None] <= reach[None, :]
+            px, _, pz = state.position
+            xs = px - np.sin(bearing)[None, :] * s[:, None]
+            zs = pz - np.cos(bearing)[None, :] * s[:, None]
+            self._mark(xs[use], zs[use], FREE)
+        # Floor points themselves are free, body-range points occupied (occupied wins).
+        pts = backproject(depth, state, sc, stride=cfg.stride)
+        sub = (slice(0, h, cfg.stride), slice(0, w, cfg.stride))
+        fl = floor[sub].reshape(-1)
+        bd = body[sub].reshape(-1)
+        self._mark(pts[fl, 0], pts[fl, 2], FREE)
+        self._mark(pts[bd, 0], pts[bd, 2], OCCUPIED)
+        hs = pts[:, 1]
+        tl = (hs > cfg.sight_band[0]) & (hs < cfg.sight_band[1]) & valid[sub].reshape(-1)
+        row, col = self.world_to_cell(pts[tl, 0], pts[tl, 2])
+        keep = self.inside(row, col)
+        self.tall[row[keep], col[keep]] = True
+        self.mark_free_disc(state.position, self.sim_config.agent_radius)
+        self.invalidate()
+
+    def mark_free_disc(self, position: tuple[float, float, float], radius: float) -> None:
+        """The agent stands here, so its footprint is free (unless something was seen inside it)."""
+        r = int(math.ceil(radius / self.config.cell))
+        row, col = self.world_to_cell(position[0], position[2])
+        rr, cc = np.mgrid[row - r: row + r + 1, col - r: col + r + 1]
+        keep = self.inside(rr, cc) & ((rr - row) ** 2 + (cc - col) ** 2 <= r * r)
+        patch = self.grid[rr[keep], cc[keep]]
+        self.grid[rr[keep], cc[keep]] = np.where(patch == UNKNOWN, FREE, patch)
+        self.invalidate()
+
+    def mark_occupied(self, x: float, z: float) -> None:
+        """Mark one world point as an obstacle (e.g. where the agent bumped into something)."""
+        self._mark(np.array([x]), np.array([z]), OCCUPIED)
+        self.invalidate()
+
+    def invalidate(self) -> None:
+        """Drop the cached masks; call after editing `grid` directly."""
+        self._traversable = None
+        self._blocked = {}
+
+    def _mark(self, xs: np.ndarray, zs: np.ndarray, value: np.int8) -> None:
+        row, col = self.world_to_cell(xs, zs)
+        keep = self.inside(row, col)
+        row, col = row[keep], col[keep]
+        if value == OCCUPIED:
+            self.grid[row, col] = OCCUPIED
+        else:
+            cur = self.grid[row, col]
+            self.grid[row, col] = np.where(cur == UNKNOWN, FREE, cur)
+
+    # --- derived masks ---------------------------------------------------------------------------
+    def blocked(self, inflation: float | None = None) -> np.ndarray:
+        """Cells within the inflation radius (default `config.inflation`) of an obstacle.
+
+        The agent's centre may not enter them. Computed on the known crop only: obstacles exist
+        only where something was seen.
+        """
+        radius = self.config.inflation if inflation is None else float(inflation)
+        cached = self._blocked.get(radius)
+        if cached is not None:
+            return cached
+        out = np.zeros(self.grid.shape, dtype=bool)
+        rs, cs = self.known_bbox(margin=int(math.ceil(radius / self.config.cell)) + 2)
+        occ = self.grid[rs, cs] == OCCUPIED
+        if occ.any():
+            out[rs, cs] = ndimage.distance_transform_edt(~occ) * self.config.cell <= radius
+        self._blocked[radius] = out
+        return out
+
+    def traversable(self) -> np.ndarray:
+        """Known-free cells the agent's centre may occupy (cached until the map changes)."""
+        if self._traversable is None:
+            self._traversable = (self.grid == FREE) & ~self.blocked()
+        return self._traversable
+
+    def frontiers(self) -> np.ndarray:
+        """Frontier cells of this map (see `frontier_mask`), computed on the known crop."""
+        out = np.zeros(self.grid.shape, dtype=bool)
+        rs, cs = self.known_bbox(margin=2)
+        out[rs, cs] = frontier_mask(self.grid[rs, cs], self.traversable()[rs, cs], self.config.min_frontier_cells)
+        return out
+
+    def known_bbox(self, margin: int = 10) -> tuple[slice, slice]:
+        """Row and column slices covering every non-UNKNOWN cell plus a margin (the planning crop)."""
+        known = self.grid != UNKNOWN
+        rows = np.flatnonzero(known.any(axis=1))
+        cols = np.flatnonzero(known.any(axis=0))
+        if rows.size == 0:
+            return slice(0, self.size), slice(0, self.size)
+        return (
+            slice(max(0, rows[0] - margin), min(self.size, rows[-1] + margin + 1)),
+            slice(max(0, cols[0] - margin), min(self.size, cols[-1] + margin + 1)),
+        )
+
+    # --- planning ------------------------------------------------------------------------------
+    def cost_field(
+        self, position: tuple[float, float, float], allow_unknown: bool = True, inflation: float | None = None
+    ) -> CostField | None:
+        """Path cost from the agent to every cell of the known crop; None when the agent is off the map.
+
+        Passable cells: known-free (and, with `allow_unknown`, unknown at twice the cost: optimistic
+        planning) outside the obstacles inflated by `inflation` (default `config.inflation`). The agent's own footprint is always passable, so a
+        slide that left it inside the inflation band cannot strand the planner.
+        """
+        row, col = self.world_to_cell(position[0], position[2])
+        row, col = int(row), int(col)
+        if not (0 <= row < self.size and 0 <= col < self.size):
+            return None
+        rs, cs = self.known_bbox(margin=8)
+        rs = slice(min(rs.start, row), max(rs.stop, row + 1))
+        cs = slice(min(cs.start, col), max(cs.stop, col + 1))
+        grid = self.grid[rs, cs]
+        passable = (grid == FREE) | ((grid == UNKNOWN) & allow_unknown)
+        passable &= ~self.blocked(inflation)[rs, cs]
+        r0, c0 = row - rs.start, col - cs.start
+        rad = int(math.ceil(self.sim_config.agent_radius / self.config.cell))
+        rr, cc = np.mgrid[r0 - rad: r0 + rad + 1, c0 - rad: c0 + rad + 1]
+        keep = (rr >= 0) & (rr < grid.shape[0]) & (cc >= 0) & (cc < grid.shape[1])
+        keep &= (rr - r0) ** 2 + (cc - c0) ** 2 <= rad * rad
+        passable[rr[keep], cc[keep]] |= grid[rr[keep], cc[keep]] != OCCUPIED
+        source = np.zeros_like(passable)
+        source[r0, c0] = True
+        slow = (grid == UNKNOWN) if allow_unknown else None
+        cost = cost_to_targets(passable, source, self.config.cell, slow=slow)
+        return CostField(cost, rs, cs, (row, col), self)
+
+    def plan(
+        self,
+        position: tuple[float, float, float],
+        targets: np.ndarray,
+        allow_unknown: bool = False,
+        lookahead: float = 0.6,
+    ) -> Plan | None:
+        """The cheapest path from `position` to the nearest target cell (full-size mask); None if unreachable."""
+        if not targets.any():
+            return None
+        field = self.cost_field(position, allow_unknown=allow_unknown)
+        target = None if field is None else field.nearest(targets)
+        return None if target is None else field.plan_to(target, lookahead)  # type: ignore[union-attr]
+
+    def standing_cell(
+        self,
+        field: CostField,
+        x: float,
+        z: float,
+        max_distance: float,
+        ignore: np.ndarray,
+        sight_points: np.ndarray | None = None,
+        chunk: int = 256,
+    ) -> tuple[int, int] | None:
+        """The reachable traversable cell nearest to world point (x, z) with a clear line of sight.
+
+        The sight line runs to the nearest of `sight_points` (N, 2: the object's observed points),
+        or to (x, z) itself. Tall cells (`tall`: walls, wardrobes) block it except those in `ignore`
+        (the object's own cells), so a cell behind a wall never counts as standing next to the
+        object, while one across a desk from a monitor does. Reachable: finite cost in `field`,
+        which rules out free-looking pockets inside furniture.
+        """
+        row, col = self.world_to_cell(x, z)
+        pad = int(math.ceil(max_distance / self.config.cell))
+        rs = slice(max(0, int(row) - pad), min(self.size, int(row) + pad + 1))
+        cs = slice(max(0, int(col) - pad), min(self.size, int(col) + pad + 1))
+        if rs.start >= rs.stop or cs.start >= cs.stop:
+            return None
+        rr, cc = np.nonzero(self.traversable()[rs, cs])
+        rr, cc = rr + rs.start, cc + cs.start
+        reach = np.isfinite(field.at(rr, cc))
+        rr, cc = rr[reach], cc[reach]
+        d2 = (rr - row) ** 2 + (cc - col) ** 2
+        close = d2 * self.config.cell**2 <= max_distance**2
+        order = np.argsort(d2[close], kind="stable")
+        rr, cc = rr[close][order], cc[close][order]
+        if sight_points is None or len(sight_points) == 0:
+            sight_points = np.array([[x, z]])
+        prow, pcol = self.world_to_cell(sight_points[:, 0], sight_points[:, 1])
+        n = int(math.ceil(2.0 * max_distance / (self.config.cell * 0.5))) + 2
+        t = np.linspace(0.0, 1.0, n)[None, :]
+        # Nearest first, a chunk at a time: usually the first chunk already has a clear cell.
+        for start in range(0, rr.size, chunk):
+            r, c = rr[start: start + chunk], cc[start: start + chunk]
+            near = np.argmin((r[:, None] - prow[None, :]) ** 2 + (c[:, None] - pcol[None, :]) ** 2, axis=1)
+            tr, tc = prow[near].astype(float), pcol[near].astype(float)
+            # Sample every candidate's sight line at half-cell spacing.
+            sr = np.clip(np.floor(r[:, None] + 0.5 + t * (tr[:, None] - r[:, None])).astype(np.int64), 0, self.size - 1)
+            sc = np.clip(np.floor(c[:, None] + 0.5 + t * (tc[:, None] - c[:, None])).astype(np.int64), 0, self.size - 1)
+            clear = ~(self.tall[sr, sc] & ~ignore[sr, sc]).any(axis=1)
+            if clear.any():
+                i = int(np.argmax(clear))
+                return int(r[i]), int(c[i])
+        return None
+
+    def disc_targets(self, points_xz: np.ndarray, radius: float) -> np.ndarray:
+        """Mask of cells within `radius` metres of any of the world points (N, 2)."""
+        out = np.zeros(self.grid.shape, dtype=bool)
+        if len(points_xz) == 0:
+            return out
+        row, col = self.world_to_cell(points_xz[:, 0], points_xz[:, 1])
+        keep = self.inside(row, col)
+        row, col = row[keep], col[keep]
+        if row.size == 0:
+            return out
+        pad = int(math.ceil(radius / self.config.cell)) + 1
+        rs = slice(max(0, row.min() - pad), min(self.size, row.max() + pad + 1))
+        cs = slice(max(0, col.min() - pad), min(self.size, col.max() + pad + 1))
+        seed = np.ones((rs.stop - rs.start, cs.stop - cs.start), dtype=bool)
+        seed[row - rs.start, col - cs.start] = False
+        out[rs, cs] = ndimage.distance_transform_edt(seed) * self.config.cell <= radius
+        return out
+
+
+def frontier_mask(grid: np.ndarray, traversable: np.ndarray, min_cells: int = 1) -> np.ndarray:
+    """Traversable cells with an UNKNOWN 4-neighbour, in 8-connected clusters of at least `min_cells`."""
+    unknown = grid == UNKNOWN
+    near_unknown = np.zeros_like(unknown)
+    near_unknown[1:, :] |= unknown[:-1, :]
+    near_unknown[:-1, :] |= unknown[1:, :]
+    near_unknown[:, 1:] |= unknown[:, :-1]
+    near_unknown[:, :-1] |= unknown[:, 1:]
+    front = traversable & near_unknown
+    if min_cells > 1 and front.any():
+        labels, n = ndimage.label(front, structure=np.ones((3, 3), dtype=bool))
+        sizes = np.bincount(labels.ravel(), minlength=n + 1)
+        keep = sizes >= min_cells
+        keep[0] = False
+        front = keep[labels]
+    return front
+
+
+def cost_to_targets(passable: np.ndarray, targets: np.ndarray, cell: float, slow: np.ndarray | None = None) -> np.ndarray:
+    """Travel cost (metres at unit speed) from every cell to the nearest target cell; inf where unreachable.
+
+    `passable` cells may be crossed, `targets` (a subset) are the sources; cells in `slow` cost twice as
+    much per metre (used for optimistic planning through unknown space).
+    """
+    targets = targets & passable
+    out = np.full(passable.shape, np.inf)
+    if not targets.any():
+        return out
+    phi = np.where(targets, -1.0, 1.0)
+    phi = np.ma.MaskedArray(phi, mask=~passable)
+    try:
+        if slow is None:
+            field = skfmm.distance(phi, dx=cell, order=1)
+        else:
+            field = skfmm.travel_time(phi, np.where(slow, 0.5, 1.0), dx=cell, order=1)
+    except ValueError:  # no zero contour: the targets touch no passable non-target cell
+        out[targets] = 0.0
+        return out
+    data = np.ma.filled(field, np.inf)
+    out[:] = np.where(np.isfinite(data), np.maximum(data, 0.0), np.inf)
+    out[targets] = 0.0
+    return out
+
+
+def descend(cost: np.ndarray, start: tuple[int, int], max_cells: int) -> list[tuple[int, int]]:
+    """Cells visited by steepest descent on `cost` from `start`, at most `max_cells` of them."""
+    path = [start]
+    r, c = start
+    h, w = cost.shape
+    for _ in range(max_cells):
+        here = cost[r, c]
+        if here <= 0.0:
+            break
+        best, best_rc = here, None
+        for dr, dc in _NEIGHBOURS_8:
+            rr, cc = r + dr, c + dc
+            if 0 <= rr < h and 0 <= cc < w and cost[rr, cc] < best:
+                best, best_rc = cost[rr, cc], (rr, cc)
+        if best_rc is None:
+            break
+        r, c = best_rc
+        path.append(best_rc)
+    return path

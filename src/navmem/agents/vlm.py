@@ -1,0 +1,326 @@
+"""The compressed-memory agent: a `QwenNavigator` over a streaming KV-cache memory, plus a local planner.
+
+Every step the agent appends its (pose, frame) to the memory (`navmem.memory.stream`), so the
+model's context holds the whole history at ~30 tokens a frame. At a *decision point* — the first
+step, every `decide_every` steps, when the last sub-goal was reached, or when the plan to it
+failed — it asks the model (greedy) for the next frontier or target, parses the
+`<coordinate>x, y</coordinate>` (map convention of `navmem.models.prompt`: x = world x, y = world z)
+and walks there with a local planner:
+
+- in the embedded simulator (it has `.snap` and `.follower`): the simulator's shortest-path
+  follower towards the snapped point;
+- otherwise: fast marching over the agent's own occupancy map (`navmem.agents.mapping`), from
+  depth and pose only.
+
+It stops when the latest answer names the target and the agent is inside the goal's radius of that
+point (the radius is part of the task; the goal's position is never read). An answer that does not
+parse falls back to exploration — the nearest frontier of the agent's own map — and is counted in
+`stats["parse_failures"]`; so is a point with no navigable place near it (`stats["unreachable"]`).
+
+Multi-step (lifelong) episodes keep the memory across sub-goals: a new sub-goal replaces the
+instruction in the prompt prefix (one cache rebuild, `StreamingMemory.set_prefix`) and forces a
+decision.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from navmem.agents.mapping import MapConfig, OccupancyMap
+from navmem.errors import NavmemError
+from navmem.sim.base import Action, AgentState, Observation
+from navmem.tasks.episode import Episode
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class VLMAgentConfig:
+    """Tunables of the compressed-memory agent."""
+
+    decide_every: int = 8  # K: steps between decisions while a sub-goal is being followed
+    max_frames: int | None = 500  # memory cap (the seed's longest memory)
+    evict_chunk: int | None = None  # frames dropped at once when the cap is hit (default max_frames // 4)
+    max_new_tokens: int = 32  # answer length cap ("The next frontier is at <coordinate>-12.25, 3.50</coordinate>.")
+    reach_radius: float = 0.5  # a sub-goal point counts as reached this close (m)
+    stop_margin: float = 0.25  # STOP this far inside the goal radius of a named target (m), as a safety margin
+    snap_distance: float = 1.5  # how far a named point may be from navigable floor (m)
+    lookahead: float = 0.6  # map planner: metres along the path to the steering waypoint
+    heading_tolerance_deg: float = 9.0  # map planner: move forward within this angle of the waypoint
+    planner: str = "auto"  # "auto" (follower when the simulator has one), "follower" or "map"
+    instruction_in_prefix: bool = True  # the seed's layout; False puts it in the question suffix
+    map: MapConfig = field(default_factory=MapConfig)
+
+
+@dataclass
+class _Target:
+    """What the agent is walking to: a world point and whether the model called it the target."""
+
+    point: Vec3
+    is_target: bool
+
+
+class VLMAgent:
+    """Streaming-memory navigator + local planner behind the Agent protocol (see module doc)."""
+
+    def __init__(
+        self,
+        navigator: Any,
+        tokenizer: Any,
+        sim: Any = None,
+        config: VLMAgentConfig = VLMAgentConfig(),
+        seed: int = 0,
+    ) -> None:
+        """`navigator` is a QwenNavigator, `tokenizer` its tokenizer; `sim` gives intrinsics and the follower.
+
+        Decoding is greedy, so `seed` changes nothing today; it is kept for the factory's signature.
+        """
+        from navmem.memory.stream import StreamingMemory
+
+        if config.planner not in ("auto", "follower", "map"):
+            raise NavmemError(f"planner {config.planner!r} must be 'auto', 'follower' or 'map'")
+        if config.decide_every < 1:
+            raise NavmemError(f"decide_every must be >= 1, got {config.decide_every}")
+        self.navigator = navigator.eval()
+        self.tokenizer = tokenizer
+        self.sim = sim
+        self.config = config
+        self.seed = int(seed)
+        end_id = tokenizer.convert_tokens_to_ids("<|im_end|>")
+        self.memory = StreamingMemory(
+            navigator, max_frames=config.max_frames, evict_chunk=config.evict_chunk, stop_token_ids=(int(end_id),)
+        )
+        self.episode: Episode | None = None
+        self.map: OccupancyMap | None = None
+        # cumulative over episodes, as the baselines' stats are
+        self.stats: dict[str, int] = {
+            "steps": 0, "decisions": 0, "parsed": 0, "parse_failures": 0, "unreachable": 0, "targets_named": 0,
+            "explore_steps": 0, "plan_steps": 0,
+        }  # fmt: skip
+        self.last_answer = ""
+        self._reset_state()
+
+    def _reset_state(self) -> None:
+        self._subgoal = -1
+        self._instruction = ""
+        self._target: _Target | None = None
+        self._since_decision = 0
+        self._force_decision = True
+        self._tpf: int | None = None
+
+    # ---- protocol ------------------------------------------------------------------------------
+    def reset(self, episode: Episode) -> None:
+        """New episode: empty memory (the prompt prefix only) and an empty map centred on the start."""
+        self.episode = episode
+        self._reset_state()
+        sim_config = getattr(self.sim, "config", None)
+        if sim_config is None:
+            from navmem.sim.base import SimConfig
+
+            sim_config = SimConfig()
+        self.map = OccupancyMap(episode.start_position, sim_config, self.config.map)
+        self._instruction = episode.goals[0].instruction or episode.instruction
+        self.memory.reset(self._prefix_ids())
+
+    def act(self, obs: Observation) -> Action:
+        """Remember the view, decide when due, then follow the plan, explore, or STOP."""
+        episode = self._require_episode()
+        index = obs.subgoal
+        if not 0 <= index < len(episode.goals):
+            raise NavmemError(f"episode {episode.episode_id}: sub-goal {index} out of range ({len(episode.goals)} goals)")
+        if index != self._subgoal:
+            self._new_subgoal(index, obs.instruction or episode.goals[index].instruction or episode.instruction)
+        self.stats["steps"] += 1
+        assert self.map is not None
+        self.map.integrate(obs.depth, obs.state)
+        if obs.collided:
+            reach = self._sim_config().agent_radius + self.config.map.cell
+            self.map.mark_occupied(obs.state.position[0] - reach * math.sin(obs.state.heading),
+                                   obs.state.position[2] - reach * math.cos(obs.state.heading))  # fmt: skip
+        self._remember(obs)
+        self._since_decision += 1
+        if self._force_decision or self._since_decision >= self.config.decide_every or self._target is None:
+            self._decide(obs.state)
+        radius = episode.goals[index].radius - self.config.stop_margin
+        for attempt in range(2):
+            if self._target is None:
+                break
+            if self._target.is_target and self._distance_to(obs.state, self._target.point) <= radius:
+                return Action.STOP
+            action = self._plan(obs.state, self._target.point)
+            if action is not None:
+                self.stats["plan_steps"] += 1
+                return action
+            # reached (or stuck at) this point: ask again now; explore if the new answer is no better
+            self._target = None
+            if attempt == 0:
+                self._decide(obs.state)
+        self.stats["explore_steps"] += 1
+        return self._explore(obs.state)
+
+    # ---- memory and decisions ------------------------------------------------------------------
+    def _prefix_ids(self) -> Any:
+        import torch
+
+        from navmem.models.prompt import prompt_prefix_ids
+
+        instruction = self._instruction if self.config.instruction_in_prefix else None
+        return torch.tensor([prompt_prefix_ids(self.tokenizer, instruction)])
+
+    def _new_subgoal(self, index: int, instruction: str) -> None:
+        first = self._subgoal < 0
+        self._subgoal = index
+        self._target = None
+        self._force_decision = True
+        if instruction != self._instruction:
+            self._instruction = instruction
+            if self.config.instruction_in_prefix and not first:
+                self.memory.set_prefix(self._prefix_ids())
+            elif self.config.instruction_in_prefix:
+                self.memory.reset(self._prefix_ids())
+
+    def _remember(self, obs: Observation) -> None:
+        import torch
+
+        from navmem.models.processor import frames_to_tensor
+        from navmem.models.prompt import frame_segment_ids
+
+        frame = frames_to_tensor(obs.rgb)
+        if self._tpf is None:
+            self._tpf = int(self.navigator.tokens_per_frame(int(frame.shape[-2]), int(frame.shape[-1])))
+        ids = torch.tensor([frame_segment_ids(self.tokenizer, obs.state, self._tpf)])
+        self.memory.append(ids, frame)
+
+    def _decide(self, state: AgentState) -> None:
+        import torch
+
+        from navmem.models.prompt import map_to_world, parse_coordinate, query_suffix_ids
+
+        self._force_decision = False
+        self._since_decision = 0
+        self.stats["decisions"] += 1
+        instruction = None if self.config.instruction_in_prefix else self._instruction
+        query = torch.tensor([query_suffix_ids(self.tokenizer, instruction=instruction)])
+        decision = self.memory.decide(query, max_new_tokens=self.config.max_new_tokens)
+        self.last_answer = self.tokenizer.decode(decision.token_ids, skip_special_tokens=False)
+        parsed = parse_coordinate(self.last_answer)
+        if not parsed.ok:
+            self.stats["parse_failures"] += 1
+            self._target = None
+            return
+        self.stats["parsed"] += 1
+        point = map_to_world(parsed.x, parsed.y, height=state.position[1])
+        snapped = self._snap(point)
+        if snapped is None:
+            self.stats["unreachable"] += 1
+            self._target = None
+            return
+        is_target = parsed.kind == "target"
+        self.stats["targets_named"] += int(is_target)
+        self._target = _Target(point=snapped, is_target=is_target)
+
+    # ---- planning ------------------------------------------------------------------------------
+    def _uses_follower(self) -> bool:
+        if self.config.planner == "map":
+            return False
+        has = self.sim is not None and hasattr(self.sim, "follower") and hasattr(self.sim, "snap")
+        if self.config.planner == "follower" and not has:
+            raise NavmemError("planner='follower' needs a simulator with .follower and .snap (the embedded one)")
+        return has
+
+    def _snap(self, point: Vec3) -> Vec3 | None:
+        if self._uses_follower():
+            snapped = self.sim.snap(point, self.config.snap_distance)
+            return None if snapped is None else tuple(float(v) for v in snapped)  # type: ignore[return-value]
+        assert self.map is not None
+        row, col = self.map.world_to_cell(point[0], point[2])
+        inside = bool(self.map.inside(np.asarray(row), np.asarray(col)))
+        return point if inside else None
+
+    def _distance_to(self, state: AgentState, point: Vec3) -> float:
+        """Walking distance to the agent's own point: geodesic with the follower, else on its map."""
+        if self._uses_follower():
+            return float(self.sim.follower.distance(state.position, point))
+        assert self.map is not None
+        straight = _xz_distance(state.position, point)
+        if straight > self.episode.goals[self._subgoal].radius:  # type: ignore[union-attr]
+            return straight  # a path is never shorter than the straight line: skip the planning
+        # the named point itself may sit in an obstacle's inflation band: measure to the reach disc
+        targets = self.map.disc_targets(np.array([[point[0], point[2]]]), self.config.reach_radius)
+        plan = self.map.plan(state.position, targets, allow_unknown=True, lookahead=self.config.lookahead)
+        return straight if plan is None else max(plan.cost + self.config.reach_radius, straight)
+
+    def _plan(self, state: AgentState, point: Vec3) -> Action | None:
+        """One step towards `point`, or None when it is reached or cannot be reached."""
+        if _xz_distance(state.position, point) <= self.config.reach_radius:
+            return None
+        if self._uses_follower():
+            action = self.sim.follower.next_action(state, point, self.config.reach_radius)
+            return None if action == Action.STOP else action
+        assert self.map is not None
+        targets = self.map.disc_targets(np.array([[point[0], point[2]]]), self.config.reach_radius)
+        wp = self._map_waypoint(state, targets, allow_unknown=True)
+        return None if wp is None else self._steer(state, wp)
+
+    def _explore(self, state: AgentState) -> Action:
+        """The nearest frontier of the agent's own map; turn in place when there is none yet."""
+        assert self.map is not None
+        wp = self._map_waypoint(state, self.map.frontiers(), allow_unknown=False)
+        return Action.TURN_LEFT if wp is None else self._steer(state, wp)
+
+    def _map_waypoint(self, state: AgentState, targets: np.ndarray, allow_unknown: bool) -> tuple[float, float] | None:
+        """Steering point on the map's cheapest path to `targets` (`OccupancyMap.plan`); None if unreachable."""
+        assert self.map is not None
+        plan = self.map.plan(state.position, targets, allow_unknown=allow_unknown, lookahead=self.config.lookahead)
+        return None if plan is None else plan.waypoint
+
+    def _steer(self, state: AgentState, waypoint: tuple[float, float]) -> Action:
+        dx, dz = waypoint[0] - state.position[0], waypoint[1] - state.position[2]
+        if math.hypot(dx, dz) < 1e-6:
+            return Action.TURN_LEFT
+        want = math.atan2(-dx, -dz)  # forward is (-sin h, -cos h)
+        err = math.remainder(want - state.heading, 2.0 * math.pi)
+        if abs(err) <= math.radians(self.config.heading_tolerance_deg):
+            return Action.MOVE_FORWARD
+        return Action.TURN_LEFT if err > 0 else Action.TURN_RIGHT
+
+    # ---- helpers -------------------------------------------------------------------------------
+    def _require_episode(self) -> Episode:
+        if self.episode is None:
+            raise NavmemError("agent.act called before agent.reset(episode)")
+        return self.episode
+
+    def _sim_config(self) -> Any:
+        from navmem.sim.base import SimConfig
+
+        return getattr(self.sim, "config", None) or SimConfig()
+
+
+def _xz_distance(a: tuple[float, ...], b: tuple[float, ...]) -> float:
+    return math.hypot(a[0] - b[0], a[2] - b[2])
+
+
+def build_vlm_agent(
+    sim: Any, seed: int = 0, checkpoint: str | None = None, rate: int = 16, **config: Any
+) -> VLMAgent:
+    """The agent from a navmem checkpoint directory, or — without one — a tiny random navigator.
+
+    The tiny one (`navmem.models.tiny`) runs closed-loop anywhere and offline; it answers noise, so
+    it mostly explores (its parse failures are counted); `rate` picks its compression (a checkpoint
+    carries its own). `config` overrides `VLMAgentConfig` fields.
+    """
+    if checkpoint is None:
+        from navmem.models.tiny import tiny_navigator, tiny_tokenizer
+
+        navigator, tokenizer = tiny_navigator(rate=rate, seed=seed), tiny_tokenizer()
+    else:
+        from navmem.models.processor import NavProcessor
+        from navmem.models.qwen_nav import QwenNavigator
+
+        navigator = QwenNavigator.from_pretrained(checkpoint)
+        tokenizer = NavProcessor.from_pretrained(checkpoint).tokenizer
+    return VLMAgent(navigator, tokenizer, sim=sim, config=VLMAgentConfig(**config), seed=seed)

@@ -1,0 +1,391 @@
+"""The VLMB Stage-1 move-to sampler (seed 001, Sec. 3.2 and Appendix A.1), rule by rule.
+
+For one segment, from a start pose:
+
+1. Visible ids: the instance ids of the start view's semantic observation (-1, "nothing hit", dropped).
+2. Candidates: visible objects whose category is not in `EXCLUDED_CATEGORIES` and not empty, whose
+   footprint centre (the OBB centre on the floor plane) snaps onto the navigable map (`snap_goal`:
+   within 1.5 m and inside the object's own room), with a finite geodesic distance d from the start to
+   that snapped point (one distance field from the start).
+3. Uniqueness: keep objects whose category occurs exactly once among the visible non-excluded objects.
+   A.1 counts within the reachable candidates; counting over everything in view is stricter and
+   guarantees that "move to the <category>" names exactly one thing in the frame.
+4. Distance: keep 3.0 m <= d <= 10.0 m.
+5. Visibility (our addition, the "visually distinguishable" of Sec. 3.2): the target covers at least
+   `min_target_fraction` of the frame, so its first frame really shows it.
+6. Choice: uniform over what is left, preferring objects not yet used as a goal in this house
+   (Sec. 3.3: "minimising the repetition of goals"); the goal is the snapped point p*.
+7. Validation: the shortest-path follower (radius 3 m, cap 150 steps) from the start pose must come
+   within the radius: success iff some step t in 1..150 has dist_g(p_t, p*) <= 3 m (the follower
+   stops as soon as it is inside, so the last state decides).
+8. Record: "move to the <category>", the reference path (the positions the follower visits, repeats
+   from turning dropped), the geodesic distance, and metadata.
+
+A chain of N segments runs without reset: segment k+1 starts at the pose where the follower stopped,
+and its view picks the next goal. Instructions are joined by "; ", reference paths concatenated (the
+shared junction point once), geodesic distances summed, the first RGB frame of every segment kept
+(`frames/<episode_id>_<k>.png`). The episode is valid only if every segment succeeds.
+
+Start poses are balanced over room kinds (round-robin over the kinds present in the largest navigable
+island, a kind skipped after `patience` failed attempts) and drawn from
+`numpy.random.default_rng([seed, house_seed])`, so each house's episodes depend only on the arguments.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+from PIL import Image
+
+from navmem.errors import NavmemError
+from navmem.scene.house import STRUCTURAL_CATEGORIES, House, scene_id_for_seed
+from navmem.sim.base import Action, AgentState, SimConfig, heading_to_quaternion
+from navmem.tasks.episode import MOVE_TO_RADIUS, Episode, Goal, save_episodes
+
+if TYPE_CHECKING:
+    from navmem.scene.house import SceneObject
+    from navmem.sim.embedded import EmbeddedSimulator
+
+Vec3 = tuple[float, float, float]
+
+# Categories that are never goals: the building itself and the like (Habitat's uninformative classes).
+EXCLUDED_CATEGORIES: tuple[str, ...] = STRUCTURAL_CATEGORIES + (
+    "window", "rug", "carpet", "stairs", "railing", "beam", "column", "misc", "object", "unknown",
+)
+MIN_GOAL_DISTANCE = 3.0
+MAX_GOAL_DISTANCE = 10.0
+FOLLOWER_STEP_CAP = 150
+VAL_UNSEEN_MODULUS = 5  # houses with seed % 5 == 4 are held out: "val_unseen"
+SPLITS = ("train", "val_unseen")
+
+
+def split_of(house_seed: int) -> str:
+    """The split of a house: every fifth seed (seed % 5 == 4) is val_unseen, the rest train."""
+    if int(house_seed) < 0:
+        raise NavmemError(f"house seed must be >= 0, got {house_seed}")
+    return "val_unseen" if int(house_seed) % VAL_UNSEEN_MODULUS == VAL_UNSEEN_MODULUS - 1 else "train"
+
+
+def houses_of_split(house_seeds: range | list[int], split: str) -> list[int]:
+    """The seeds of `split` ("train", "val_unseen" or "all") among `house_seeds`."""
+    if split not in SPLITS + ("all",):
+        raise NavmemError(f"unknown split {split!r}; choose one of: train, val_unseen, all")
+    return [s for s in house_seeds if split == "all" or split_of(s) == split]
+
+
+@dataclass(frozen=True)
+class MoveToConfig:
+    """Sampler settings (saved into every episode's info)."""
+
+    size: int = 128  # frame width and height
+    radius: float = MOVE_TO_RADIUS
+    min_distance: float = MIN_GOAL_DISTANCE
+    max_distance: float = MAX_GOAL_DISTANCE
+    step_cap: int = FOLLOWER_STEP_CAP
+    min_target_fraction: float = 0.001  # of the frame's pixels
+    attempts_per_episode: int = 40  # the house's budget is per_house times this
+    patience: int = 12  # failed attempts on one room kind before the round-robin moves on
+
+
+@dataclass
+class Segment:
+    """One validated move-to segment."""
+
+    goal: Goal
+    path: list[Vec3]
+    end: AgentState
+    frame: np.ndarray
+    visible_ids: list[int]
+    room_id: int
+    room_kind: str
+
+
+@dataclass
+class HouseReport:
+    """How sampling went in one house."""
+
+    house_seed: int
+    split: str
+    requested: int
+    found: int = 0
+    attempts: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)  # reason -> count
+
+
+@dataclass
+class MoveToResult:
+    """Episodes (with their frames, one per segment) and the per-house reports."""
+
+    episodes: list[Episode]
+    frames: dict[str, list[np.ndarray]]
+    reports: list[HouseReport]
+
+
+def _room_kind(house: House, room_id: int) -> str:
+    for room in house.rooms:
+        if room.room_id == room_id:
+            return room.kind
+    return "shared"
+
+
+def sample_segment(
+    sim: EmbeddedSimulator, state: AgentState, rng: np.random.Generator, config: MoveToConfig, used: set[int]
+) -> Segment | str:
+    """One move-to segment from `state` (module doc, rules 1-8); a rejection reason string on failure."""
+    house, grid = sim.house, sim.navgrid
+    obs = sim.set_state(state)
+    sem = obs.semantic
+    ids, counts = np.unique(sem[sem >= 0], return_counts=True)
+    pixels = {int(i): int(c) for i, c in zip(ids, counts)}
+    objects = {o.instance_id: o for o in house.objects}
+    visible = [objects[i] for i in sorted(pixels) if i in objects]
+    informative = [o for o in visible if o.category and o.category not in EXCLUDED_CATEGORIES]
+    if not informative:
+        return "nothing visible"
+    per_category = Counter(o.category for o in informative)
+    unique = [o for o in informative if per_category[o.category] == 1]
+    if not unique:
+        return "no unique category"
+    snapped = {o.instance_id: snap_goal(sim, o) for o in unique}
+    reachable = [o for o in unique if snapped[o.instance_id] is not None]
+    if not reachable:
+        return "snap failed"
+    field_from_start = grid.distance_field([state.position])
+    pts = np.array([snapped[o.instance_id] for o in reachable])
+    dists = grid.field_at(field_from_start, pts[:, 0], pts[:, 2])
+    min_px = max(1, int(math.ceil(config.min_target_fraction * sem.size)))
+    in_range = [
+        (o, float(d)) for o, d in zip(reachable, dists)
+        if math.isfinite(d) and config.min_distance <= d <= config.max_distance and pixels[o.instance_id] >= min_px
+    ]
+    if not in_range:
+        return "no candidate in range"
+    fresh = [c for c in in_range if c[0].instance_id not in used]
+    pool = fresh or in_range
+    obj, dist = pool[int(rng.integers(len(pool)))]
+    goal_point = snapped[obj.instance_id]
+    actions, states = sim.follower.rollout(state, goal_point, config.radius, config.step_cap)
+    end = states[-1]
+    final = grid.geodesic_distance(end.position, goal_point)
+    if not (actions and actions[-1] == Action.STOP and final <= config.radius):
+        return "follower failed"
+    path: list[Vec3] = []
+    for s in states:
+        p = tuple(float(v) for v in s.position)
+        if not path or p != path[-1]:
+            path.append(p)  # type: ignore[arg-type]
+    instruction = f"move to the {obj.category}"
+    goal = Goal(
+        position=tuple(float(v) for v in goal_point),  # type: ignore[arg-type]
+        radius=config.radius,
+        instruction=instruction,
+        object_id=obj.instance_id,
+        category=obj.category,
+        geodesic_distance=dist,
+    )
+    return Segment(goal, path, end, obs.rgb.copy(), sorted(pixels), obj.room_id, _room_kind(house, obj.room_id))
+
+
+def snap_goal(sim: EmbeddedSimulator, obj: SceneObject) -> Vec3 | None:
+    """The object's snapped navigable point p*, or None when snapping fails.
+
+    A snap that lands outside the object's own room (a painting whose wall is lined with furniture
+    snapping through the wall into the next room) also fails: p* must lie on the side the object is
+    seen from, or "move to the painting" would send the agent to another room.
+    """
+    p = sim.snap(obj.position)
+    if p is None or obj.room_id < 0:
+        return p
+    room = sim.house.room_at(p[0], p[2])
+    return p if room is not None and room.room_id == obj.room_id else None
+
+
+class _StartSampler:
+    """Start poses in the largest navigable island, round-robin over room kinds."""
+
+    def __init__(self, sim: EmbeddedSimulator, rng: np.random.Generator) -> None:
+        grid, house = sim.navgrid, sim.house
+        self.grid, self.rng = grid, rng
+        island = grid.largest_island
+        if island is None:
+            raise NavmemError(f"house {house.scene_id}: no navigable floor")
+        main = grid.islands == island
+        xs = grid.origin[0] + (np.arange(grid.shape[1]) + 0.5) * grid.cell
+        zs = grid.origin[1] + (np.arange(grid.shape[0]) + 0.5) * grid.cell
+        self.cells: dict[str, list[np.ndarray]] = {}
+        for room in house.rooms:
+            x0, z0, x1, z1 = room.bounds
+            inside = main & ((zs >= z0) & (zs <= z1))[:, None] & ((xs >= x0) & (xs <= x1))[None, :]
+            flat = np.flatnonzero(inside)
+            if flat.size:
+                self.cells.setdefault(room.kind, []).append(flat)
+        self.kinds = sorted(self.cells)
+        if not self.kinds:
+            raise NavmemError(f"house {house.scene_id}: no room overlaps the largest navigable island")
+
+    def sample(self, kind: str) -> AgentState:
+        """A uniform navigable point of a random room of `kind`, with a uniform heading."""
+        rooms = self.cells[kind]
+        flat = rooms[int(self.rng.integers(len(rooms)))]
+        cell = int(flat[int(self.rng.integers(flat.size))])
+        row, col = divmod(cell, self.grid.shape[1])
+        jx, jz = self.rng.uniform(0.01, 0.99, size=2) * self.grid.cell
+        x = self.grid.origin[0] + col * self.grid.cell + float(jx)
+        z = self.grid.origin[1] + row * self.grid.cell + float(jz)
+        heading = float(self.rng.uniform(-math.pi, math.pi))
+        return AgentState((x, self.grid.floor_y, z), heading)
+
+
+def sample_house(
+    sim: EmbeddedSimulator, house_seed: int, per_house: int, segments: int, seed: int, config: MoveToConfig
+) -> tuple[list[Episode], dict[str, list[np.ndarray]], HouseReport]:
+    """`per_house` chained episodes of `segments` segments in the simulator's house (module doc)."""
+    rng = np.random.default_rng([int(seed), int(house_seed)])
+    house = sim.house
+    report = HouseReport(house_seed, split_of(house_seed), per_house)
+    starts = _StartSampler(sim, rng)
+    used: set[int] = set()
+    episodes: list[Episode] = []
+    frames: dict[str, list[np.ndarray]] = {}
+    kind_index, fails_here = 0, 0
+    budget = per_house * config.attempts_per_episode
+    while len(episodes) < per_house and report.attempts < budget:
+        report.attempts += 1
+        kind = starts.kinds[kind_index % len(starts.kinds)]
+        start = starts.sample(kind)
+        chain: list[Segment] = []
+        state = start
+        reason = ""
+        for _ in range(segments):
+            seg = sample_segment(sim, state, rng, config, used)
+            if isinstance(seg, str):
+                reason = seg
+                break
+            chain.append(seg)
+            state = seg.end
+        if len(chain) < segments:
+            key = reason if not chain else f"segment {len(chain) + 1}: {reason}"
+            report.rejected[key] = report.rejected.get(key, 0) + 1
+            fails_here += 1
+            if fails_here >= config.patience:
+                kind_index, fails_here = kind_index + 1, 0
+            continue
+        episode_id = f"{house.scene_id}_s{segments}_{len(episodes):04d}"
+        episodes.append(_episode(episode_id, house, house_seed, kind, start, chain, seed, segments, config))
+        frames[episode_id] = [s.frame for s in chain]
+        used.update(s.goal.object_id for s in chain if s.goal.object_id is not None)
+        kind_index, fails_here = kind_index + 1, 0
+    report.found = len(episodes)
+    return episodes, frames, report
+
+
+def _episode(
+    episode_id: str, house: House, house_seed: int, start_kind: str, start: AgentState,
+    chain: list[Segment], seed: int, segments: int, config: MoveToConfig,
+) -> Episode:
+    path: list[Vec3] = []
+    for seg in chain:
+        path.extend(seg.path if not path else seg.path[1:])  # the junction point once
+    info = {
+        "house_seed": int(house_seed),
+        "split": split_of(house_seed),
+        "segments": segments,
+        "start_room": start_kind,
+        "object_ids": [int(s.goal.object_id) for s in chain],  # type: ignore[arg-type]
+        "categories": [s.goal.category for s in chain],
+        "room_ids": [s.room_id for s in chain],
+        "rooms": [s.room_kind for s in chain],
+        "visible_ids": [s.visible_ids for s in chain],
+        "segment_path_lengths": [len(s.path) for s in chain],
+        "frames": [f"frames/{episode_id}_{k}.png" for k in range(len(chain))],
+        "sampler": {"name": "moveto", "seed": int(seed), **asdict(config)},
+    }
+    return Episode(
+        episode_id=episode_id,
+        scene_id=house.scene_id,
+        start_position=tuple(float(v) for v in start.position),  # type: ignore[arg-type]
+        start_rotation=heading_to_quaternion(start.heading),
+        goals=tuple(s.goal for s in chain),
+        instruction="; ".join(s.goal.instruction for s in chain),
+        reference_path=tuple(path),
+        geodesic_distance=float(sum(s.goal.geodesic_distance or 0.0 for s in chain)),
+        info=info,
+    )
+
+
+def sample_moveto(
+    house_seeds: list[int] | range,
+    per_house: int,
+    segments: int,
+    seed: int,
+    config: MoveToConfig = MoveToConfig(),
+    frames_dir: str | Path | None = None,
+) -> MoveToResult:
+    """Episodes for every house in `house_seeds` (each sampled independently, see the module doc).
+
+    With `frames_dir`, each house's frames are written there as soon as the house is done (PNG,
+    atomically) instead of being kept in `result.frames`, so memory stays flat on long runs.
+    """
+    from navmem.scene.generate import generate_house
+    from navmem.sim.embedded import EmbeddedSimulator
+
+    if per_house < 1 or segments < 1:
+        raise NavmemError(f"per_house and segments must be >= 1, got {per_house} and {segments}")
+    result = MoveToResult([], {}, [])
+    for house_seed in house_seeds:
+        house = generate_house(int(house_seed))
+        sim = EmbeddedSimulator(SimConfig(width=config.size, height=config.size), house=house)
+        try:
+            episodes, frames, report = sample_house(sim, int(house_seed), per_house, segments, seed, config)
+        finally:
+            sim.close()
+        result.episodes.extend(episodes)
+        result.reports.append(report)
+        if frames_dir is None:
+            result.frames.update(frames)
+        else:
+            write_frames(frames_dir, frames)
+    return result
+
+
+def write_frames(frames_dir: str | Path, frames: dict[str, list[np.ndarray]]) -> None:
+    """Write `<episode_id>_<k>.png` for every segment frame (atomically; the folder is made on demand)."""
+    if not frames:
+        return
+    out = Path(frames_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for episode_id, images in frames.items():
+        for k, rgb in enumerate(images):
+            _write_png(out / f"{episode_id}_{k}.png", rgb)
+
+
+def sample_moveto_episodes(
+    house_seeds: list[int] | range, per_house: int, segments: int, seed: int, size: int = 128
+) -> list[Episode]:
+    """Just the episodes of `sample_moveto` (no frames written)."""
+    return sample_moveto(house_seeds, per_house, segments, seed, MoveToConfig(size=size)).episodes
+
+
+def _write_png(path: Path, rgb: np.ndarray) -> None:
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(rgb, dtype=np.uint8)).save(buf, format="PNG")
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(buf.getvalue())
+    tmp.replace(path)
+
+
+def write_moveto_dataset(out_dir: str | Path, result: MoveToResult) -> Path:
+    """Write any frames still held, then `episodes.json.gz` last (its presence means the set is complete)."""
+    if not result.episodes:
+        raise NavmemError(f"no valid episodes to write into {out_dir}")
+    out = Path(out_dir)
+    write_frames(out / "frames", result.frames)
+    path = out / "episodes.json.gz"
+    save_episodes(path, result.episodes)
+    return path
