@@ -36,10 +36,13 @@ class Backend:
     sim_factory: Callable[[SimConfig], Any]
     agent_factory: Callable[[str, Any, int], Any]
     agent_names: tuple[str, ...]
+    # Raises NavmemError for an episode that cannot be played (start off the map, goal unreachable).
+    episode_check: Callable[[Any, SimConfig], None] | None = None
 
 
 def default_backend() -> Backend:
     """The embedded simulator and the agents of `navmem.agents.factory.AGENT_NAMES`."""
     from navmem.agents.factory import AGENT_NAMES
+    from navmem.eval.preflight import check_episodes_playable
 
-    return Backend(embedded_simulator, baseline_agent, tuple(AGENT_NAMES))
+    return Backend(embedded_simulator, baseline_agent, tuple(AGENT_NAMES), check_episodes_playable)

@@ -227,6 +227,8 @@ def evaluate(
     if not episodes:
         raise NavmemError(f"{episodes_path}: the episode list is empty")
     _validate(config, backend, workers, report_samples)
+    if backend.episode_check is not None:
+        backend.episode_check(episodes, config.sim)
     if out.exists() and not out.is_dir():
         raise NavmemError(f"{out}: exists and is not a directory")
 
