@@ -46,8 +46,8 @@ def test_smoke_run_prints_one_json_line_per_cell(capsys) -> None:
         if c["fits"]:
             assert "why" not in c
             assert c["prefill_s"] > 0 and c["decision_s"] > 0 and c["recompute_s"] > 0 and c["peak_mem_mb"] >= 0
-            # hidden 64 = one 64-wide head and one kv head: 2 layers x (K and V) x 64 x fp32 per token
-            assert c["kv_cache_mb"] * 2**20 == pytest.approx(c["context_tokens"] * 2 * 2 * 1 * 64 * 4)
+            # hidden 64 = eight 8-wide heads and one kv head: 2 layers x (K and V) x 8 x fp32 per token
+            assert c["kv_cache_mb"] * 2**20 == pytest.approx(c["context_tokens"] * 2 * 2 * 1 * 8 * 4)
             assert "reused" in c["visual_tokens"]
         else:
             assert "exceeds the budget of 420 tokens" in c["why"] and c["prefill_s"] is None
@@ -62,8 +62,12 @@ def _query_len() -> int:
 
 
 def test_lm_shape_keeps_3b_proportions() -> None:
-    assert bench.lm_shape(2048) == (32, 4, 11008)  # 3B itself: 11008-wide MLP, GQA 8:1 (3B: 16 x 128-wide)
-    assert bench.lm_shape(256) == (4, 1, 1408)
+    # Qwen2.5-VL-3B's published text config: hidden 2048, 16 heads, 2 key/value heads, MLP 11008.
+    assert bench.lm_shape(2048) == (16, 2, 11008)
+    heads, kv, mlp = bench.lm_shape(256)
+    assert (heads, kv, mlp) == (8, 1, 1408)
+    # KV numbers per token and layer relative to the hidden width: 2 * kv * head_dim / hidden, as in 3B.
+    assert 2 * kv * (256 // heads) / 256 == 2 * 2 * 128 / 2048
 
 
 def test_paired_ratios_side_by_side() -> None:

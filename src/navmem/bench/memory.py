@@ -181,12 +181,15 @@ def _kv_mb(cache: Any) -> float:
 def lm_shape(hidden: int, kv_heads: int | None = None) -> tuple[int, int, int]:
     """(heads, kv_heads, intermediate) of a small LM with Qwen2.5-VL-3B's proportions.
 
-    3B has head_dim 128, 16 query heads per 2 key/value heads (GQA 8:1) and an MLP 5.375x wide.
-    The proportions matter here: a decision reads every weight once per token but also the whole
-    KV cache, so a toy model with full-width KV would overstate how decisions grow with memory.
-    Heads are 64 wide (a 256-wide model keeps 4 heads), kv heads an eighth of them (at least one).
+    3B has hidden 2048, 16 query heads of width 128 per 2 key/value heads (GQA 8:1) and an MLP
+    5.375x wide, so its KV cache holds 2 x 256 numbers per token and layer: a quarter of the hidden
+    width. The proportions matter here: a decision reads every weight once per token but also the
+    whole KV cache, so a toy model with a relatively wider cache would overstate how decisions grow
+    with memory. Heads are hidden/8 wide (at most 128), so there are at least 8 and GQA stays 8:1:
+    hidden 256 gets 8 heads of 32 and one key/value head, the cache-to-width ratio of 3B.
     """
-    heads = max(1, hidden // 64)
+    head_dim = max(8, min(128, hidden // 8))
+    heads = max(1, hidden // head_dim)
     kv = kv_heads if kv_heads is not None else max(1, heads // 8)
     if heads % kv:
         from navmem.errors import NavmemError
