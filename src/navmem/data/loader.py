@@ -177,6 +177,18 @@ class _SampleTable:
         i = self.rows[index]
         return {n: self.cols[n][i] for n in SAMPLE_FIELDS}
 
+    def row_and_memory(
+        self, index: int, seed: int, epoch: int, lengths: Sequence[int] | None, cap: int | None = None
+    ) -> tuple[dict[str, Any], list[int]]:
+        """Row `index` and its memory: the last L of its frames, L drawn from `lengths` by (seed, epoch, index)."""
+        if not 0 <= index < len(self.rows):
+            raise IndexError(index)
+        row = self.row(index)
+        rng = np.random.default_rng([seed, epoch, index])
+        history = list(row["memory_frames"] or [])
+        length = choose_memory_length(lengths, len(history), rng)
+        return row, slice_memory(history, length if cap is None else min(length, cap))
+
 
 # ----------------------------------------------------------------------------------- navigator
 class NavigatorDataset(Dataset):
@@ -228,12 +240,7 @@ class NavigatorDataset(Dataset):
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         """input_ids, labels, frames (N, 3, H, W) in [0, 1], num_frames, sample_id, memory_frames."""
-        if not 0 <= index < len(self):
-            raise IndexError(index)
-        row = self.table.row(index)
-        rng = np.random.default_rng([self.seed, self.epoch, index])
-        history = list(row["memory_frames"] or [])
-        memory = slice_memory(history, choose_memory_length(self.memory_lengths, len(history), rng))
+        row, memory = self.table.row_and_memory(index, self.seed, self.epoch, self.memory_lengths)
         eid = row["episode_id"]
         poses: list[str] = [format_pose(*self.poses.pose(eid, f)) for f in memory]
         frame_ids = list(memory)
@@ -357,13 +364,7 @@ class ActionDataset(Dataset):
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         """frames (T, 3, H, W) oldest first, action, instruction, goal_kind, sample_id, memory_frames."""
-        if not 0 <= index < len(self):
-            raise IndexError(index)
-        row = self.table.row(index)
-        rng = np.random.default_rng([self.seed, self.epoch, index])
-        history = list(row["memory_frames"] or [])
-        length = min(choose_memory_length(self.memory_lengths, len(history), rng), self.max_history)
-        memory = slice_memory(history, length)
+        row, memory = self.table.row_and_memory(index, self.seed, self.epoch, self.memory_lengths, self.max_history)
         return {
             "frames": _load_frames(self.reader, row["episode_id"], memory, self.frame_size),
             "action": int(row["target_action"]),
