@@ -189,3 +189,24 @@ def test_growable_layer_equals_concatenation_and_crops() -> None:
     cache = new_cache(3)
     assert len(cache.layers) == 3 and all(isinstance(x, GrowableLayer) for x in cache.layers)
     assert cache.get_seq_length() == 0
+
+
+
+def test_decoding_never_emits_visual_placeholders() -> None:
+    """A model that prefers <|image_pad|> still answers: placeholders are skipped, not fed back."""
+    from navmem.models.prompt import prompt_prefix_ids, query_suffix_ids
+    from navmem.models.tiny import tiny_tokenizer
+
+    nav = tiny_navigator(rate=4, seed=0).eval()
+    tok = tiny_tokenizer()
+    mem = StreamingMemory(nav, max_frames=None)
+    mem.reset(torch.tensor([prompt_prefix_ids(tok, "find a chair")]))
+    query = torch.tensor([query_suffix_ids(tok)])
+    first = mem.decide(query, max_new_tokens=1)
+    best = first.token_ids[0]
+    assert first.logits[0, best] > 0  # so doubling its row makes <|image_pad|> the raw favourite
+    with torch.no_grad():
+        nav.vlm.lm_head.weight[nav.image_token_id] = 2 * nav.vlm.lm_head.weight[best]
+    again = mem.decide(query, max_new_tokens=4)
+    assert int(torch.argmax(again.logits[0])) == nav.image_token_id  # the raw model wants a placeholder
+    assert again.token_ids[0] == best and not set(again.token_ids) & set(mem.banned_token_ids)

@@ -198,6 +198,13 @@ class StreamingMemory:
         self.max_frames = max_frames
         self.evict_chunk = evict_chunk
         self.stop_token_ids = tuple(int(t) for t in stop_token_ids)
+        # An answer never contains visual placeholders: emitted, they would ask for frames that do not
+        # exist (an untrained model does emit them), so greedy decoding skips them.
+        config = navigator.vlm.config
+        self.banned_token_ids = tuple(
+            int(getattr(config, name)) for name in ("image_token_id", "video_token_id", "vision_start_token_id")
+            if getattr(config, name, None) is not None
+        )
         # The text model and lm_head are called directly (as the navigator's own `lm_forward` does) so
         # that only the tokens whose logits are wanted meet the vocabulary projection.
         self._lm = navigator.vlm.model.language_model
@@ -394,7 +401,9 @@ class StreamingMemory:
         try:
             logits = self._run(embeds, positions, keep=1)[-1]
             while True:
-                token = int(torch.argmax(logits))
+                choice = logits.clone()
+                choice[list(self.banned_token_ids)] = float("-inf")
+                token = int(torch.argmax(choice))
                 tokens.append(token)
                 step_logits.append(logits.float().cpu())
                 if token in self.stop_token_ids or len(tokens) >= max_new_tokens:
