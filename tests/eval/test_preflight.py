@@ -60,3 +60,12 @@ def test_goal_on_another_island_is_unreachable(tmp_path):
     episodes = sample_real_episodes(1, 0)
     episodes[0] = dataclasses.replace(episodes[0], goals=(dataclasses.replace(episodes[0].goals[0], position=point),))
     assert "unreachable" in _run(tmp_path, episodes)
+
+
+def test_episodes_from_another_generator_version_are_refused(tmp_path):
+    episodes = sample_real_episodes(2, 0)
+    version = generate_house(REAL_HOUSE_SEED).generator["version"]
+    episodes = [dataclasses.replace(e, info={**e.info, "house_generator_version": version}) for e in episodes]
+    episodes[1] = dataclasses.replace(episodes[1], info={"house_generator_version": f"{version}-old"})
+    message = _run(tmp_path, episodes)
+    assert "episode r001" in message and "generator version" in message

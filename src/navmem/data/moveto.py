@@ -305,6 +305,8 @@ def _episode(
         "segment_path_lengths": [len(s.path) for s in chain],
         "frames": [f"frames/{episode_id}_{k}.png" for k in range(len(chain))],
         "sampler": {"name": "moveto", "seed": int(seed), **asdict(config)},
+        # Scene ids name a seed, not a house: the generator version says which house the seed built.
+        "house_generator_version": house.generator.get("version"),
     }
     return Episode(
         episode_id=episode_id,

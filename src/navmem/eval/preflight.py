@@ -17,7 +17,8 @@ from navmem.tasks.episode import Episode
 
 
 def check_episodes_playable(episodes: Sequence[Episode], config: SimConfig) -> None:
-    """NavmemError naming the first episode whose start is off the map or whose goal is unreachable.
+    """NavmemError naming the first episode that was sampled on another house generator version,
+    whose start is off the map, or whose goal is unreachable.
 
     Goals are checked in order from where the previous segment could end (the previous goal),
     as a chained episode is played; a goal counts as reachable if it lies on the start's island.
@@ -30,8 +31,20 @@ def check_episodes_playable(episodes: Sequence[Episode], config: SimConfig) -> N
     for scene_id, group in groupby(ordered, key=lambda e: e.scene_id):
         house = generate_house(seed_from_scene_id(scene_id))
         grid = NavGrid.from_house(house, cell=config.grid_cell, agent_radius=config.agent_radius)
+        version = house.generator.get("version")
         for episode in group:
+            _check_generator_version(episode, version)
             _check_episode(episode, grid)
+
+
+def _check_generator_version(episode: Episode, version: object) -> None:
+    """Episodes sampled on another generator version name houses that no longer exist."""
+    sampled = episode.info.get("house_generator_version")
+    if sampled is not None and sampled != version:
+        raise NavmemError(
+            f"episode {episode.episode_id}: sampled on house generator version {sampled}, but this navmem "
+            f"builds version {version} of {episode.scene_id}; resample the episodes with `navmem episodes`"
+        )
 
 
 def _check_episode(episode: Episode, grid) -> None:  # noqa: ANN001 (NavGrid, imported lazily)
