@@ -44,7 +44,7 @@ import numpy as np
 from PIL import Image
 
 from navmem.errors import NavmemError
-from navmem.scene.house import STRUCTURAL_CATEGORIES, House, scene_id_for_seed
+from navmem.scene.house import STRUCTURAL_CATEGORIES, House
 from navmem.sim.base import Action, AgentState, SimConfig, heading_to_quaternion
 from navmem.tasks.episode import MOVE_TO_RADIUS, Episode, Goal, save_episodes
 

@@ -41,7 +41,6 @@ from navmem.memory.compressor import (
     merge_order,
     run_vision_tower,
     seeded_compressor,
-    tokens_per_frame,
     vision_grid,
 )
 from navmem.models.backbone import DEFAULT_BACKBONE_ID, FrozenBackbone
