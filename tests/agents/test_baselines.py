@@ -80,7 +80,7 @@ def episodes() -> tuple[list[Episode], list[Episode]]:
 
 
 @pytest.fixture(scope="module")
-def sim(episodes):  # created after sampling: two live GL renderers in one process disturb each other
+def sim(episodes):  # created after sampling, so one simulator renders at a time
     s = embedded.EmbeddedSimulator(SimConfig(width=SIZE, height=SIZE))
     yield s
     s.close()

@@ -26,7 +26,7 @@ CONFIG = FrontierConfig(seed=1, episodes_per_house=6, size=SIZE)
 
 @pytest.fixture(scope="module")
 def sim():
-    """One simulator for the whole module (two live GL renderers in a process disturb each other)."""
+    """One simulator for the whole module: houses load into it in turn."""
     s = EmbeddedSimulator(SimConfig(width=SIZE, height=SIZE))
     yield s
     s.close()

@@ -40,11 +40,7 @@ def chains() -> tuple:
 
 @pytest.fixture(scope="module")
 def sim(single, chains):
-    """One simulator that loads each house in turn (created after sampling: see the note below).
-
-    Note: two live GL renderers in one process currently disturb each other (the last created EGL
-    context stays current), so the tests keep one simulator at a time.
-    """
+    """One simulator that loads each house in turn, created after sampling (the sampler holds its own)."""
     s = embedded.EmbeddedSimulator(SimConfig(width=SIZE, height=SIZE))
     yield s
     s.close()
