@@ -175,3 +175,25 @@ def test_empty_house_range_is_an_error(tmp_path: Path, capsys, houses: str, spli
 def test_bad_house_range(tmp_path: Path, capsys) -> None:
     assert main(["episodes", "--houses", "a:b", "--out", str(tmp_path / "o")]) == 2
     assert "--houses" in capsys.readouterr().err
+
+
+def test_distance_band_is_honoured() -> None:
+    config = MoveToConfig(size=SIZE, min_distance=4.5, max_distance=8.0)
+    episodes = sample_moveto(HOUSES[:1], 3, 1, seed=7, config=config).episodes
+    assert episodes
+    for e in episodes:
+        assert 4.5 <= e.goals[0].geodesic_distance <= 8.0
+        assert e.info["sampler"]["min_distance"] == 4.5
+
+
+@pytest.mark.parametrize(
+    "low,high,message",
+    [("2", "10", "inside the 3 m success radius"), ("6", "5", "must exceed"), ("3", "inf", "finite")],
+)
+def test_bad_distance_band_is_a_one_line_error(tmp_path: Path, capsys, low: str, high: str, message: str) -> None:
+    out = tmp_path / "out"
+    args = ["episodes", "--houses", "4:5", "--out", str(out), "--min-distance", low, "--max-distance", high]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err
+    assert not out.exists()

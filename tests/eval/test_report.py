@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from eval_doubles import PlaneSim, WalkerAgent, episode_set
 
-from navmem.eval.report import frame_strip, metrics_table, select_samples
+from navmem.eval.report import distance_table, frame_strip, metrics_table, select_samples
 from navmem.eval.rollout import run_episode
 from navmem.sim.base import SimConfig
 from navmem.tasks.metrics import aggregate
@@ -34,6 +34,15 @@ def test_metrics_table_rows():
     assert lines[0].startswith("| metric |")
     assert any(line.startswith("| success rate | ") for line in lines)
     assert sum("sub-goal" in line for line in lines) == 3
+
+
+def test_distance_table_has_a_row_per_filled_bin():
+    agg = aggregate(results())
+    lines = distance_table({"aggregate": agg})
+    rows = [line for line in lines if line.startswith("| ") and " m" in line.split("|")[1]]
+    assert len(rows) == len(agg["by_distance"]) > 0
+    assert sum(int(line.split("|")[2]) for line in rows) == agg["num_episodes"]
+    assert distance_table({"aggregate": {}}) == []  # metrics written before the breakdown existed
 
 
 def test_frame_strip_shape_and_content():

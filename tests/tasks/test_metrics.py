@@ -155,3 +155,24 @@ def test_aggregate_per_subgoal_for_chains():
 def test_aggregate_empty_is_an_error():
     with pytest.raises(NavmemError, match="no episode results"):
         aggregate([])
+
+
+def test_by_distance_bins_by_shortest_path_length():
+    # Hand-binned: 3.2 and 3.9 m fall in [3, 4); 4.0 m in [4, 5) (bins are closed below); 12 m in
+    # [10, 15); 45 m in the open last bin. Empty bins are left out.
+    rs = [
+        result([sub(dist=1.0)], eid="a", shortest=3.2),  # success
+        result([sub(dist=4.0)], eid="b", shortest=3.9),  # failure
+        result([sub(dist=1.0)], eid="c", shortest=4.0),  # success
+        result([sub(dist=1.0)], eid="d", shortest=12.0),  # success
+        result([sub(dist=9.0)], eid="e", shortest=45.0),  # failure
+    ]
+    rows = aggregate(rs)["by_distance"]
+    assert [r["range"] for r in rows] == [[3.0, 4.0], [4.0, 5.0], [10.0, 15.0], [30.0, None]]
+    assert [r["count"] for r in rows] == [2, 1, 1, 1]
+    assert [r["success"]["mean"] for r in rows] == [0.5, 1.0, 1.0, 0.0]
+    assert rows[0]["success"]["ci95"] == list(wilson_interval(1, 2))
+    # The walked path is 7 m (the default trajectory): SPL = l / max(7, l) where successful.
+    assert rows[0]["spl"]["mean"] == pytest.approx((3.2 / 7.0 + 0.0) / 2)
+    assert rows[2]["spl"]["mean"] == pytest.approx(1.0)
+    assert sum(r["count"] for r in rows) == len(rs)

@@ -36,6 +36,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split", default="all", choices=("train", "val_unseen", "all"),
                         help="keep only the houses of this split (seed %% 5 == 4 is val_unseen; default all)")
     parser.add_argument("--size", type=int, default=128, help="frame width and height in pixels (default 128)")
+    parser.add_argument("--min-distance", type=float, default=3.0,
+                        help="nearest goal, geodesic metres from the start (default 3, as A.1)")
+    parser.add_argument("--max-distance", type=float, default=10.0,
+                        help="farthest goal, geodesic metres from the start (default 10, as A.1)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -54,8 +58,9 @@ def run(args: argparse.Namespace) -> int:
         raise NavmemError(f"--size must lie in 16..2048, got {args.size}")
     from pathlib import Path
 
+    config = MoveToConfig(size=args.size, min_distance=args.min_distance, max_distance=args.max_distance)
     # Frames go to disk house by house (only valid episodes have any); episodes.json.gz comes last.
-    result = sample_moveto(seeds, args.per_house, args.segments, args.seed, MoveToConfig(size=args.size),
+    result = sample_moveto(seeds, args.per_house, args.segments, args.seed, config,
                            frames_dir=Path(args.out) / "frames")
     for r in result.reports:
         why = ", ".join(f"{k}: {v}" for k, v in sorted(r.rejected.items())) or "-"
@@ -68,3 +73,4 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {len(result.episodes)}/{wanted} episodes ({args.segments} segment(s) each) from "
           f"{len(seeds)} house(s) to {path}")
     return 0
+

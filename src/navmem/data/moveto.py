@@ -92,6 +92,18 @@ class MoveToConfig:
     attempts_per_episode: int = 40  # the house's budget is per_house times this
     patience: int = 12  # failed attempts on one room kind before the round-robin moves on
 
+    def __post_init__(self) -> None:
+        # The goal band must be finite, ordered, and start at or past the success radius (a start
+        # inside the radius would be an episode solved by stopping at once).
+        low, high = self.min_distance, self.max_distance
+        if not (math.isfinite(low) and math.isfinite(high)):
+            raise NavmemError(f"goal distance band {low}..{high}: both ends must be finite")
+        if low < self.radius:
+            raise NavmemError(f"minimum goal distance {low:g} m is inside the {self.radius:g} m success radius: "
+                              "episodes would start already at the goal")
+        if high <= low:
+            raise NavmemError(f"maximum goal distance {high:g} m must exceed the minimum {low:g} m")
+
 
 @dataclass
 class Segment:

@@ -135,6 +135,30 @@ def metrics_table(metrics: Mapping[str, Any]) -> list[str]:
     return lines
 
 
+def _range_label(low: float, high: float | None) -> str:
+    return f"{low:g} m and more" if high is None else f"{low:g}-{high:g} m"
+
+
+def distance_table(metrics: Mapping[str, Any]) -> list[str]:
+    """Markdown section: success rate and SPL per shortest-path-length bin (empty for old metrics)."""
+    rows = metrics["aggregate"].get("by_distance", [])
+    if not rows:
+        return []
+    lines = [
+        "## By shortest-path length",
+        "",
+        "| shortest path | episodes | success rate | 95% interval | SPL |",
+        "| --- | ---: | ---: | :---: | ---: |",
+    ]
+    for row in rows:
+        s = row["success"]
+        lines.append(
+            f"| {_range_label(*row['range'])} | {row['count']} | {_fmt(s['mean'])} | "
+            f"[{_fmt(s['ci95'][0])}, {_fmt(s['ci95'][1])}] | {_fmt(row['spl']['mean'])} |"
+        )
+    return [*lines, ""]
+
+
 def write_report(
     run_dir: Path,
     results: Sequence[EpisodeResult],
@@ -157,6 +181,7 @@ def write_report(
         "",
         *metrics_table(metrics),
         "",
+        *distance_table(metrics),
     ]
     chosen = select_samples(results, samples)
     if chosen:

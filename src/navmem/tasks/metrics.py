@@ -39,6 +39,11 @@ BOOTSTRAP_RESAMPLES = 2000
 RATE_METRICS = ("success", "oracle_success")
 CONTINUOUS_METRICS = ("spl", "navigation_error", "path_length", "steps", "collisions")
 
+# Shortest-path-length bins (metres) for the breakdown in `aggregate`. Move-to goals lie 3-10 m away
+# and a goal just past the 3 m radius is easy even for a random walker, so a headline success rate
+# means little without its split by distance; chains sum their segments and land in the upper bins.
+DISTANCE_BIN_EDGES = (0.0, 3.0, 4.0, 5.0, 7.0, 10.0, 15.0, 20.0, 30.0, math.inf)
+
 
 @dataclass(frozen=True)
 class SubgoalResult:
@@ -259,4 +264,27 @@ def aggregate(results: Sequence[EpisodeResult]) -> dict[str, Any]:
             for k in range(depth)
         ]
         out["num_chain_episodes"] = len(chains)
+    out["by_distance"] = by_distance(ordered)
     return out
+
+
+def by_distance(results: Sequence[EpisodeResult]) -> list[dict[str, Any]]:
+    """Success rate and SPL per shortest-path-length bin (`DISTANCE_BIN_EDGES`), empty bins left out.
+
+    Each row: `range` [low, high) in metres (high is None for the open last bin), `count`, and the
+    `success` and `spl` summaries with their 95% intervals, as in `aggregate`.
+    """
+    rows: list[dict[str, Any]] = []
+    edges = DISTANCE_BIN_EDGES
+    ordered = sorted(results, key=lambda r: r.episode_id)
+    for low, high in zip(edges[:-1], edges[1:]):
+        inside = [r for r in ordered if low <= r.shortest_path_length < high]
+        if not inside:
+            continue
+        rows.append({
+            "range": [low, None if math.isinf(high) else high],
+            "count": len(inside),
+            "success": _summary([float(success(r)) for r in inside], rate=True),
+            "spl": _summary([spl(r) for r in inside], rate=False),
+        })
+    return rows
