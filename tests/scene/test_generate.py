@@ -267,3 +267,50 @@ def test_house_is_walkable(seed: int) -> None:
         near = MplPath(_corners(Box(o.position, (o.size[0] / 2 + 0.7, 0, o.size[2] / 2 + 0.7), o.yaw, (0, 0, 0))))
         inside = near.contains_points(np.stack([gx[main], gz[main]], axis=1))
         assert inside.any(), o.category
+
+
+def _wall_boxes(house: House) -> tuple[np.ndarray, np.ndarray]:
+    """(min corners, max corners) of every wall and door-header box (all axis-aligned)."""
+    boxes = [b for o in house.objects if o.category in ("wall", "door") for b in o.parts]
+    assert all(b.yaw == 0.0 for b in boxes)
+    lo = np.array([np.subtract(b.center, b.half_extents) for b in boxes])
+    hi = np.array([np.add(b.center, b.half_extents) for b in boxes])
+    return lo, hi
+
+
+@pytest.mark.parametrize("seed", range(0, 40, 3))
+def test_wall_boxes_never_overlap(seed: int) -> None:
+    # Overlapping boxes share coplanar faces, which z-fight: the renderers then disagree on the id.
+    lo, hi = _wall_boxes(generate_house(seed))
+    overlap = (np.minimum(hi[:, None], hi[None]) - np.maximum(lo[:, None], lo[None]) > 1e-6).all(-1)
+    np.fill_diagonal(overlap, False)
+    assert not overlap.any(), f"{int(overlap.sum()) // 2} overlapping wall box pairs"
+
+
+@pytest.mark.parametrize("seed", range(0, 40, 3))
+def test_walls_close_every_room_edge_but_the_doorways(seed: int) -> None:
+    # Independent of the generator's junction rules: sample each room edge's full wall slab (centre
+    # line and both faces, corners included) every 2 cm; outside doorways every point is inside a wall
+    # box, inside a doorway none is below the header.
+    house = generate_house(seed)
+    lo, hi = _wall_boxes(house)
+    is_wall = np.array([o.category == "wall" for o in house.objects if o.category in ("wall", "door")])
+    t = 0.05 - 1e-4
+    for room in house.rooms:
+        x0, z0, x1, z1 = room.bounds
+        for axis, fixed, a, b in (("x", z0, x0, x1), ("x", z1, x0, x1), ("z", x0, z0, z1), ("z", x1, z0, z1)):
+            along = np.arange(a - t, b + t, 0.02)
+            for across in (-t, 0.0, t):
+                if axis == "x":
+                    pts = np.stack([along, np.full_like(along, 1.0), np.full_like(along, fixed + across)], 1)
+                else:
+                    pts = np.stack([np.full_like(along, fixed + across), np.full_like(along, 1.0), along], 1)
+                inside = ((pts[:, None] >= lo[None] - 1e-9) & (pts[:, None] <= hi[None] + 1e-9)).all(-1)
+                in_wall = (inside & is_wall[None]).any(1)
+                in_door = np.zeros(len(pts), bool)
+                for d in house.doors:
+                    if d.axis == axis and abs((d.center[2] if axis == "x" else d.center[0]) - fixed) < 1e-6:
+                        c = d.center[0] if axis == "x" else d.center[2]
+                        in_door |= np.abs(along - c) < d.width / 2 - 1e-6
+                assert in_wall[~in_door].all(), (room.room_id, axis, fixed, along[~in_door & ~in_wall][:3])
+                assert not in_wall[in_door].any()

@@ -24,7 +24,7 @@ from navmem.scene.layout import WALL_PAINTS, WALL_THICKNESS, Plan, make_plan, st
 from navmem.scene.recipes import RECIPES, Entry
 from navmem.scene.walkable import RoomGrid
 
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2  # 2: wall boxes no longer overlap at junctions
 ROOMS_RANGE = (4, 12)
 CLEARANCE = 0.05  # minimum gap between two furniture footprints
 WALL_GAP = 0.02  # between a wall and the back of the furniture against it

@@ -187,8 +187,63 @@ def _wall_lines(plan: Plan) -> dict[tuple[str, float], list[tuple[float, float, 
     return lines
 
 
+def _wall_pieces(plan: Plan) -> dict[tuple[str, float], list[list]]:
+    """(axis, fixed) -> the line's pieces [start, end, room ids, in a doorway] between centre-line cuts.
+
+    A line is cut wherever a room edge or a doorway begins or ends; neighbouring stretches with the
+    same rooms and the same doorway state merge into one piece.
+    """
+    out: dict[tuple[str, float], list[list]] = {}
+    for (axis, fixed), edges in sorted(_wall_lines(plan).items()):
+        doors = [d for d in plan.doors if d.axis == axis and abs((d.center[2] if axis == "x" else d.center[0]) - fixed) < 1e-6]
+        gaps = sorted(((d.center[0] if axis == "x" else d.center[2]) - d.width / 2,
+                       (d.center[0] if axis == "x" else d.center[2]) + d.width / 2) for d in doors)
+        cuts = sorted({v for lo, hi, _ in edges for v in (lo, hi)} | {v for g in gaps for v in g})
+        pieces: list[list] = []
+        for a, b in zip(cuts, cuts[1:]):
+            mid = (a + b) / 2
+            ids = frozenset(rid for lo, hi, rid in edges if lo < mid < hi)
+            if not ids:
+                continue
+            gap = any(g0 < mid < g1 for g0, g1 in gaps)
+            if pieces and pieces[-1][1] == a and pieces[-1][2] == ids and pieces[-1][3] == gap:
+                pieces[-1][1] = b
+            else:
+                pieces.append([a, b, ids, gap])
+        out[(axis, fixed)] = pieces
+    return out
+
+
+def _end_offset(lines: dict[tuple[str, float], list[list]], axis: str, fixed: float, v: float,
+                continues: bool, t: float) -> float:
+    """How far a solid wall piece ending at `v` on line (axis, fixed) reaches past `v` (or stops short).
+
+    Walls are boxes of thickness 2t around the room edges, so where lines meet, the t x t square
+    around the junction must belong to exactly one box: two coplanar overlapping faces z-fight
+    (the renderers then disagree on which wall id a pixel shows). The wall that passes through a
+    junction owns its square; where both pass through (a crossing) or both end (a corner), the line
+    running along x owns it. A piece that does not own the square stops at the owner's face (-t);
+    an owning piece that ends there reaches across it (+t); a free end reaches +t as before.
+    """
+    other = "z" if axis == "x" else "x"
+    solid = [(a, b) for a, b, _, gap in lines.get((other, round(v, 4)), []) if not gap]
+    below = any(a < fixed - 1e-9 <= b for a, b in solid)
+    above = any(a <= fixed + 1e-9 < b for a, b in solid)
+    if not (below or above):
+        return 0.0 if continues else t
+    perp_through = below and above
+    if continues == perp_through:  # a crossing or a corner: the x line owns the square
+        if axis == "x":
+            return 0.0 if continues else t
+        return -t
+    return 0.0 if continues else -t  # a T: the through line owns the square
+
+
 def structure(plan: Plan, wall_height: float, wall_color: str, first_id: int) -> list[SceneObject]:
-    """Walls (with doorway gaps), door headers, one floor and one ceiling box per room."""
+    """Walls (with doorway gaps), door headers, one floor and one ceiling box per room.
+
+    Wall boxes never overlap (see `_end_offset`), so no two of them share a visible face.
+    """
     objs: list[SceneObject] = []
     t = WALL_THICKNESS / 2
     paint = COLORS[wall_color]
@@ -201,30 +256,23 @@ def structure(plan: Plan, wall_height: float, wall_color: str, first_id: int) ->
         objs.append(SceneObject(first_id + len(objs), category, color, material, room, (c[0], 0.0, c[2]), 0.0,
                                 (x1 - x0, y1 - y0, z1 - z0), (Box(c, half, 0.0, rgb),)))
 
-    for (axis, fixed), edges in sorted(_wall_lines(plan).items()):
-        doors = [d for d in plan.doors if d.axis == axis and abs((d.center[2] if axis == "x" else d.center[0]) - fixed) < 1e-6]
-        gaps = sorted(((d.center[0] if axis == "x" else d.center[2]) - d.width / 2,
-                       (d.center[0] if axis == "x" else d.center[2]) + d.width / 2) for d in doors)
-        cuts = sorted({v for lo, hi, _ in edges for v in (lo, hi)} | {v for g in gaps for v in g})
-        pieces: list[list] = []  # [start, end, room ids, in a gap]
-        for a, b in zip(cuts, cuts[1:]):
-            mid = (a + b) / 2
-            ids = frozenset(rid for lo, hi, rid in edges if lo < mid < hi)
-            if not ids:
-                continue
-            gap = any(g0 < mid < g1 for g0, g1 in gaps)
-            if pieces and pieces[-1][1] == a and pieces[-1][2] == ids and pieces[-1][3] == gap:
-                pieces[-1][1] = b
-            else:
-                pieces.append([a, b, ids, gap])
-        for a, b, ids, gap in pieces:
+    lines = _wall_pieces(plan)
+    for (axis, fixed), pieces in lines.items():
+        for k, (a, b, ids, gap) in enumerate(pieces):
             room = next(iter(ids)) if len(ids) == 1 else -1
             if gap:  # the header over the opening
                 lo, hi, y0, cat, col, mat, rgb = a, b, DOOR_HEIGHT, "door", "brown", "wood", COLORS["brown"]
-            else:  # extend into corners and junctions, but never into an opening
-                lo = a if any(abs(a - g[1]) < 1e-9 for g in gaps) else a - t
-                hi = b if any(abs(b - g[0]) < 1e-9 for g in gaps) else b + t
+            else:
+                # a neighbouring piece on the same line (another doorway or wall) takes over at a cut
+                before = k > 0 and pieces[k - 1][1] == a
+                after = k + 1 < len(pieces) and pieces[k + 1][0] == b
+                at_gap_lo = before and pieces[k - 1][3]
+                at_gap_hi = after and pieces[k + 1][3]
+                lo = a if at_gap_lo else a - _end_offset(lines, axis, fixed, a, before, t)
+                hi = b if at_gap_hi else b + _end_offset(lines, axis, fixed, b, after, t)
                 y0, cat, col, mat, rgb = 0.0, "wall", wall_color, "plaster", paint
+                if hi - lo < 1e-6:  # a stub wholly inside the walls it meets: nothing left to add
+                    continue
             if axis == "x":
                 add(cat, col, mat, room, lo, y0, fixed - t, hi, wall_height, fixed + t, rgb)
             else:
