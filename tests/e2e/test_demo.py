@@ -42,6 +42,32 @@ def test_small_demo(tmp_path, capsys):
     assert (out / "oracle" / "results.jsonl").read_bytes() == before
 
 
+def test_rerun_after_the_episodes_changed_sets_the_old_run_aside(tmp_path, capsys):
+    # After an upgrade the regenerated episodes differ from those the old run used; eval refuses
+    # to mix them, so the demo moves the old run to OUT/stale/ (keeping its files) and reruns.
+    out = tmp_path / "demo"
+    args = ["demo", "--out", str(out), "--houses", "1", "--per-house", "1", "--chain-houses", "0",
+            "--agents", "oracle", "--size", "48", "--report-samples", "0"]
+    assert main(args) == 0
+    run_json = out / "oracle" / "run.json"
+    config = json.loads(run_json.read_text())
+    config["episodes_sha256"] = "0123456789abcdef" * 4  # as if made for other episodes
+    run_json.write_text(json.dumps(config))
+    old_results = (out / "oracle" / "results.jsonl").read_bytes()
+    capsys.readouterr()
+    assert main(args) == 0
+    moved = out / "stale" / "oracle-0123456789ab"
+    assert (moved / "results.jsonl").read_bytes() == old_results
+    assert "moved it to" in capsys.readouterr().err
+    assert json.loads(run_json.read_text())["episodes_sha256"] != config["episodes_sha256"]
+    assert json.loads((out / "oracle" / "metrics.json").read_text())["success_rate"] == 1.0
+    # a current run is left in place
+    before = (out / "oracle" / "results.jsonl").read_bytes()
+    assert main(args) == 0
+    assert (out / "oracle" / "results.jsonl").read_bytes() == before
+    assert sorted(p.name for p in (out / "stale").iterdir()) == ["oracle-0123456789ab"]
+
+
 def test_unknown_agent(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path / "d"), "--agents", "random,nobody"]) == 2
     assert "unknown agent" in capsys.readouterr().err

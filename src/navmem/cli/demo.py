@@ -82,6 +82,41 @@ def comparison_lines(rows: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def set_aside_stale_run(run_dir: Path, config: Any, episodes: list[Any]) -> Path | None:
+    """Move an agent's run made for other episodes or settings to `OUT/stale/`, so the demo can rerun.
+
+    The demo owns its output folder, and after an upgrade (a new house generator, say) the episodes
+    it regenerates differ from those of the run it left there; `navmem eval` rightly refuses to mix
+    the two. Nothing is deleted: the old run keeps its files under a name with its episode hash.
+    Returns the new place, or None when the run is current (or absent).
+    """
+    from navmem.errors import NavmemError
+    from navmem.eval.runfiles import RUN_CONFIG_NAME, check_run_config
+    from navmem.eval.runner import episodes_sha256, run_config_record
+
+    expected = run_config_record(config, episodes_sha256(episodes), len(episodes))
+    try:
+        check_run_config(run_dir, expected)
+        return None
+    except NavmemError:
+        pass
+    try:
+        old = json.loads((run_dir / RUN_CONFIG_NAME).read_text(encoding="utf-8")).get("episodes_sha256", "")
+    except (OSError, ValueError, AttributeError):
+        old = ""
+    stale = run_dir.parent / "stale"
+    stale.mkdir(exist_ok=True)
+    base = f"{run_dir.name}-{str(old)[:12] or 'unknown'}"
+    target, n = stale / base, 1
+    while target.exists():
+        n += 1
+        target = stale / f"{base}.{n}"
+    run_dir.rename(target)
+    print(f"navmem demo: {run_dir} was made for other episodes or settings; moved it to {target}",
+          file=sys.stderr, flush=True)
+    return target
+
+
 def run(args: argparse.Namespace) -> int:
     """Generate, evaluate, report."""
     from navmem.errors import NavmemError
@@ -117,6 +152,7 @@ def run(args: argparse.Namespace) -> int:
         config = EvalConfig(
             agent=agent, seed=args.seed, max_steps=args.max_steps, sim=SimConfig(width=args.size, height=args.size)
         )
+        set_aside_stale_run(out / agent, config, episodes)
         metrics = evaluate(episodes_path, out / agent, config, workers=args.workers,
                            report_samples=args.report_samples)
         assert metrics is not None  # evaluate returns None only when stopped early
