@@ -142,6 +142,17 @@ def _dijkstra_graph(nav: np.ndarray, cell: float, knight: bool) -> coo_matrix:
 
 
 def test_geodesic_agrees_with_independent_dijkstra(grid: NavGrid) -> None:
+    _check_against_dijkstra(grid)
+
+
+def test_geodesic_agrees_with_independent_dijkstra_in_a_generated_house() -> None:
+    from navmem.scene.generate import generate_house
+
+    _check_against_dijkstra(NavGrid.from_house(generate_house(4)))
+
+
+def _check_against_dijkstra(grid: NavGrid) -> None:
+    """100 random reachable pairs: within 4% of a 16-neighbour Dijkstra, inside the 8-neighbour bias band."""
     nav = grid.navigable & (grid.islands == grid.largest_island)
     cells = np.argwhere(nav)
     index = -np.ones(nav.shape, dtype=np.int64)
