@@ -15,14 +15,13 @@ import re
 import numpy as np
 import pytest
 from chat_server import ChatServer, Fail, Stall
+from data_helpers import start_views
 from PIL import Image
 
 from navmem.data.chat import ChatClient, ChatError, ChatSettings, backoff_delays
 from navmem.data.enrich import SYSTEM_PROMPT, ChatEnricher, Enrichment, GroundTruthEnricher, Rejection, View, rule_violation
-from navmem.data.moveto import MoveToConfig, sample_house
 from navmem.scene.categories import CATEGORIES, COLORS, MATERIALS
-from navmem.sim.base import AgentState, SimConfig, forward_vector, quaternion_to_heading
-from navmem.sim.embedded import EmbeddedSimulator
+from navmem.sim.base import AgentState, forward_vector
 
 SIZE = 64
 UNCERTAIN = ("maybe", "probably", "around", "approximately", "seems", "perhaps", "possibly", "likely", "might")
@@ -34,20 +33,7 @@ REL = {
 
 def make_views(house_seeds: list[int], per_house: int, size: int = SIZE) -> list[View]:
     """Stage-1 episodes (single segment) as views of their first frames, many starts per house."""
-    sim = EmbeddedSimulator(SimConfig(width=size, height=size))
-    out = []
-    try:
-        for hs in house_seeds:
-            sim.load_scene(f"house_{hs:05d}")
-            episodes, _, _ = sample_house(sim, hs, per_house, 1, 11, MoveToConfig(size=size))
-            for e in episodes:
-                st = AgentState(e.start_position, quaternion_to_heading(e.start_rotation))
-                obs = sim.set_state(st)
-                out.append(View(e.episode_id, 0, e.instruction, int(e.goals[0].object_id), sim.house, st,
-                                obs.rgb.copy(), obs.semantic.copy()))
-    finally:
-        sim.close()
-    return out
+    return start_views(house_seeds, per_house, 11, size)
 
 
 # ----------------------------------------------------------------------------------- independent geometry

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from data_helpers import episode_steps, step_pose
 
 from navmem.agents.mapping import MapConfig, OccupancyMap
 from navmem.data.frontier import FRONTIER_SNAP, FrontierConfig, generate_shard
@@ -37,14 +38,6 @@ def shards(sim) -> dict:
     return {h: generate_shard(h, CONFIG, sim) for h in HOUSES}
 
 
-def _steps(shard, episode_id: str) -> list[dict]:
-    return sorted((s for s in shard.steps if s["episode_id"] == episode_id), key=lambda s: s["step_index"])
-
-
-def _pose(step: dict) -> AgentState:
-    return AgentState((step["x"], step["y"], step["z"]), step["heading"])
-
-
 def _samples(shards) -> list[tuple[int, dict, dict]]:
     return [(h, s, json.loads(s["extra_json"])) for h, sh in shards.items() for s in sh.samples]
 
@@ -64,7 +57,7 @@ def test_shard_rows_have_the_contract_columns(shards) -> None:
         for ep in shard.episodes:
             frames = shard.frames[ep["episode_id"]]
             assert frames.dtype == np.uint8 and frames.shape[1:] == (SIZE, SIZE, 3)
-            assert ep["num_steps"] == len(_steps(shard, ep["episode_id"]))
+            assert ep["num_steps"] == len(episode_steps(shard, ep["episode_id"]))
             assert ep["pipeline"] == "frontier" and ep["split"] in ("train", "val_unseen")
 
 
@@ -98,8 +91,8 @@ def test_frontier_costs_match_the_true_geodesic(sim, shards) -> None:
             continue
         sim.load_scene(f"house_{h:05d}")
         house = sim.house
-        steps = _steps(shards[h], s["episode_id"])
-        agent = _pose(steps[e["decision_step"]]).position
+        steps = episode_steps(shards[h], s["episode_id"])
+        agent = step_pose(steps[e["decision_step"]]).position
         targets = [snap_goal(sim, house.object(i)) for i in e["goal_object_ids"]]
         costs = []
         for fx, fy in e["frontiers"]:
@@ -123,13 +116,13 @@ def test_frontiers_lie_on_the_explored_boundary(sim, shards) -> None:
     shard = shards[HOUSES[0]]
     sim.load_scene(f"house_{HOUSES[0]:05d}")
     ep = max(shard.episodes, key=lambda r: r["num_steps"])
-    steps = _steps(shard, ep["episode_id"])
+    steps = episode_steps(shard, ep["episode_id"])
     decisions = {e["decision_step"]: e for s, e in ((s, json.loads(s["extra_json"])) for s in shard.samples)
                  if s["episode_id"] == ep["episode_id"] and s["answer_kind"] == "frontier"}
     assert decisions
-    omap = OccupancyMap(_pose(steps[0]).position, sim.config, MapConfig(cell=CONFIG.map_cell))
+    omap = OccupancyMap(step_pose(steps[0]).position, sim.config, MapConfig(cell=CONFIG.map_cell))
     for t, step in enumerate(steps[: max(decisions) + 1]):
-        obs = sim.set_state(_pose(step))
+        obs = sim.set_state(step_pose(step))
         omap.integrate(obs.depth, obs.state)
         if t in decisions:
             rows, cols = np.nonzero(omap.frontiers())
@@ -147,14 +140,14 @@ def test_target_answers_follow_a_sighting(sim, shards) -> None:
     kinds = set()
     for h, s, e in _samples(shards):
         sim.load_scene(f"house_{h:05d}")
-        steps = _steps(shards[h], s["episode_id"])
+        steps = episode_steps(shards[h], s["episode_id"])
         by_frame = {st["frame_index"]: st for st in steps}
         assert s["memory_frames"] == [st["frame_index"] for st in steps[: e["decision_step"] + 1]]
         visible = set()
         for fi in s["memory_frames"]:
             key = (h, s["episode_id"], fi)
             if key not in seen_cache:
-                sem = sim.set_state(_pose(by_frame[fi])).semantic
+                sem = sim.set_state(step_pose(by_frame[fi])).semantic
                 ids, counts = np.unique(sem[sem >= 0], return_counts=True)
                 seen_cache[key] = {int(i) for i, c in zip(ids, counts) if c >= min_px}
             visible |= seen_cache[key]
@@ -244,9 +237,9 @@ def test_steps_replay_exactly(sim, shards) -> None:
     sim.load_scene(f"house_{h:05d}")
     shard = shards[h]
     for ep in shard.episodes:
-        steps = _steps(shard, ep["episode_id"])
+        steps = episode_steps(shard, ep["episode_id"])
         frames = shard.frames[ep["episode_id"]]
-        obs = sim.set_state(_pose(steps[0]))
+        obs = sim.set_state(step_pose(steps[0]))
         for t, step in enumerate(steps):
             assert obs.state.position == pytest.approx((step["x"], step["y"], step["z"]), abs=1e-9)
             assert np.array_equal(frames[step["frame_index"]], obs.rgb)

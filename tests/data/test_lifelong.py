@@ -8,13 +8,14 @@ from collections import Counter
 
 import numpy as np
 import pytest
+from data_helpers import episode_steps, step_pose
 
 from navmem.data.lifelong import LifelongConfig, generate_shard
 from navmem.data.moveto import snap_goal
 from navmem.data.shard import SAMPLE_COLUMNS
 from navmem.errors import NavmemError
 from navmem.models.prompt import parse_coordinate
-from navmem.sim.base import AgentState, SimConfig
+from navmem.sim.base import SimConfig
 from navmem.sim.embedded import EmbeddedSimulator
 
 SIZE = 32  # cheap frames: the 500-step memories need long trajectories
@@ -41,18 +42,10 @@ def short_shard(sim):
     return generate_shard(9, SHORT, sim)
 
 
-def _steps(shard, episode_id: str) -> list[dict]:
-    return sorted((s for s in shard.steps if s["episode_id"] == episode_id), key=lambda s: s["step_index"])
-
-
-def _pose(step: dict) -> AgentState:
-    return AgentState((step["x"], step["y"], step["z"]), step["heading"])
-
-
 def test_every_requested_memory_length_is_exact(long_shard) -> None:
     (ep,) = long_shard.episodes
     assert ep["num_steps"] >= 500  # the config is chosen so that all four subsets exist
-    steps = _steps(long_shard, ep["episode_id"])
+    steps = episode_steps(long_shard, ep["episode_id"])
     step_frames = [s["frame_index"] for s in steps]
     lengths = Counter()
     for s in long_shard.samples:
@@ -74,7 +67,7 @@ def test_labels_are_consistent_with_the_window(sim, long_shard) -> None:
     point; frontier answers: no window frame shows any target of the sub-task."""
     sim.load_scene(f"house_{HOUSE:05d}")
     (ep,) = long_shard.episodes
-    steps = _steps(long_shard, ep["episode_id"])
+    steps = episode_steps(long_shard, ep["episode_id"])
     by_frame = {s["frame_index"]: s for s in steps}
     min_px = max(1, math.ceil(LONG.min_target_fraction * SIZE * SIZE))
     visible: dict[int, set[int]] = {}
@@ -84,7 +77,7 @@ def test_labels_are_consistent_with_the_window(sim, long_shard) -> None:
         seen = set()
         for fi in s["memory_frames"]:
             if fi not in visible:
-                sem = sim.set_state(_pose(by_frame[fi])).semantic
+                sem = sim.set_state(step_pose(by_frame[fi])).semantic
                 ids, counts = np.unique(sem[sem >= 0], return_counts=True)
                 visible[fi] = {int(i) for i, c in zip(ids, counts) if c >= min_px}
             seen |= visible[fi]
@@ -110,7 +103,7 @@ def test_one_run_without_reset(long_shard) -> None:
     assert ep["instruction"] == "; ".join(s["instruction"] for s in info["subtasks"])
     firsts = [s["first_step"] for s in info["subtasks"]]
     assert firsts == sorted(firsts) and firsts[0] > 0
-    steps = _steps(long_shard, ep["episode_id"])
+    steps = episode_steps(long_shard, ep["episode_id"])
     for a, b in zip(steps, steps[1:]):
         assert math.hypot(b["x"] - a["x"], b["z"] - a["z"]) <= 0.25 + 1e-6
     frames = long_shard.frames[ep["episode_id"]]

@@ -8,12 +8,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from chat_server import ChatServer
+from data_helpers import start_views
 from matplotlib.path import Path as MplPath
 from scipy.spatial import ConvexHull
 
 from navmem.data.chat import ChatClient, ChatSettings
 from navmem.data.enrich import Claim, Enrichment, GroundTruthEnricher, View
-from navmem.data.moveto import MoveToConfig, sample_house
 from navmem.data.validate import (
     CHAT_REJECTED,
     CHAT_UNCLEAR,
@@ -29,8 +29,7 @@ from navmem.data.validate import (
 )
 from navmem.errors import NavmemError
 from navmem.scene.categories import COLORS
-from navmem.sim.base import AgentState, SimConfig, quaternion_to_heading
-from navmem.sim.embedded import EmbeddedSimulator
+from navmem.sim.base import SimConfig
 
 SIZE = 96
 SIM = SimConfig(width=SIZE, height=SIZE)
@@ -39,19 +38,7 @@ NO_FILTERS = ValidationConfig(filters=())
 
 @pytest.fixture(scope="module")
 def views() -> list[View]:
-    sim = EmbeddedSimulator(SIM)
-    out = []
-    try:
-        for hs in (3, 5):
-            sim.load_scene(f"house_{hs:05d}")
-            episodes, _, _ = sample_house(sim, hs, 12, 1, 2, MoveToConfig(size=SIZE))
-            for e in episodes:
-                st = AgentState(e.start_position, quaternion_to_heading(e.start_rotation))
-                obs = sim.set_state(st)
-                out.append(View(e.episode_id, 0, e.instruction, int(e.goals[0].object_id), sim.house, st,
-                                obs.rgb.copy(), obs.semantic.copy()))
-    finally:
-        sim.close()
+    out = start_views((3, 5), 12, 2, SIZE)
     assert len(out) >= 20
     return out
 

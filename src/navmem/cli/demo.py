@@ -82,19 +82,20 @@ def comparison_lines(rows: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
-def set_aside_stale_run(run_dir: Path, config: Any, episodes: list[Any]) -> Path | None:
+def set_aside_stale_run(run_dir: Path, config: Any, digest: str, num_episodes: int) -> Path | None:
     """Move an agent's run made for other episodes or settings to `OUT/stale/`, so the demo can rerun.
 
     The demo owns its output folder, and after an upgrade (a new house generator, say) the episodes
     it regenerates differ from those of the run it left there; `navmem eval` rightly refuses to mix
     the two. Nothing is deleted: the old run keeps its files under a name with its episode hash.
-    Returns the new place, or None when the run is current (or absent).
+    `digest` is `episodes_sha256` of the episode list. Returns the new place, or None when the run
+    is current (or absent).
     """
     from navmem.errors import NavmemError
     from navmem.eval.runfiles import RUN_CONFIG_NAME, check_run_config
-    from navmem.eval.runner import episodes_sha256, run_config_record
+    from navmem.eval.runner import run_config_record
 
-    expected = run_config_record(config, episodes_sha256(episodes), len(episodes))
+    expected = run_config_record(config, digest, num_episodes)
     try:
         check_run_config(run_dir, expected)
         return None
@@ -122,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
     from navmem.errors import NavmemError
     from navmem.eval.backend import default_backend
     from navmem.eval.runfiles import atomic_write_text
-    from navmem.eval.runner import EvalConfig, evaluate
+    from navmem.eval.runner import EvalConfig, episodes_sha256, evaluate
     from navmem.sim.base import SimConfig
     from navmem.tasks.episode import save_episodes
 
@@ -143,6 +144,7 @@ def run(args: argparse.Namespace) -> int:
     episodes_path = out / "episodes.json.gz"
     save_episodes(episodes_path, episodes)
     chains = sum(1 for e in episodes if e.is_multi_step)
+    digest = episodes_sha256(episodes)
     print(f"navmem demo: {len(episodes)} episodes ({chains} chained) in {args.houses} houses "
           f"[{time.perf_counter() - start:.1f} s]", file=sys.stderr, flush=True)
 
@@ -152,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
         config = EvalConfig(
             agent=agent, seed=args.seed, max_steps=args.max_steps, sim=SimConfig(width=args.size, height=args.size)
         )
-        set_aside_stale_run(out / agent, config, episodes)
+        set_aside_stale_run(out / agent, config, digest, len(episodes))
         metrics = evaluate(episodes_path, out / agent, config, workers=args.workers,
                            report_samples=args.report_samples)
         assert metrics is not None  # evaluate returns None only when stopped early

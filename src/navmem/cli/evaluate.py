@@ -12,7 +12,7 @@ HELP = "evaluate an agent on episodes (resumable, parallel); writes results.json
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of the verb."""
-    parser.add_argument("--agent", required=True, help="agent name (random, oracle, frontier)")
+    parser.add_argument("--agent", required=True, help="agent name (random, oracle, frontier, vlm)")
     parser.add_argument("--episodes", required=True, help="episodes file (.json.gz or .json)")
     parser.add_argument("--out", required=True, help="run directory; rerunning the same command resumes it")
     parser.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
