@@ -137,9 +137,10 @@ def test_corrupt_complete_line_is_an_error(episodes_file, tmp_path):
     [
         (b"\x1f\x8b\x08\x00garbage", "walker", "truncated or corrupt"),
         (None, "nobody", "unknown agent 'nobody'; choose one of walker, spinner, jumper, crasher"),
-        (gzip.compress(b'{"episodes": []}'), "walker", "the episode list is empty"),
+        (gzip.compress(b'{"episodes": []}', mtime=0), "walker", "the episode list is empty"),
         (b'{"episodes": [{"episode_id": "x"}]}', "walker", "missing field"),
     ],
+    ids=["corrupt-gzip", "unknown-agent", "empty-list", "missing-field"],
 )
 def test_bad_input_writes_nothing(episodes_file, tmp_path, content, agent, message):
     path = episodes_file

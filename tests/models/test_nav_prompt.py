@@ -126,7 +126,7 @@ MALFORMED = [
 ]
 
 
-@pytest.mark.parametrize("text,reason", MALFORMED)
+@pytest.mark.parametrize("text,reason", MALFORMED, ids=[f"{i}-{r.name.lower()}" for i, (_, r) in enumerate(MALFORMED)])
 def test_malformed_answers_fail_with_a_typed_reason(text, reason):
     result = parse_coordinate(text)
     assert isinstance(result, ParseFailure) and not result.ok

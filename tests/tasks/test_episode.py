@@ -69,6 +69,7 @@ def test_truncated_file_is_a_clear_error(tmp_path):
         (b'{"episodes": [{"episode_id": "a", "scene_id": "s", "start_position": [0, 0], '
          b'"start_rotation": [0, 0, 0, 1], "goals": [{"position": [0, 0, 0]}]}]}', "3 numbers"),
     ],
+    ids=["not-json", "no-episodes-list", "missing-field", "two-number-position"],
 )
 def test_malformed_files(tmp_path, payload, message):
     path = tmp_path / "episodes.json"
