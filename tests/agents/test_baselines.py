@@ -9,6 +9,7 @@ from navmem.agents.baselines import FrontierAgent, RandomAgent, category_of_inst
 from navmem.agents.factory import AGENT_NAMES, build_agent
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, AgentState, Observation
+from navmem.agents.base import GoalSpec
 from navmem.tasks.episode import Episode, Goal
 
 
@@ -24,7 +25,7 @@ def _obs() -> Observation:
 
 def test_random_action_distribution() -> None:
     agent = RandomAgent(seed=3, p_stop=0.05)
-    agent.reset(_episode())
+    agent.reset(GoalSpec.from_episode(_episode()))
     n = 12000
     counts = np.bincount([int(agent.act(_obs())) for _ in range(n)], minlength=4) / n
     assert counts[Action.STOP] == pytest.approx(0.05, abs=0.01)
@@ -36,9 +37,9 @@ def test_random_is_seeded_per_episode() -> None:
     def actions(seed: int, episode_id: str, warmup: str | None = None) -> list[int]:
         agent = RandomAgent(seed=seed)
         if warmup is not None:  # an earlier episode must not change this one's actions
-            agent.reset(_episode(warmup))
+            agent.reset(GoalSpec.from_episode(_episode(warmup)))
             [agent.act(_obs()) for _ in range(17)]
-        agent.reset(_episode(episode_id))
+        agent.reset(GoalSpec.from_episode(_episode(episode_id)))
         return [int(agent.act(_obs())) for _ in range(50)]
 
     assert actions(1, "a") == actions(1, "a", warmup="z")
@@ -108,7 +109,7 @@ def test_frontier_reaches_goals_without_the_goal_position(sim, episodes) -> None
                         tuple(Goal((1e6, 0.0, 1e6), g.radius, g.instruction) for g in episode.goals),
                         episode.instruction)
         obs = sim.reset(episode)
-        agent.reset(blind)
+        agent.reset(GoalSpec.from_episode(blind))
         steps = 0
         while steps < 250:
             obs.instruction, obs.subgoal = episode.goals[0].instruction, 0

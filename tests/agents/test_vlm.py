@@ -17,6 +17,7 @@ from navmem.errors import NavmemError
 from navmem.memory.stream import Decision
 from navmem.models.prompt import format_answer, world_to_map
 from navmem.sim.base import Action, SimConfig
+from navmem.agents.base import GoalSpec
 from navmem.tasks.episode import Episode, Goal
 
 generate = pytest.importorskip("navmem.scene.generate")
@@ -61,7 +62,7 @@ def _script(agent: VLMAgent, answer: str) -> list[int]:
 def test_random_model_runs_closed_loop(agent, sim, episodes) -> None:
     episode = episodes[0]
     obs = sim.reset(episode)
-    agent.reset(episode)
+    agent.reset(GoalSpec.from_episode(episode))
     actions = []
     for step in range(20):
         obs.instruction, obs.subgoal = episode.goals[0].instruction, 0
@@ -102,7 +103,7 @@ def test_unparseable_answer_explores_and_is_counted(sim, episodes) -> None:
     _script(agent, "I am not sure where to go.")
     episode = episodes[0]
     obs = sim.reset(episode)
-    agent.reset(episode)
+    agent.reset(GoalSpec.from_episode(episode))
     for _ in range(9):
         obs.instruction, obs.subgoal = episode.goals[0].instruction, 0
         action = agent.act(obs)
@@ -126,7 +127,7 @@ def test_bad_config_and_order_are_clear_errors(sim, episodes) -> None:
         bad.act(obs)
     blind = Episode("x", episodes[0].scene_id, episodes[0].start_position, episodes[0].start_rotation,
                     (Goal((0.0, 0.0, 0.0)),), "go")
-    agent.reset(blind)
+    agent.reset(GoalSpec.from_episode(blind))
     obs.subgoal = 3
     with pytest.raises(NavmemError, match="sub-goal 3"):
         agent.act(obs)

@@ -14,6 +14,7 @@ import numpy as np
 from navmem.errors import NavmemError
 from navmem.eval.backend import Backend
 from navmem.sim.base import Action, AgentState, Observation, SimConfig, forward_vector, quaternion_to_heading
+from navmem.agents.base import GoalSpec
 from navmem.tasks.episode import Episode, Goal
 
 HALF = 20.0  # the plane is the square |x|, |z| <= HALF; moves that would leave it are blocked
@@ -89,10 +90,10 @@ class WalkerAgent:
         self.rng = np.random.default_rng(seed)
         self.wobble = wobble
         self.margin = margin
-        self.episode: Episode | None = None
+        self.episode: GoalSpec | None = None
         self.seen: list[tuple[int, str, tuple[str, ...]]] = []
 
-    def reset(self, episode: Episode) -> None:
+    def reset(self, episode: GoalSpec) -> None:
         self.episode = episode
 
     def act(self, obs: Observation) -> Action:
@@ -119,7 +120,7 @@ class ScriptAgent:
         self.actions = list(actions)
         self.i = 0
 
-    def reset(self, episode: Episode) -> None:
+    def reset(self, episode: GoalSpec) -> None:
         self.i = 0
 
     def act(self, obs: Observation) -> object:

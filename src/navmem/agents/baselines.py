@@ -26,7 +26,7 @@ import numpy as np
 from navmem.agents.mapping import CostField, MapConfig, OccupancyMap, Plan, backproject
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, AgentState, Observation, Simulator
-from navmem.tasks.episode import Episode
+from navmem.agents.base import GoalSpec
 
 _MOVES = (Action.MOVE_FORWARD, Action.TURN_LEFT, Action.TURN_RIGHT)
 
@@ -36,7 +36,7 @@ def episode_rng(seed: int, episode_id: str) -> np.random.Generator:
     return np.random.default_rng([int(seed), zlib.crc32(episode_id.encode("utf-8"))])
 
 
-def _current_goal_index(episode: Episode | None, obs: Observation) -> int:
+def _current_goal_index(episode: GoalSpec | None, obs: Observation) -> int:
     if episode is None:
         raise NavmemError("agent.act called before agent.reset(episode)")
     if not 0 <= obs.subgoal < len(episode.goals):
@@ -57,7 +57,7 @@ class RandomAgent:
         self.p_stop = float(p_stop)
         self.rng = np.random.default_rng(self.seed)
 
-    def reset(self, episode: Episode) -> None:
+    def reset(self, episode: GoalSpec) -> None:
         """Re-seed from (seed, episode id)."""
         self.rng = episode_rng(self.seed, episode.episode_id)
 
@@ -74,9 +74,9 @@ class OracleAgent:
     def __init__(self, sim: Simulator) -> None:
         """Follow on `sim`'s navigation grid (read at every step: the simulator may load another house)."""
         self.sim = sim
-        self.episode: Episode | None = None
+        self.episode: GoalSpec | None = None
 
-    def reset(self, episode: Episode) -> None:
+    def reset(self, episode: GoalSpec) -> None:
         """Remember the episode's goals."""
         self.episode = episode
 
@@ -125,7 +125,7 @@ class FrontierAgent:
         self.config = config
         self.seed = int(seed)
         self.rng = np.random.default_rng(self.seed)
-        self.episode: Episode | None = None
+        self.episode: GoalSpec | None = None
         self.map: OccupancyMap | None = None
         self._categories: dict[int, str] = {}
         self._house_seed: int | None = None
@@ -140,7 +140,7 @@ class FrontierAgent:
         self.stats: dict[str, int] = {"steps": 0, "detections": 0, "no_plan": 0, "escapes": 0}
 
     # --- protocol --------------------------------------------------------------------------------
-    def reset(self, episode: Episode) -> None:
+    def reset(self, episode: GoalSpec) -> None:
         """New episode: empty map centred on the start, categories of the simulator's current house."""
         self.episode = episode
         self.rng = episode_rng(self.seed, episode.episode_id)

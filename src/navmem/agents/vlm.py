@@ -33,7 +33,7 @@ import numpy as np
 from navmem.agents.mapping import MapConfig, OccupancyMap
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, AgentState, Observation
-from navmem.tasks.episode import Episode
+from navmem.agents.base import GoalSpec
 
 Vec3 = tuple[float, float, float]
 
@@ -94,7 +94,7 @@ class VLMAgent:
         self.memory = StreamingMemory(
             navigator, max_frames=config.max_frames, evict_chunk=config.evict_chunk, stop_token_ids=(int(end_id),)
         )
-        self.episode: Episode | None = None
+        self.episode: GoalSpec | None = None
         self.map: OccupancyMap | None = None
         # cumulative over episodes, as the baselines' stats are
         self.stats: dict[str, int] = {
@@ -113,7 +113,7 @@ class VLMAgent:
         self._tpf: int | None = None
 
     # ---- protocol ------------------------------------------------------------------------------
-    def reset(self, episode: Episode) -> None:
+    def reset(self, episode: GoalSpec) -> None:
         """New episode: empty memory (the prompt prefix only) and an empty map centred on the start."""
         self.episode = episode
         self._reset_state()
@@ -289,7 +289,7 @@ class VLMAgent:
         return Action.TURN_LEFT if err > 0 else Action.TURN_RIGHT
 
     # ---- helpers -------------------------------------------------------------------------------
-    def _require_episode(self) -> Episode:
+    def _require_episode(self) -> GoalSpec:
         if self.episode is None:
             raise NavmemError("agent.act called before agent.reset(episode)")
         return self.episode

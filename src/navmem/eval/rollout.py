@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from navmem.agents.base import Agent
+from navmem.agents.base import Agent, GoalSpec
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, Observation, Simulator
 from navmem.tasks.episode import Episode
@@ -64,7 +64,7 @@ def run_episode(sim: Simulator, agent: Agent, episode: Episode, max_steps: int =
     if not episode.goals:
         raise NavmemError(f"episode {episode.episode_id!r} has no goals")
     obs = sim.reset(episode)
-    agent.reset(episode)
+    agent.reset(GoalSpec.from_episode(episode))
     chain = [g.instruction or episode.instruction for g in episode.goals]
 
     position = _vec(obs.state.position)

@@ -1,6 +1,6 @@
 """Simulator protocol and the plain data that crosses it.
 
-Conventions (Habitat's): metres, y up, the agent stands on the floor (position y = 0) and looks
+Conventions (Habitat's): metres, y up, the agent's position is its base on the floor; it looks
 along -z at heading 0. `heading` is the yaw about +y in radians; TURN_LEFT increases it, so the
 forward vector is (-sin h, 0, -cos h). Episodes store the heading as a quaternion [x, y, z, w]
 = [0, sin(h/2), 0, cos(h/2)]; `heading_to_quaternion` / `quaternion_to_heading` convert.
@@ -9,7 +9,7 @@ forward vector is (-sin h, 0, -cos h). Episodes store the heading as a quaternio
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import TYPE_CHECKING, Protocol
@@ -91,10 +91,72 @@ class Observation:
     info: dict = field(default_factory=dict)
 
 
-class Simulator(Protocol):
+@dataclass(frozen=True)
+class Island:
+    """One connected navigable region: its area, a point on it, and the radius of its bounding circle."""
+
+    index: int
+    area_m2: float
+    radius_m: float
+    point: Vec3
+
+
+class Navigable(Protocol):
+    """The walkable space of the loaded scene: what samplers, planners, metrics and preflight use.
+
+    Points are world positions (metres, y up) of the agent's base on the floor. Nothing here assumes
+    one floor at height 0: a backend reports the floors it has and the floor each point stands on.
+    """
+
+    def geodesic_distance(self, a: Vec3, b: Vec3 | Sequence[Vec3]) -> float:
+        """Shortest walkable distance from a to b (or the nearest of several b); inf if unreachable."""
+        ...
+
+    def snap(self, p: Vec3, max_distance: float) -> Vec3 | None:
+        """The nearest navigable point within `max_distance` metres of p (on p's floor), else None."""
+        ...
+
+    def is_navigable(self, p: Vec3) -> bool:
+        """Whether the agent can stand at p."""
+        ...
+
+    def sample_navigable(self, rng: np.random.Generator) -> Vec3:
+        """A navigable point drawn from the loaded scene (uniform over its navigable area)."""
+        ...
+
+    def shortest_path(self, a: Vec3, b: Vec3) -> list[Vec3]:
+        """Waypoints of a shortest walkable path from a to b ([] when unreachable)."""
+        ...
+
+    def islands(self) -> list[Island]:
+        """The connected navigable regions, largest first."""
+        ...
+
+    def island_of(self, p: Vec3) -> int | None:
+        """Index (into `islands()`) of the region p stands on, None when p is not navigable."""
+        ...
+
+    def floor_heights(self) -> list[float]:
+        """The height (y) of each floor, lowest first."""
+        ...
+
+    def floor_of(self, p: Vec3) -> int:
+        """Index (into `floor_heights()`) of the floor nearest below p."""
+        ...
+
+    def bounds(self) -> tuple[Vec3, Vec3]:
+        """Axis-aligned (lower, upper) corners of the navigable space."""
+        ...
+
+
+class Simulator(Navigable, Protocol):
     """What agents, samplers and the evaluation harness need from a simulator."""
 
     config: SimConfig
+
+    def load_scene(self, scene_id: str) -> None:
+        """Make `scene_id` the loaded scene (a no-op when it already is)."""
+        ...
 
     def reset(self, episode: Episode) -> Observation:
         """Load the episode's scene if needed and place the agent at its start."""
@@ -112,17 +174,14 @@ class Simulator(Protocol):
         """The current agent state."""
         ...
 
-    def geodesic_distance(self, a: Vec3, b: Vec3 | Sequence[Vec3]) -> float:
-        """Shortest walkable distance from a to b (or the nearest of several b); inf if unreachable."""
-        ...
-
-    def snap(self, p: Vec3) -> Vec3 | None:
-        """The nearest navigable point to p, or None when none lies close by."""
-        ...
-
     def close(self) -> None:
         """Release renderer resources."""
         ...
+
+
+# Builds a simulator with no scene loaded; generation and evaluation workers each call it once.
+# It must pickle (a module-level function or a functools.partial of one) to reach spawned workers.
+SimulatorFactory = Callable[[], Simulator]
 
 
 def heading_to_quaternion(heading: float) -> tuple[float, float, float, float]:
