@@ -14,6 +14,7 @@ from navmem.models.tiny import tiny_tokenizer
 
 FIELDS = ("frames", "rate", "tokens_per_frame", "context_tokens", "prefill_s", "decision_s", "recompute_s",
           "peak_mem_mb", "fits")
+SPREAD = ("prefill", "decision", "recompute", "append")
 
 
 def _args(*extra: str) -> argparse.Namespace:
@@ -49,6 +50,8 @@ def test_smoke_run_prints_one_json_line_per_cell(capsys) -> None:
             # hidden 64 = eight 8-wide heads and one kv head: 2 layers x (K and V) x 8 x fp32 per token
             assert c["kv_cache_mb"] * 2**20 == pytest.approx(c["context_tokens"] * 2 * 2 * 1 * 8 * 4)
             assert "reused" in c["visual_tokens"]
+            for name in SPREAD:  # every timed figure is a median with its spread beside it
+                assert c[f"{name}_min_s"] <= c[f"{name}_s"] <= c[f"{name}_max_s"]
         else:
             assert "exceeds the budget of 420 tokens" in c["why"] and c["prefill_s"] is None
     assert [c["fits"] for c in cells] == [c["context_tokens"] + 3 + _query_len() <= 420 for c in cells]
@@ -70,12 +73,17 @@ def test_lm_shape_keeps_3b_proportions() -> None:
     assert 2 * kv * (256 // heads) / 256 == 2 * 2 * 128 / 2048
 
 
-def test_paired_ratios_side_by_side() -> None:
+def test_paired_ratios_are_interleaved_medians() -> None:
     args = _args("--max-context-tokens", "100000", "--layers", "1")
     rb = bench.RateBench(16, args, __import__("torch").device("cpu"))
     paired = bench.paired_ratios(rb, rounds=1)
-    assert paired["decision_500_over_50"] == pytest.approx(paired["decision_500_s"] / paired["decision_50_s"])
-    assert paired["recompute_over_decision_200"] == pytest.approx(paired["recompute_200_s"] / paired["decision_200_s"])
+    assert paired["rounds"] == 5  # at least five rounds whatever is asked
+    for ratio, num, den in (("decision_500_over_50", "decision_500", "decision_50"),
+                            ("recompute_over_decision_200", "recompute_200", "decision_200")):
+        assert paired[f"{ratio}_min"] <= paired[ratio] <= paired[f"{ratio}_max"]
+        # every round's ratio lies between the extreme ratios of the two series
+        assert paired[f"{ratio}_min"] >= paired[f"{num}_min_s"] / paired[f"{den}_max_s"] * (1 - 1e-2)
+        assert paired[f"{ratio}_max"] <= paired[f"{num}_max_s"] / paired[f"{den}_min_s"] * (1 + 1e-2)
     args.max_context_tokens = 1000
     assert bench.paired_ratios(rb, rounds=1) == {}  # 500 frames do not fit: no paired figures
 

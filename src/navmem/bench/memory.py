@@ -7,7 +7,7 @@ of 720×640 at compression rates 1×, 4×, 16×, 64×. For every cell it reports
   (the whole memory: prompt prefix + one (pose, frame) segment per frame);
 - `prefill_s`: building the KV cache of the memory in one pass;
 - `decision_s`: one streaming decision on that cache (append the question, greedily generate
-  `--answer-tokens` tokens, crop back), the fastest of `--repeats` (the median is printed too);
+  `--answer-tokens` tokens, crop back);
 - `recompute_s`: the same decision by a memory-less agent (re-prefill everything, then decide);
 - `append_s`: adding one more real frame to the streaming memory (backbone + compressor + LM);
 - `peak_mem_mb`: peak memory of the cell. On CPU this is the growth of the process's peak resident
@@ -18,10 +18,13 @@ of 720×640 at compression rates 1×, 4×, 16×, 64×. For every cell it reports
   `torch.cuda.max_memory_allocated` after `reset_peak_memory_stats`;
 - `kv_cache_mb`: the exact bytes of the memory's key/value tensors.
 
+Every timed figure is the median of at least five runs (`--repeats`), with `*_min_s` and `*_max_s`
+beside it in the JSON line (see `navmem.bench.timing`).
+
 The summary line checks the acceptance ratios at 16x (30 tokens per frame): a decision at 500
 frames costs at most 3x one at 50, a full recompute at 200 frames costs at least 10x a decision.
-When the grid holds 50, 200 and 500 frames at 16x these are timed side by side (`paired_ratios`),
-not read off cells measured minutes apart.
+When the grid holds 50, 200 and 500 frames at 16x these are timed interleaved in one process
+(`paired_ratios`: per-round ratios, their median quoted), not read off cells measured minutes apart.
 
 A cell whose memory plus question and answer exceeds `--max-context-tokens` (or, when measured,
 `--max-mem-mb`) is marked `fits: false` with `why` (the seed's "-"). To keep the CPU run short the
@@ -40,10 +43,10 @@ import re
 import resource
 import statistics
 import sys
-import time
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
+
+from navmem.bench.timing import MIN_REPEATS, Timing, interleaved, paired_ratio, repeat, synchronizer, time_once
 
 FRAMES = (50, 100, 200, 500)
 RATES = (1, 4, 16, 64)
@@ -70,6 +73,22 @@ class Cell:
     kv_cache_mb: float | None = None
     visual_tokens: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
+    timings: dict[str, Timing] = field(default_factory=dict)
+
+    def record(self, name: str, timing: Timing) -> None:
+        """Keep `timing` and set the `{name}_s` field to its median."""
+        self.timings[name] = timing
+        setattr(self, f"{name}_s", timing.median)
+
+    def json_line(self) -> dict[str, Any]:
+        """The cell as one JSON object: medians, their min/max, then the extra figures."""
+        line = {k: v for k, v in asdict(self).items() if k not in ("extra", "timings")}
+        for name, timing in self.timings.items():
+            line |= timing.fields(name)
+        line |= self.extra
+        if line["why"] is None:
+            del line["why"]
+        return line
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -84,7 +103,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-context-tokens", type=int, default=32768, help="token budget of one context")
     parser.add_argument("--max-mem-mb", type=float, default=None, help="memory budget of one cell (MiB)")
     parser.add_argument("--answer-tokens", type=int, default=12, help="tokens generated per decision")
-    parser.add_argument("--repeats", type=int, default=5, help="streaming decisions timed per cell (the fastest is reported)")
+    parser.add_argument("--repeats", type=int, default=MIN_REPEATS,
+                        help=f"runs per timed figure (the median is reported; at least {MIN_REPEATS})")
     parser.add_argument("--distinct-frames", type=int, default=4, help="real frames encoded per rate, then cycled")
     parser.add_argument("--seed", type=int, default=0, help="model weights and frames")
     parser.add_argument("--device", default="auto", help="cpu, cuda or auto")
@@ -154,18 +174,6 @@ class PeakMemory:
 
 
 # ----------------------------------------------------------------------------------- measuring
-def _timed(fn: Callable[[], object], device: Any) -> float:
-    import torch
-
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-    t0 = time.perf_counter()
-    fn()
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-    return time.perf_counter() - t0
-
-
 def _kv_mb(cache: Any) -> float:
     total = 0
     for layer in getattr(cache, "layers", []):
@@ -210,6 +218,7 @@ class RateBench:
         from navmem.models.tiny import tiny_navigator, tiny_tokenizer
 
         self.rate, self.device, self.args = rate, device, args
+        self.sync = synchronizer(device)
         heads, kv_heads, intermediate = lm_shape(args.hidden, args.kv_heads)
         self.nav = tiny_navigator(
             rate=rate, seed=args.seed, hidden_size=args.hidden, num_hidden_layers=args.layers,
@@ -229,12 +238,12 @@ class RateBench:
             ids = torch.tensor([frame_segment_ids(tok, pose, self.tpf)])
             frame = torch.rand(1, 3, args.height, args.width, generator=g)
             seg_holder: list[Any] = []
-            encode.append(_timed(lambda: seg_holder.append(self.mem.embed(ids, frame)), device))
+            encode.append(time_once(lambda: seg_holder.append(self.mem.embed(ids, frame)), self.sync))
             if i < max(1, args.distinct_frames):
                 self.segments.append(seg_holder[0])
             else:  # the spare frame is the one `append` adds
                 self.segment_inputs = [ids, frame]
-        self.encode_s = statistics.median(encode)
+        self.encode = Timing.of(encode)
         self.segment_tokens = statistics.mean(s.length for s in self.segments)
         # warm-up: the first calls pay one-off allocations and kernel selection, not memory cost
         self.mem.load(self.prefix, self.segments)
@@ -250,7 +259,7 @@ class RateBench:
         args, device = self.args, self.device
         cell = Cell(
             frames=frames, rate=self.rate, tokens_per_frame=self.tpf, context_tokens=self.context_tokens(frames),
-            fits=True, encode_s=self.encode_s,
+            fits=True,
             visual_tokens=f"reused: {len(self.segments)} distinct real frames cycled to fill the memory",
         )  # fmt: skip
         needed = cell.context_tokens + self.query_ids.shape[1] + args.answer_tokens
@@ -261,26 +270,22 @@ class RateBench:
                 f"answer) exceeds the budget of {args.max_context_tokens} tokens"
             )
             return cell
-        mem = self.mem
+        mem, sync, n = self.mem, self.sync, args.repeats
         segs = [self.segments[i % len(self.segments)] for i in range(frames)]
+        cell.record("encode", self.encode)
         meter = PeakMemory(device)
         with meter:
-            cell.prefill_s = _timed(lambda: mem.load(self.prefix, segs), device)
+            cell.record("prefill", repeat(lambda: mem.load(self.prefix, segs), n, sync))
             cell.kv_cache_mb = _kv_mb(mem.cache)
-            times = [
-                _timed(lambda: mem.decide(self.query_ids, max_new_tokens=args.answer_tokens), device)
-                for _ in range(max(1, args.repeats))
-            ]
-            # min, not mean: on a shared CPU the least-disturbed run is the cost of the work itself
-            cell.decision_s = min(times)
-            cell.extra["decision_median_s"] = statistics.median(times)
+            cell.record("decision", repeat(lambda: mem.decide(self.query_ids, max_new_tokens=args.answer_tokens), n, sync))
 
             def recompute() -> None:
                 mem.rebuild()
                 mem.decide(self.query_ids, max_new_tokens=args.answer_tokens)
 
-            cell.recompute_s = _timed(recompute, device)
-            cell.append_s = _timed(lambda: mem.append(*self.segment_inputs), device)
+            cell.record("recompute", repeat(recompute, n, sync))
+            # each append adds one frame: after the repeats the memory is n frames longer (dropped below)
+            cell.record("append", repeat(lambda: mem.append(*self.segment_inputs), n, sync))
         cell.peak_mem_mb = meter.peak_mb()
         cell.extra["peak_mem_method"] = meter.method
         mem.load(self.prefix, [])  # release the big cache before the next cell
@@ -290,16 +295,16 @@ class RateBench:
         return cell
 
 
-def paired_ratios(bench: RateBench, rounds: int) -> dict[str, float]:
-    """The acceptance ratios measured side by side: 50 vs 500 frames, decision vs recompute at 200.
+def paired_ratios(bench: RateBench, rounds: int) -> dict[str, Any]:
+    """The acceptance ratios measured interleaved: 50 vs 500 frames, recompute vs decision at 200.
 
     The grid's cells run minutes apart, so on a shared machine their ratio also measures how the
-    load changed. Here the two sides alternate (A B A B ...) in one process and the fastest of each
-    is compared, so both see the same conditions.
+    load changed. Here the four pieces of work alternate in every round in one process, each round
+    gives one ratio, and the median over rounds is quoted, with the minimum and maximum beside it.
     """
     from navmem.memory.stream import StreamingMemory
 
-    args, device = bench.args, bench.device
+    args = bench.args
     mems = {}
     for n in (50, 200, 500):
         if bench.context_tokens(n) + bench.query_ids.shape[1] + args.answer_tokens > args.max_context_tokens:
@@ -307,28 +312,30 @@ def paired_ratios(bench: RateBench, rounds: int) -> dict[str, float]:
         mems[n] = StreamingMemory(bench.nav, max_frames=None)
         mems[n].load(bench.prefix, [bench.segments[i % len(bench.segments)] for i in range(n)])
 
-    def decide(n: int) -> float:
-        return _timed(lambda: mems[n].decide(bench.query_ids, max_new_tokens=args.answer_tokens), device)
+    def decide(n: int) -> Any:
+        return lambda: mems[n].decide(bench.query_ids, max_new_tokens=args.answer_tokens)
 
-    def recompute() -> float:
-        return _timed(lambda: (mems[200].rebuild(), mems[200].decide(bench.query_ids, args.answer_tokens)), device)
+    def recompute() -> None:
+        mems[200].rebuild()
+        mems[200].decide(bench.query_ids, max_new_tokens=args.answer_tokens)
 
-    d50, d500, d200, r200 = [], [], [], []
-    for i in range(max(1, rounds)):
-        d50.append(decide(50))
-        d500.append(decide(500))
-        d200.append(decide(200))
-        if i < 3:  # a recompute is a full prefill: three are enough for its minimum
-            r200.append(recompute())
-    return {
-        "decision_50_s": min(d50), "decision_500_s": min(d500), "decision_200_s": min(d200),
-        "recompute_200_s": min(r200),
-        "decision_500_over_50": min(d500) / min(d50), "recompute_over_decision_200": min(r200) / min(d200),
-    }
+    work = {"decision_50": decide(50), "decision_500": decide(500), "decision_200": decide(200), "recompute_200": recompute}
+    times = interleaved(work, rounds, bench.sync)
+    out: dict[str, Any] = {"rounds": len(times["decision_50"])}
+    for name, series in times.items():
+        out |= Timing.of(series).fields(name)
+    for name, (num, den) in {
+        "decision_500_over_50": ("decision_500", "decision_50"),
+        "recompute_over_decision_200": ("recompute_200", "decision_200"),
+    }.items():
+        ratio = paired_ratio(times[num], times[den])
+        out[name] = round(ratio.median, 3)
+        out[f"{name}_min"], out[f"{name}_max"] = round(ratio.min, 3), round(ratio.max, 3)
+    return out
 
 
 # ----------------------------------------------------------------------------------- reporting
-def summarise(cells: list[Cell], paired: dict[str, float] | None = None) -> dict[str, Any]:
+def summarise(cells: list[Cell], paired: dict[str, Any] | None = None) -> dict[str, Any]:
     """The acceptance ratios (at the rate giving ~30 tokens per frame, 16x) and Tab. 3-style ratios.
 
     With `paired` (see `paired_ratios`) the two timing checks use the side-by-side figures; the
@@ -410,19 +417,16 @@ def run(args: argparse.Namespace) -> int:
     if args.threads is not None:
         torch.set_num_threads(max(1, args.threads))
     cells: list[Cell] = []
-    paired: dict[str, float] = {}
+    paired: dict[str, Any] = {}
     for rate in rates:
         bench = RateBench(rate, args, device)
         if rate == 16 and {50, 200, 500} <= set(frames):
-            paired = paired_ratios(bench, args.repeats + 2)
+            paired = paired_ratios(bench, args.repeats)
         for n in sorted(frames):
             cell = bench.measure(n)
             cells.append(cell)
             if args.json:
-                line = {k: v for k, v in asdict(cell).items() if k != "extra"} | cell.extra
-                if line["why"] is None:
-                    del line["why"]
-                print(json.dumps(line), flush=True)
+                print(json.dumps(cell.json_line()), flush=True)
         del bench
     summary = summarise(cells, paired)
     if args.json:
