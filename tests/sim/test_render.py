@@ -299,8 +299,11 @@ def test_bench_sim_measures_a_short_walk(house: House) -> None:
     rec = bench_renderer(house, "numpy", 16, steps=20, seed=1, repeats=1)
     assert rec["renderer"] == "numpy" and rec["resolution"] == 16 and rec["steps"] == 20
     assert rec["steps_per_s"] > 0 and rec["render_fps"] > 0 and 0.0 <= rec["collision_rate"] <= 1.0
+    assert rec["rounds"] == 5  # at least five interleaved rounds whatever is asked
+    assert rec["steps_per_s_min"] <= rec["steps_per_s"] <= rec["steps_per_s_max"]
+    assert rec["step_over_render_min"] <= rec["step_over_render"] <= rec["step_over_render_max"]
     field = bench_distance_field(house, runs=2, seed=1)
-    assert field["runs"] == 2 and field["ms_mean"] > 0
+    assert field["runs"] == 2 and field["ms_min"] <= field["ms_median"] <= field["ms_max"]
     follow = bench_follower(house, calls=10, seed=1)
     assert follow["calls"] == 10 and follow["goals"] >= 1
 

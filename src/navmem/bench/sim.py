@@ -4,9 +4,11 @@
 
 - per renderer (gl, numpy) and resolution (128, 224): `steps_per_s`, full `EmbeddedSimulator.step`
   calls (move, collide, render RGB + depth + semantic), and `render_fps`, the renderer alone,
-  in the same process, on the same poses the walk visited;
+  in the same process, on the same poses the walk visited. The two passes alternate round by
+  round (`--repeats` rounds, at least five): rates are medians over rounds with min and max beside
+  them, and `step_over_render` is the median of the per-round ratios;
 - `distance_field`: milliseconds for one geodesic distance field on a large (12-room) house, each
-  from a different source so the grid's field cache never answers;
+  from a different source so the grid's field cache never answers (median, min, max);
 - `follower`: milliseconds per `ShortestPathFollower.next_action` while it drives the agent to
   goals, with and without the calls that build a new goal's field.
 
@@ -26,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from navmem.bench.timing import MIN_REPEATS, Timing, paired_ratio
+
 DEFAULT_RENDERERS = "gl,numpy"
 DEFAULT_RESOLUTIONS = "128,224"
 
@@ -36,7 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--renderers", default=DEFAULT_RENDERERS, help="comma-separated: gl, numpy")
     parser.add_argument("--resolutions", default=DEFAULT_RESOLUTIONS, help="comma-separated square image sizes")
     parser.add_argument("--seed", type=int, default=0, help="house and walk seed")
-    parser.add_argument("--repeats", type=int, default=3, help="timed passes per measurement; the best counts")
+    parser.add_argument("--repeats", type=int, default=MIN_REPEATS,
+                        help=f"interleaved rounds of (simulator pass, renderer pass); at least {MIN_REPEATS}")
     parser.add_argument("--field-runs", type=int, default=10, help="distance fields to time on the large house")
     parser.add_argument("--follower-steps", type=int, default=300, help="follower calls to time")
     parser.add_argument("--json", action="store_true", help="JSON lines (the default output; kept for scripts)")
@@ -76,13 +81,13 @@ def _start_state(sim: Any, rng: np.random.Generator) -> Any:
 
 
 def bench_renderer(
-    house: Any, renderer: str, resolution: int, steps: int, seed: int, repeats: int = 3
+    house: Any, renderer: str, resolution: int, steps: int, seed: int, repeats: int = MIN_REPEATS
 ) -> dict[str, Any]:
-    """Time `steps` simulator steps with one renderer, then the renderer alone on the same poses.
+    """Time `steps` simulator steps with one renderer, and the renderer alone on the same poses.
 
-    The walk is recorded once (its choices react to collisions), then replayed `repeats` times
-    from the same start; the best pass counts, as `timeit` does, because on a shared machine the
-    slower passes measure the neighbours rather than the code.
+    The walk is recorded once (its choices react to collisions), then replayed from the same start;
+    each round times one simulator pass and then one renderer pass, so both sides of the ratio see
+    the same state of a shared machine.
     """
     from navmem.sim.base import Action, SimConfig
     from navmem.sim.embedded import EmbeddedSimulator
@@ -100,40 +105,47 @@ def bench_renderer(
         for _ in range(steps):
             actions.append(Action(walk.next(collided)))
             collided = bool(sim.step(actions[-1]).collided)  # also warms caches and the GL pipeline
-        step_s = math.inf
-        for _ in range(max(1, repeats)):
-            sim.set_state(start)
-            states = []
-            collisions = 0
-            t0 = time.perf_counter()
-            for action in actions:
-                obs = sim.step(action)
-                collisions += obs.collided
-                states.append(obs.state)
-            step_s = min(step_s, time.perf_counter() - t0)
+        rend = make_renderer(house, config)
+        try:
+            step_times, render_times = [], []
+            states = [sim.set_state(start).state]
+            for action in actions:  # the poses the walk visits, for the renderer pass
+                states.append(sim.step(action).state)
+            rend.render(states[0])
+            for _ in range(max(repeats, MIN_REPEATS)):
+                sim.set_state(start)
+                collisions = 0
+                t0 = time.perf_counter()
+                for action in actions:
+                    collisions += sim.step(action).collided
+                step_times.append(time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                for s in states[1:]:
+                    rend.render(s)
+                render_times.append(time.perf_counter() - t0)
+            device = getattr(rend, "device", "cpu (numpy)")
+        finally:
+            rend.close()
     finally:
         sim.close()
-    rend = make_renderer(house, config)
-    try:
-        rend.render(states[0])
-        render_s = math.inf
-        for _ in range(max(1, repeats)):
-            t0 = time.perf_counter()
-            for s in states:
-                rend.render(s)
-            render_s = min(render_s, time.perf_counter() - t0)
-        device = getattr(rend, "device", "cpu (numpy)")
-    finally:
-        rend.close()
+    step, render = Timing.of(step_times), Timing.of(render_times)
+    ratio = paired_ratio(step_times, render_times)
     boxes = sum(len(o.parts) for o in house.objects)
     return {
         "bench": "sim",
         "renderer": renderer,
         "resolution": resolution,
-        "steps_per_s": round(steps / step_s, 1),
-        "render_fps": round(steps / render_s, 1),
+        "steps_per_s": round(steps / step.median, 1),
+        "steps_per_s_min": round(steps / step.max, 1),
+        "steps_per_s_max": round(steps / step.min, 1),
+        "render_fps": round(steps / render.median, 1),
+        "render_fps_min": round(steps / render.max, 1),
+        "render_fps_max": round(steps / render.min, 1),
+        "step_over_render": round(ratio.median, 3),
+        "step_over_render_min": round(ratio.min, 3),
+        "step_over_render_max": round(ratio.max, 3),
         "steps": steps,
-        "repeats": max(1, repeats),
+        "rounds": step.n,
         "collision_rate": round(collisions / steps, 3),
         "boxes": boxes,
         "device": device,
@@ -162,8 +174,9 @@ def bench_distance_field(house: Any, runs: int, seed: int) -> dict[str, Any]:
         "rooms": len(house.rooms),
         "grid_shape": list(grid.shape),
         "runs": runs,
-        "ms_mean": round(1e3 * float(np.mean(times)), 2),
         "ms_median": round(1e3 * float(np.median(times)), 2),
+        "ms_min": round(1e3 * float(np.min(times)), 2),
+        "ms_max": round(1e3 * float(np.max(times)), 2),
     }
 
 
@@ -204,6 +217,8 @@ def bench_follower(house: Any, calls: int, seed: int) -> dict[str, Any]:
         "goals": int(sum(first_of_goal)),
         "ms_mean": round(1e3 * float(arr.mean()), 3),
         "ms_steady_median": round(1e3 * float(np.median(steady)), 3) if steady.size else None,
+        "ms_steady_min": round(1e3 * float(np.min(steady)), 3) if steady.size else None,
+        "ms_steady_max": round(1e3 * float(np.max(steady)), 3) if steady.size else None,
     }
 
 
