@@ -1,0 +1,430 @@
+"""Imitation data for step-wise action policies: behaviour cloning from the shortest-path follower, DAgger.
+
+The expert is `navmem.sim.follower.ShortestPathFollower`: from any state it names the action that
+follows the goal's geodesic field, so it can label states the expert itself would never visit.
+
+**Rollouts** (`dagger_rollout`). The agent starts at the episode's start in the simulator. At each
+step t the follower labels the current state (`labels[t]`); with probability `beta` the executed
+action is that label, else the policy's (`policy_act(obs)`, called at every step when beta < 1 so
+a policy with memory sees every frame). The rollout ends when the executed action is STOP or after
+`max_steps` steps. beta = 1 is pure behaviour cloning (the policy is never consulted); beta = 0
+follows the policy, still labelling every visited state with the follower's action. DAgger's round
+r uses beta = p ** r (`dagger_beta`; Ross et al. 2011 as VLN-CE schedules it, with p = 0 meaning 0).
+
+**Samples.** One per step: the frames so far (oldest first, the current one last), the instruction,
+the follower's label, the step index and the inflection flag (True at step 0 and wherever the label
+differs from the previous label, as VLN-CE's `IWTrajectoryDataset` computes it). Inflection
+weighting (Krantz et al. 2020, VLN-CE) gives inflection samples weight w and the others 1, and
+normalises by the weights: an episode's loss is sum_t w_t l_t / sum_t w_t
+(`navmem.data.imitation_loader.weighted_action_loss`); `inflection_coefficient` gives VLN-CE's
+choice of w, the inverse frequency of inflections.
+
+**Episodes.** Move-to episodes only, one goal each: Stage-1 R-Nav ("move to the X") and the
+Stage-2 enriched, cross-validated VLMB sentence of the same episode (seed 001 trains on both:
+"each sample contains a R-Nav instruction and a VLMB instruction"). Composed multi-step episodes
+are evaluation-only and refused (`check_trainable`).
+
+**The `bc` pipeline** (`generate_shard(scene_id, config, sim)`): the vlmb pipeline
+(`navmem.data.vlmb.generate_shard`) samples, enriches and cross-validates the house's single-segment
+episodes; each kept episode is then rolled out by the follower in the simulator (beta = 1), and
+becomes one episode row, one step row and frame per step, and one sample per step and instruction
+source ("rnav", "vlmb" or both, sharing the episode's frames). Sample rows keep the store's columns:
+`memory_frames` = frames 0..t, `target_action` = the label; `extra_json` holds step, inflection,
+executed action, beta, round and instruction source. `dagger_shard` makes a DAgger round's shard
+from the same episodes (read back with `bc_episodes`) and a policy.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import json
+import math
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, fields
+from typing import Any, Protocol
+
+import numpy as np
+
+from navmem.data import vlmb
+from navmem.data.chat import ChatSettings
+from navmem.data.moveto import FOLLOWER_STEP_CAP, split_of
+from navmem.data.shard import EPISODE_COLUMNS, Shard
+from navmem.data.validate import FILTERS
+from navmem.errors import NavmemError
+from navmem.scene.house import seed_from_scene_id
+from navmem.sim.base import Action, AgentState, Observation, SimConfig
+from navmem.sim.follower import ShortestPathFollower
+from navmem.tasks.episode import Episode
+
+PIPELINE = "bc"
+INSTRUCTION_SOURCES = ("rnav", "vlmb")
+INSTRUCTION_CHOICES = ("rnav", "vlmb", "both")
+EXPERT_FAILED = "bc: expert did not stop inside the goal radius"
+
+PolicyAct = Callable[[Observation], "Action | int | str"]
+
+
+class Expert(Protocol):
+    """What labels a state: the follower's `next_action`."""
+
+    def next_action(self, state: AgentState, goal: Sequence[float], radius: float) -> Action:
+        """The expert's action from `state` towards `goal`."""
+        ...
+
+
+def make_expert(sim: Any) -> ShortestPathFollower:
+    """A fresh shortest-path follower for the simulator's loaded scene and motion settings.
+
+    Fresh per rollout: the follower remembers the heading it is turning to at a spot, so sharing
+    one across rollouts would let one episode's decision leak into the next.
+    """
+    # The follower of today reads the embedded backend's grid; once the follower sits on the
+    # Navigable protocol (sim/ refactor), this is the one line to change.
+    return ShortestPathFollower(sim.navgrid, sim.config.forward_step, sim.config.turn_deg)
+
+
+# ----------------------------------------------------------------------------- rollouts
+@dataclass
+class Rollout:
+    """One rolled-out episode: per step the state, frame, label and executed action."""
+
+    episode_id: str
+    instruction: str
+    beta: float
+    states: list[AgentState] = field(default_factory=list)
+    frames: list[np.ndarray] = field(default_factory=list)
+    labels: list[Action] = field(default_factory=list)  # the follower's action from states[t]
+    executed: list[Action] = field(default_factory=list)  # what the agent did at step t
+    final_state: AgentState | None = None
+    final_distance: float = math.inf  # geodesic, from the final state to the goal
+    radius: float = 0.0
+
+    @property
+    def stopped(self) -> bool:
+        """Whether the rollout ended with an executed STOP (not the step cap)."""
+        return bool(self.executed) and self.executed[-1] == Action.STOP
+
+    @property
+    def success(self) -> bool:
+        """Stopped within the goal's radius (the move-to success criterion)."""
+        return self.stopped and self.final_distance <= self.radius
+
+    @property
+    def inflections(self) -> np.ndarray:
+        """Inflection flags of the labels (see `inflection_flags`)."""
+        return inflection_flags(self.labels)
+
+
+def check_trainable(episode: Episode) -> None:
+    """NavmemError unless the episode is a single-goal move-to episode allowed in training data."""
+    if len(episode.goals) != 1:
+        raise NavmemError(
+            f"episode {episode.episode_id}: {len(episode.goals)} goals; composed multi-step episodes are "
+            "evaluation-only and never become training samples"
+        )
+    if episode.info.get("eval_only"):
+        raise NavmemError(f"episode {episode.episode_id}: marked eval_only; it never becomes training samples")
+
+
+def dagger_beta(p: float, round_index: int) -> float:
+    """beta = p ** round (round 0 is pure behaviour cloning unless p = 0, which means beta = 0 throughout)."""
+    if not 0.0 <= float(p) <= 1.0 or not math.isfinite(float(p)):
+        raise NavmemError(f"DAgger p must lie in [0, 1], got {p!r}")
+    if int(round_index) < 0:
+        raise NavmemError(f"DAgger round must be >= 0, got {round_index!r}")
+    return 0.0 if p == 0.0 else float(p) ** int(round_index)
+
+
+def dagger_rollout(
+    sim: Any,
+    episode: Episode,
+    policy_act: PolicyAct | None,
+    beta: float,
+    rng: np.random.Generator,
+    max_steps: int = FOLLOWER_STEP_CAP,
+    expert: Expert | None = None,
+) -> Rollout:
+    """Roll the episode out mixing expert and policy by `beta`; every visited state labelled (module doc).
+
+    `policy_act(obs)` returns the policy's action for the observation (an agent's `act`, already
+    `reset` for this episode); it may be None only when beta = 1. `rng` draws one uniform per
+    step whatever beta is, so a rollout depends only on (episode, policy, beta, rng's seed).
+    """
+    check_trainable(episode)
+    beta = float(beta)
+    if not 0.0 <= beta <= 1.0:
+        raise NavmemError(f"beta must lie in [0, 1], got {beta!r}")
+    if policy_act is None and beta < 1.0:
+        raise NavmemError(f"beta = {beta:g} < 1 mixes in the policy, but no policy was given")
+    if int(max_steps) < 1:
+        raise NavmemError(f"max_steps must be >= 1, got {max_steps!r}")
+    goal = episode.goals[0]
+    expert = expert if expert is not None else make_expert(sim)
+    rollout = Rollout(episode.episode_id, episode.instruction, beta, radius=float(goal.radius))
+    obs = sim.reset(episode)
+    for _ in range(int(max_steps)):
+        obs.instruction = episode.instruction
+        label = Action.parse(expert.next_action(obs.state, goal.position, goal.radius))
+        use_expert = bool(rng.random() < beta)
+        chosen = Action.parse(policy_act(obs)) if policy_act is not None and beta < 1.0 else None
+        action = label if use_expert or chosen is None else chosen
+        rollout.states.append(obs.state)
+        rollout.frames.append(np.array(obs.rgb, dtype=np.uint8, copy=True))
+        rollout.labels.append(label)
+        rollout.executed.append(action)
+        if action == Action.STOP:
+            break
+        obs = sim.step(action)
+    rollout.final_state = obs.state
+    rollout.final_distance = float(sim.geodesic_distance(obs.state.position, goal.position))
+    return rollout
+
+
+def expert_rollout(sim: Any, episode: Episode, max_steps: int = FOLLOWER_STEP_CAP,
+                   expert: Expert | None = None) -> Rollout:
+    """Pure behaviour cloning: the follower drives (beta = 1)."""
+    return dagger_rollout(sim, episode, None, 1.0, np.random.default_rng(0), max_steps, expert)
+
+
+# ----------------------------------------------------------------------------- inflection weighting
+def inflection_flags(labels: Sequence[int]) -> np.ndarray:
+    """True at step 0 and wherever the label differs from the previous one (VLN-CE's definition)."""
+    a = np.asarray([int(x) for x in labels], dtype=np.int64)
+    flags = np.ones(a.shape, dtype=bool)
+    if a.size > 1:
+        flags[1:] = a[1:] != a[:-1]
+    return flags
+
+
+def inflection_weights(flags: Sequence[bool], weight: float) -> np.ndarray:
+    """Per-sample weights: `weight` at inflections, 1 elsewhere (weight 1 switches weighting off)."""
+    if not (math.isfinite(float(weight)) and float(weight) > 0.0):
+        raise NavmemError(f"inflection weight must be a finite number > 0, got {weight!r}")
+    return np.where(np.asarray(flags, dtype=bool), float(weight), 1.0)
+
+
+def inflection_coefficient(flags: Sequence[bool]) -> float:
+    """VLN-CE's inflection weight: the inverse frequency of inflections (steps / inflection steps)."""
+    f = np.asarray(flags, dtype=bool)
+    if f.size == 0 or not f.any():
+        raise NavmemError("no inflection steps to compute an inflection coefficient from")
+    return float(f.size / f.sum())
+
+
+# ----------------------------------------------------------------------------- the bc pipeline
+@dataclass(frozen=True)
+class BcConfig:
+    """Everything that decides a bc shard (saved with the dataset; two levels deep at most)."""
+
+    seed: int = 0
+    episodes_per_house: int = field(default=8, metadata={"help": "Stage-1 episodes sampled per house (before filtering)"})
+    frame_size: int = field(default=128, metadata={"help": "frame width and height in pixels"})
+    instructions: str = field(default="both", metadata={"help": "instruction per sample: rnav, vlmb or both (two samples per step)"})
+    enricher: str = field(default="ground_truth", metadata={"help": "Stage-2 enricher: ground_truth or chat"})
+    chat: ChatSettings = field(default_factory=ChatSettings)
+    cross_validate: bool = field(default=True, metadata={"help": "apply VLMB's cross-validation filters (off: the ablation)"})
+    min_target_pixels: int = field(default=20, metadata={"help": "fewest target pixels in the first frame"})
+    attempts_per_episode: int = field(default=40, metadata={"help": "Stage-1 start poses tried per requested episode"})
+    step_cap: int = field(default=FOLLOWER_STEP_CAP, metadata={"help": "expert rollout step cap per episode"})
+
+    def __post_init__(self) -> None:
+        if self.instructions not in INSTRUCTION_CHOICES:
+            raise NavmemError(f"bc config: instructions {self.instructions!r}; choose one of: "
+                              f"{', '.join(INSTRUCTION_CHOICES)}")
+        for name in ("episodes_per_house", "step_cap", "attempts_per_episode"):
+            if int(getattr(self, name)) < 1:
+                raise NavmemError(f"bc config: {name} must be >= 1, got {getattr(self, name)!r}")
+        self.vlmb_config()  # the enricher, frame size and thresholds are checked there
+
+    @property
+    def sources(self) -> tuple[str, ...]:
+        """The instruction sources each step becomes a sample for."""
+        return INSTRUCTION_SOURCES if self.instructions == "both" else (self.instructions,)
+
+    def vlmb_config(self) -> vlmb.VlmbConfig:
+        """Stages 1-2 and cross-validation: single segments only (compositions never train)."""
+        return vlmb.VlmbConfig(
+            seed=self.seed, episodes_per_house=self.episodes_per_house, segments=1, frame_size=self.frame_size,
+            enricher=self.enricher, chat=self.chat, filters=FILTERS if self.cross_validate else (),
+            min_target_pixels=self.min_target_pixels, attempts_per_episode=self.attempts_per_episode,
+            step_cap=self.step_cap,
+        )
+
+    def sim_config(self) -> SimConfig:
+        """The simulator settings this config needs."""
+        return SimConfig(width=self.frame_size, height=self.frame_size)
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> BcConfig:
+        """Rebuild from `dataclasses.asdict` output; NavmemError on unknown keys."""
+        unknown = sorted(set(d) - {f.name for f in fields(BcConfig)})
+        if unknown:
+            raise NavmemError(f"bc config: unknown field(s) {unknown}")
+        kw = dict(d)
+        if isinstance(kw.get("chat"), dict):
+            bad = sorted(set(kw["chat"]) - {f.name for f in fields(ChatSettings)})
+            if bad:
+                raise NavmemError(f"bc config: unknown chat field(s) {bad}")
+            kw["chat"] = ChatSettings(**kw["chat"])
+        return BcConfig(**kw)
+
+
+@dataclass(frozen=True)
+class BcEpisode:
+    """A trainable episode and its instruction per source ("rnav", "vlmb")."""
+
+    episode: Episode
+    instructions: dict[str, str]
+
+    def with_source(self, source: str) -> Episode:
+        """The episode carrying the instruction of `source`."""
+        if source not in self.instructions:
+            raise NavmemError(f"episode {self.episode.episode_id}: no {source!r} instruction "
+                              f"(has {sorted(self.instructions)})")
+        return dataclasses.replace(self.episode, instruction=self.instructions[source])
+
+
+def generate_shard(scene_id: str, config: BcConfig, sim: Any) -> Shard:
+    """One house's behaviour-cloning data (module doc): vlmb's kept episodes, rolled out by the follower."""
+    if not isinstance(config, BcConfig):
+        raise NavmemError(f"bc pipeline takes a BcConfig, got {type(config).__name__}")
+    scene_id = str(scene_id)
+    source_shard = _vlmb_shard(scene_id, config.vlmb_config(), sim)
+    shard = _new_shard(scene_id)
+    shard.rejected.update(source_shard.rejected)
+    for row in source_shard.episodes:
+        item = _bc_episode_of_vlmb_row(row)
+        rollout = expert_rollout(sim, item.episode, config.step_cap)
+        if not rollout.success:
+            shard.rejected[EXPERT_FAILED] += 1
+            continue
+        add_rollout(shard, rollout, item, config.sources, round_index=0, split=str(row["split"]))
+    return shard
+
+
+def dagger_shard(
+    scene_id: str,
+    episodes: Sequence[BcEpisode],
+    config: BcConfig,
+    sim: Any,
+    make_policy: Callable[[Episode], PolicyAct],
+    round_index: int,
+    p: float,
+) -> Shard:
+    """DAgger round `round_index` over one house's episodes: beta = p ** round, labels by the follower.
+
+    `make_policy(episode)` returns the policy's act function for one episode (e.g. an agent reset
+    with `GoalSpec.from_episode(episode)`, returning its `act`); it sees the instruction of the
+    source being rolled out. Each (episode, source) is one rollout, with its own id
+    "<episode>_<source>_r<round>" and its own frames; rollout k draws from
+    default_rng([seed, house, round, k]), so a round depends only on its arguments.
+    """
+    beta = dagger_beta(p, round_index)
+    shard = _new_shard(str(scene_id))
+    house = seed_from_scene_id(str(scene_id))
+    k = 0
+    for item in episodes:
+        if item.episode.scene_id != scene_id:
+            raise NavmemError(f"episode {item.episode.episode_id} is in {item.episode.scene_id}, not {scene_id}")
+        for source in config.sources:
+            episode = item.with_source(source)
+            rng = np.random.default_rng([int(config.seed), house, int(round_index), k])
+            k += 1
+            policy = make_policy(episode) if beta < 1.0 else None
+            rollout = dagger_rollout(sim, episode, policy, beta, rng, config.step_cap)
+            rollout.episode_id = f"{episode.episode_id}_{source}_r{int(round_index)}"
+            add_rollout(shard, rollout, item, (source,), round_index=int(round_index),
+                        split=str(item.episode.info.get("split", split_of(house))))
+    return shard
+
+
+def bc_episodes(reader: Any, scene_id: str | None = None) -> list[BcEpisode]:
+    """The trainable episodes recorded in a bc dataset's episode rows (round 0), optionally of one scene."""
+    from navmem.data.loader import table_columns
+
+    cols = table_columns(reader.episodes, ("episode_id", "scene_id", "pipeline", "info_json"), "episodes")
+    out = []
+    for eid, sid, pipeline, info_json in zip(cols["episode_id"], cols["scene_id"], cols["pipeline"], cols["info_json"]):
+        if pipeline != PIPELINE or (scene_id is not None and sid != scene_id):
+            continue
+        try:
+            info = json.loads(info_json)
+            record, instructions, round_index = info["episode"], dict(info["instructions"]), int(info["round"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise NavmemError(f"bc episode row {eid!r}: info_json lacks the episode record ({exc})") from None
+        if round_index == 0:
+            out.append(BcEpisode(Episode.from_dict(record, source=f"bc episode {eid}"), instructions))
+    return out
+
+
+def add_rollout(shard: Shard, rollout: Rollout, item: BcEpisode, sources: Sequence[str], round_index: int,
+                split: str) -> None:
+    """Append one rollout as an episode row, step rows, frames and a sample per step and source."""
+    eid = rollout.episode_id
+    n = len(rollout.labels)
+    flags = rollout.inflections
+    info = {
+        "episode": item.episode.to_dict(),
+        "instructions": dict(item.instructions),
+        "sources": list(sources),
+        "round": int(round_index),
+        "beta": rollout.beta,
+        "success": rollout.success,
+        "stopped": rollout.stopped,
+        "final_distance": rollout.final_distance if math.isfinite(rollout.final_distance) else None,
+        "expert_steps": int(sum(1 for a, b in zip(rollout.labels, rollout.executed) if a == b)),
+    }
+    row = {"episode_id": eid, "scene_id": item.episode.scene_id, "split": split, "pipeline": PIPELINE,
+           "instruction": item.instructions[sources[0]], "num_steps": n, "info_json": json.dumps(info, sort_keys=True)}
+    if "house_seed" in EPISODE_COLUMNS:  # the table loses this column with the scene-id contract
+        row["house_seed"] = seed_from_scene_id(item.episode.scene_id)
+    shard.episodes.append({c: row[c] for c in EPISODE_COLUMNS})
+    for t, (state, executed) in enumerate(zip(rollout.states, rollout.executed)):
+        x, y, z = (float(v) for v in state.position)
+        shard.steps.append({"episode_id": eid, "step_index": t, "x": x, "y": y, "z": z,
+                            "heading": float(state.heading), "action": int(executed), "frame_index": t})
+    goal = item.episode.goals[0]
+    for source in sources:
+        for t in range(n):
+            extra = {"step": t, "inflection": bool(flags[t]), "executed_action": int(rollout.executed[t]),
+                     "beta": rollout.beta, "round": int(round_index), "instruction_source": source,
+                     "eval_only": False}
+            shard.samples.append({
+                "sample_id": f"{eid}_{source}_{t:04d}", "episode_id": eid, "pipeline": PIPELINE,
+                "instruction": item.instructions[source], "goal_kind": "moveto",
+                "goal_category": str(goal.category or ""), "answer": "", "answer_kind": "action",
+                "answer_x": None, "answer_y": None, "memory_frames": list(range(t + 1)),
+                "target_action": int(rollout.labels[t]), "goal_image_frame": -1,
+                "extra_json": json.dumps(extra, sort_keys=True),
+            })
+    shard.frames[eid] = np.stack(rollout.frames).astype(np.uint8) if n else np.zeros((0, 1, 1, 3), np.uint8)
+
+
+# ----------------------------------------------------------------------------- glue to the vlmb pipeline
+def _bc_episode_of_vlmb_row(row: dict[str, Any]) -> BcEpisode:
+    episode = vlmb.episode_from_row(row)
+    info = json.loads(row["info_json"])
+    check_trainable(episode)
+    return BcEpisode(episode, {"rnav": str(info["base_instruction"]), "vlmb": episode.instruction})
+
+
+def _vlmb_shard(scene_id: str, config: vlmb.VlmbConfig, sim: Any) -> Shard:
+    # The samplers move from house seeds to scene ids (the sim/ and data/ refactor); call whichever
+    # the installed vlmb pipeline takes, so this module works on both sides of that change.
+    first = next(iter(inspect.signature(vlmb.generate_shard).parameters))
+    return vlmb.generate_shard(scene_id if first == "scene_id" else seed_from_scene_id(scene_id), config, sim)
+
+
+def _new_shard(scene_id: str) -> Shard:
+    # Likewise `Shard` trades `house_seed: int` for `scene_id: str`.
+    if "scene_id" in {f.name for f in fields(Shard)}:
+        return Shard(scene_id=scene_id)  # type: ignore[call-arg]
+    return Shard(seed_from_scene_id(scene_id))
+
+
+def shard_counts(shard: Shard) -> dict[str, Any]:
+    """Episodes, samples and rejections of a bc shard, for printing."""
+    return {"episodes": len(shard.episodes), "samples": len(shard.samples),
+            "rejected": dict(sorted(Counter(shard.rejected).items()))}
