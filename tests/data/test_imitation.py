@@ -28,6 +28,7 @@ from navmem.data.imitation import (
     inflection_weights,
 )
 from navmem.data.imitation_loader import (
+    ChainedReader,
     EpisodeBatchSampler,
     ImitationDataset,
     ShardReader,
@@ -357,3 +358,28 @@ def test_bc_episodes_round_trip(shard, episodes) -> None:
     for item, row in zip(episodes, shard.episodes):
         assert isinstance(item, BcEpisode) and len(item.episode.goals) == 1
         assert item.with_source("rnav").instruction == json.loads(row["info_json"])["instructions"]["rnav"]
+
+
+def test_dataset_over_arrow_tables_and_chained_rounds(sim, shard, episodes) -> None:
+    import pyarrow as pa
+
+    class ArrowReader:  # the store's Dataset serves pyarrow tables
+        samples = pa.Table.from_pylist(shard.samples)
+        episodes = pa.Table.from_pylist(shard.episodes)
+        steps = pa.Table.from_pylist(shard.steps)
+
+        def frames(self, episode_id, indices):
+            return shard.frames[episode_id][list(indices)]
+
+    arrow = ImitationDataset(ArrowReader())
+    plain = ImitationDataset(ShardReader([shard]))
+    assert [arrow[i]["frame_ids"] for i in range(len(arrow))] == [plain[i]["frame_ids"] for i in range(len(plain))]
+    config = dataclasses.replace(CONFIG, instructions="rnav", step_cap=20)
+    round1 = dagger_shard(SCENE, episodes[:2], config, sim, lambda ep: ScriptedPolicy(0, stop_at=15), 1, 0.5)
+    chained = ImitationDataset(ChainedReader([ArrowReader(), ShardReader([round1])]))
+    assert len(chained) == len(shard.samples) + len(round1.samples)
+    last = chained[len(chained) - 1]
+    assert last["episode_id"].endswith("_rnav_r1")
+    assert np.array_equal(last["frames"][-1], round1.frames[last["episode_id"]][last["step"]])
+    with pytest.raises(NavmemError, match="appears in two"):
+        ChainedReader([ShardReader([shard]), ArrowReader()])

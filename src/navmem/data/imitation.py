@@ -53,7 +53,7 @@ from navmem.data.moveto import FOLLOWER_STEP_CAP, split_of
 from navmem.data.shard import EPISODE_COLUMNS, Shard
 from navmem.data.validate import FILTERS
 from navmem.errors import NavmemError
-from navmem.scene.house import seed_from_scene_id
+from navmem.scene.house import scene_id_for_seed, seed_from_scene_id
 from navmem.sim.base import Action, AgentState, Observation, SimConfig
 from navmem.sim.follower import ShortestPathFollower
 from navmem.tasks.episode import Episode
@@ -290,6 +290,8 @@ def generate_shard(scene_id: str, config: BcConfig, sim: Any) -> Shard:
     """One house's behaviour-cloning data (module doc): vlmb's kept episodes, rolled out by the follower."""
     if not isinstance(config, BcConfig):
         raise NavmemError(f"bc pipeline takes a BcConfig, got {type(config).__name__}")
+    if isinstance(scene_id, (int, np.integer)) and not isinstance(scene_id, bool):
+        scene_id = scene_id_for_seed(int(scene_id))  # the generation driver of before scene ids passes seeds
     scene_id = str(scene_id)
     source_shard = _vlmb_shard(scene_id, config.vlmb_config(), sim)
     shard = _new_shard(scene_id)

@@ -20,7 +20,8 @@ index) to dedup on; `collate_imitation` does it, and a policy's own collator may
   that epoch); the training loop records the batches it consumed and, on resume, calls
   `set_position(epoch, offset)`, after which iteration yields exactly the batches an uninterrupted
   run had left.
-- `ShardReader`: the reader protocol over in-memory `Shard`s (DAgger rounds before they are stored).
+- `ShardReader`: the reader protocol over in-memory `Shard`s (DAgger rounds before they are stored);
+  `ChainedReader` serves several readers as one (DAgger aggregates every round's data).
 - `weighted_action_loss`: VLN-CE's inflection-weighted cross-entropy normalisation.
 
 **Reader**: anything with `samples`, `episodes` (pyarrow tables or lists of row dicts) and
@@ -70,6 +71,37 @@ class ShardReader:
         if episode_id not in self._frames:
             raise NavmemError(f"no frames for episode {episode_id!r}")
         return self._frames[episode_id][list(indices)]
+
+
+class ChainedReader:
+    """Several readers as one (a stored bc dataset plus DAgger rounds: DAgger trains on all of them)."""
+
+    def __init__(self, readers: Sequence[Any]) -> None:
+        """Rows of every reader in order; an episode id may live in one reader only."""
+        if not readers:
+            raise NavmemError("no readers to chain")
+        self.readers = list(readers)
+        self.samples = [r for rd in self.readers for r in _rows(rd.samples)]
+        self.episodes = [r for rd in self.readers for r in _rows(rd.episodes)]
+        self.steps = [r for rd in self.readers for r in _rows(rd.steps)]
+        self._owner: dict[str, Any] = {}
+        for rd in self.readers:
+            for row in _rows(rd.episodes):
+                eid = str(row["episode_id"])
+                if eid in self._owner:
+                    raise NavmemError(f"episode {eid!r} appears in two of the chained readers")
+                self._owner[eid] = rd
+
+    def frames(self, episode_id: str, indices: Sequence[int]) -> np.ndarray:
+        """Frames `indices` of one episode, from the reader that holds it."""
+        if episode_id not in self._owner:
+            raise NavmemError(f"no episode {episode_id!r} in the chained readers")
+        return self._owner[episode_id].frames(episode_id, indices)
+
+
+def _rows(table: Any) -> list[dict[str, Any]]:
+    """Row dicts of a pyarrow table or a list of rows."""
+    return table.to_pylist() if hasattr(table, "to_pylist") else list(table)
 
 
 class ImitationDataset(Dataset):
