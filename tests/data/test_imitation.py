@@ -11,11 +11,13 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from navmem.agents.baselines import RandomAgent
 from navmem.data import store
 from navmem.data.imitation import (
     PIPELINE,
     BcConfig,
     BcEpisode,
+    agent_policy,
     bc_episodes,
     check_trainable,
     dagger_beta,
@@ -383,3 +385,15 @@ def test_dataset_over_arrow_tables_and_chained_rounds(sim, shard, episodes) -> N
     assert np.array_equal(last["frames"][-1], round1.frames[last["episode_id"]][last["step"]])
     with pytest.raises(NavmemError, match="appears in two"):
         ChainedReader([ShardReader([shard]), ArrowReader()])
+
+
+def test_dagger_with_an_agent(sim, episodes) -> None:
+    config = dataclasses.replace(CONFIG, instructions="vlmb", step_cap=12)
+    make = agent_policy(RandomAgent(seed=2, p_stop=0.0))
+    first = dagger_shard(SCENE, episodes[:1], config, sim, make, round_index=2, p=0.0)  # beta = 0: the agent drives
+    again = dagger_shard(SCENE, episodes[:1], config, sim, agent_policy(RandomAgent(seed=2, p_stop=0.0)), 2, 0.0)
+    assert first.steps == again.steps and first.samples == again.samples
+    steps = _steps(first, first.episodes[0]["episode_id"])
+    assert len(steps) == 12  # the step cap: a random agent that never stops
+    states = [AgentState((s["x"], s["y"], s["z"]), s["heading"]) for s in steps]
+    assert [s["target_action"] for s in first.samples] == [int(a) for a in _replayed_labels(sim, states, episodes[0].episode.goals[0])]

@@ -182,6 +182,17 @@ def dagger_rollout(
     return rollout
 
 
+def agent_policy(agent: Any) -> Callable[[Episode], PolicyAct]:
+    """`make_policy` for `dagger_shard` from an Agent: reset it for each episode, then step its `act`."""
+    from navmem.agents.base import GoalSpec
+
+    def make(episode: Episode) -> PolicyAct:
+        agent.reset(GoalSpec.from_episode(episode))
+        return agent.act
+
+    return make
+
+
 def expert_rollout(sim: Any, episode: Episode, max_steps: int = FOLLOWER_STEP_CAP,
                    expert: Expert | None = None) -> Rollout:
     """Pure behaviour cloning: the follower drives (beta = 1)."""
