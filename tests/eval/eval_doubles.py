@@ -14,7 +14,7 @@ import numpy as np
 from navmem.errors import NavmemError
 from navmem.eval.backend import Backend
 from navmem.sim.base import Action, AgentState, Observation, SimConfig, forward_vector, quaternion_to_heading
-from navmem.agents.base import GoalSpec
+from navmem.agents.base import AgentSpec, GoalSpec
 from navmem.tasks.episode import Episode, Goal
 
 HALF = 20.0  # the plane is the square |x|, |z| <= HALF; moves that would leave it are blocked
@@ -143,8 +143,9 @@ def plane_sim(config: SimConfig) -> PlaneSim:
     return PlaneSim(config)
 
 
-def plane_agent(name: str, sim: PlaneSim, seed: int) -> object:
+def plane_agent(spec: AgentSpec, sim: PlaneSim, seed: int) -> object:
     """Agent factory of the test backend: "walker" or "spinner" (never stops)."""
+    name = spec.name
     if name == "walker":
         return WalkerAgent(seed)
     if name == "spinner":

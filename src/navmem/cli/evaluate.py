@@ -7,32 +7,45 @@ import json
 import sys
 import time
 
+from navmem.cli.argtypes import int_in, key_value
+
 HELP = "evaluate an agent on episodes (resumable, parallel); writes results.jsonl, metrics.json, report.md"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of the verb."""
-    parser.add_argument("--agent", required=True, help="agent name (random, oracle, frontier, vlm)")
+    parser.add_argument("--agent", required=True, help="agent name (random, oracle, frontier, vlm, hiermem)")
+    parser.add_argument("--checkpoint", default=None,
+                        help="checkpoint directory of a trained policy (vlm, hiermem); recorded in run.json with a hash")
+    parser.add_argument("--set", dest="options", metavar="KEY=VALUE", type=key_value, action="append", default=[],
+                        help="an agent option, repeatable (e.g. --set decide_every=4); unknown keys list the valid ones")
     parser.add_argument("--episodes", required=True, help="episodes file (.json.gz or .json)")
     parser.add_argument("--out", required=True, help="run directory; rerunning the same command resumes it")
-    parser.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
-    parser.add_argument("--seed", type=int, default=0, help="run seed; each episode's agent seed derives from it")
-    parser.add_argument("--max-steps", type=int, default=500, help="step budget per episode (default 500)")
-    parser.add_argument("--report-samples", type=int, default=4, help="episodes pictured in report.md")
-    parser.add_argument("--size", type=int, default=128, help="frame width and height in pixels (default 128)")
+    parser.add_argument("--workers", type=int_in(1, 256), default=1, help="parallel worker processes (default 1)")
+    parser.add_argument("--seed", type=int_in(0, 2**63 - 1), default=0,
+                        help="run seed; each episode's agent seed derives from it")
+    parser.add_argument("--max-steps", type=int_in(1, 100_000), default=500, help="step budget per episode (default 500)")
+    parser.add_argument("--report-samples", type=int_in(0, 1000), default=4, help="episodes pictured in report.md")
+    parser.add_argument("--size", type=int_in(16, 2048), default=128,
+                        help="frame width and height in pixels, 16..2048 (default 128)")
     parser.add_argument("--renderer", default="auto", choices=("auto", "gl", "numpy"), help="renderer backend")
 
 
 def run(args: argparse.Namespace) -> int:
     """Run (or resume) the evaluation and print the headline metrics."""
+    from navmem.agents.base import AgentSpec
     from navmem.errors import NavmemError
-    from navmem.eval.runner import EvalConfig, evaluate
+    from navmem.eval.config import EvalConfig
+    from navmem.eval.runner import evaluate
     from navmem.sim.base import SimConfig
 
-    if args.size < 16:
-        raise NavmemError(f"--size must be at least 16 pixels, got {args.size}")
+    options: dict[str, str] = {}
+    for key, value in args.options:
+        if key in options:
+            raise NavmemError(f"--set {key}: given twice ({options[key]!r} and {value!r})")
+        options[key] = value
     config = EvalConfig(
-        agent=args.agent,
+        agent=AgentSpec(args.agent, args.checkpoint, options),
         seed=args.seed,
         max_steps=args.max_steps,
         sim=SimConfig(width=args.size, height=args.size, renderer=args.renderer),

@@ -12,6 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from navmem.agents.base import AgentSpec
 from navmem.sim.base import SimConfig
 
 
@@ -22,11 +23,18 @@ def embedded_simulator(config: SimConfig) -> Any:
     return EmbeddedSimulator(config)
 
 
-def baseline_agent(name: str, sim: Any, seed: int) -> Any:
-    """One of the agents of `navmem.agents.factory`."""
+def baseline_agent(spec: AgentSpec, sim: Any, seed: int) -> Any:
+    """One of the agents of `navmem.agents.factory`, built from its spec (name, checkpoint, options)."""
     from navmem.agents.factory import build_agent
 
-    return build_agent(name, sim, seed)
+    return build_agent(spec, sim, seed)
+
+
+def check_agent_spec(spec: AgentSpec) -> None:
+    """`navmem.agents.factory.check_spec`: refuse a bad spec before the run writes anything."""
+    from navmem.agents.factory import check_spec
+
+    check_spec(spec)
 
 
 @dataclass(frozen=True)
@@ -34,10 +42,12 @@ class Backend:
     """Factories for simulators and agents, and the agent names they accept."""
 
     sim_factory: Callable[[SimConfig], Any]
-    agent_factory: Callable[[str, Any, int], Any]
+    agent_factory: Callable[[AgentSpec, Any, int], Any]
     agent_names: tuple[str, ...]
     # Raises NavmemError for an episode that cannot be played (start off the map, goal unreachable).
     episode_check: Callable[[Any, SimConfig], None] | None = None
+    # Raises NavmemError for a spec that cannot be built (missing checkpoint, unknown option).
+    spec_check: Callable[[AgentSpec], None] | None = None
 
 
 def default_backend() -> Backend:
@@ -45,4 +55,4 @@ def default_backend() -> Backend:
     from navmem.agents.factory import AGENT_NAMES
     from navmem.eval.preflight import check_episodes_playable
 
-    return Backend(embedded_simulator, baseline_agent, tuple(AGENT_NAMES), check_episodes_playable)
+    return Backend(embedded_simulator, baseline_agent, tuple(AGENT_NAMES), check_episodes_playable, check_agent_spec)

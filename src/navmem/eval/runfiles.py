@@ -17,33 +17,31 @@ from pathlib import Path
 from typing import IO, Any
 
 from navmem.errors import NavmemError
+from navmem.eval.config import COMPARED_FIELDS, RUN_KEY_FIELD, describe_differences
 
 RESULTS_NAME = "results.jsonl"
 RUN_CONFIG_NAME = "run.json"
 LOCK_NAME = "run.lock"
 
-# Fields of run.json that must agree for two invocations to share a results file.
-COMPARED_FIELDS = ("agent", "seed", "max_steps", "sim", "episodes_sha256")
-
 
 def atomic_write_text(path: Path, text: str) -> None:
     """Write `text` to `path` through a temporary file and a rename."""
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    tmp.replace(path)
+    atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write `data` to `path` through a temporary file and a rename."""
+    """Write `data` to `path` through a temporary file and a rename; no temporary file survives a failure."""
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    tmp.replace(path)
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        tmp.replace(path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
 
 
 @contextlib.contextmanager
@@ -64,10 +62,21 @@ def run_lock(run_dir: Path) -> Iterator[None]:
 
 
 def append_record(fh: IO[str], record: dict[str, Any]) -> None:
-    """Append one JSON line and make it durable before returning."""
-    fh.write(json.dumps(record) + "\n")
+    """Append one JSON line and make it durable before returning.
+
+    If the write fails (a full disk), the file is cut back to its previous end, so no torn line
+    is left for the next run to find.
+    """
     fh.flush()
-    os.fsync(fh.fileno())
+    start = os.fstat(fh.fileno()).st_size
+    try:
+        fh.write(json.dumps(record) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+    except OSError:
+        with contextlib.suppress(OSError):
+            os.ftruncate(fh.fileno(), start)
+        raise
 
 
 def check_run_config(run_dir: Path, expected: dict[str, Any]) -> None:
@@ -84,22 +93,22 @@ def check_run_config(run_dir: Path, expected: dict[str, Any]) -> None:
         raise NavmemError(f"{config_path}: unreadable run config ({exc})") from None
     if not isinstance(found, dict):
         raise NavmemError(f"{config_path}: expected a JSON object")
-    # JSON turns tuples into lists; compare in that form.
-    want = json.loads(json.dumps({k: expected[k] for k in COMPARED_FIELDS}))
-    diffs = [k for k in COMPARED_FIELDS if found.get(k) != want[k]]
+    diffs = describe_differences(found, expected)
     if diffs:
-        details = "; ".join(f"{k}: run has {found.get(k)!r}, now {want[k]!r}" for k in diffs)
+        fields = sorted({d.split(":")[0].split(".")[0] for d in diffs}, key=COMPARED_FIELDS.index)
         raise NavmemError(
             f"{run_dir}: refusing to mix runs, this run directory was made with a different "
-            f"{', '.join(diffs)} ({details}); use another --out"
+            f"{', '.join(fields)} ({'; '.join(diffs)}); use another --out"
         )
 
 
-def read_results(path: Path, known_ids: set[str], repair: bool) -> dict[str, dict[str, Any]]:
+def read_results(
+    path: Path, known_ids: set[str], repair: bool, run_key: str | None = None
+) -> dict[str, dict[str, Any]]:
     """Finished records by episode id. A torn last line is ignored (and cut off if `repair`).
 
-    A corrupt complete line, a duplicate id or an id outside the episode list is an error: it
-    means the file was not written by this run.
+    A corrupt complete line, a duplicate id, an id outside the episode list or (given `run_key`)
+    a line carrying another run's key is an error: the file was not written by this run.
     """
     if not path.exists():
         return {}
@@ -114,6 +123,11 @@ def read_results(path: Path, known_ids: set[str], repair: bool) -> dict[str, dic
             episode_id = str(record["episode_id"])
         except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as exc:
             raise NavmemError(f"{path}:{lineno}: corrupt result line ({exc})") from None
+        if run_key is not None and record.get(RUN_KEY_FIELD) != run_key:
+            raise NavmemError(
+                f"{path}:{lineno}: written by another run (run key {record.get(RUN_KEY_FIELD)!r}, this run "
+                f"{run_key!r}: another agent spec, seed, budget or episode list); use another --out"
+            )
         if episode_id not in known_ids:
             raise NavmemError(f"{path}:{lineno}: episode {episode_id!r} is not in the episode list")
         if episode_id in records:

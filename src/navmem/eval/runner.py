@@ -2,12 +2,14 @@
 
 A run directory holds:
 
-- `run.json`: what makes results comparable (agent, seed, step budget, sensor config, sha256 of
-  the episode list), written once, before any result. A rerun with a different one is refused.
+- `run.json`: what makes results comparable (agent spec with its checkpoint's content hash, seed,
+  step budget, sensor config, sha256 of the episode list; see `navmem.eval.config`), written once,
+  before any result. A rerun with a different one is refused, naming what differs.
 - `results.jsonl`: one line per finished episode, appended by the parent process only (workers
   send records over a queue), flushed and fsynced per line. On resume, finished episode ids are
   skipped and a torn last line (a kill mid-write) is cut off before appending, so a killed run
-  loses only its in-flight episodes and never counts one twice.
+  loses only its in-flight episodes and never counts one twice. Every line carries the run key
+  (a short hash of run.json's compared fields): lines of another run are refused, never reported.
 - `metrics.json` and `report.md`: written atomically once every episode has a result, from the
   results sorted by episode id, so they are identical for any number of workers.
 
@@ -27,13 +29,13 @@ import os
 import queue
 import traceback
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from navmem import __version__
 from navmem.errors import NavmemError
 from navmem.eval.backend import Backend, default_backend
+from navmem.eval.config import RUN_KEY_FIELD, EvalConfig, run_config_record  # callers import EvalConfig from here too
 from navmem.eval.rollout import run_episode
 from navmem.eval.runfiles import (
     RESULTS_NAME,
@@ -44,21 +46,10 @@ from navmem.eval.runfiles import (
     read_results,
     run_lock,
 )
-from navmem.sim.base import SimConfig
 from navmem.tasks.episode import Episode, episodes_to_bytes, load_episodes
 from navmem.tasks.metrics import BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, EpisodeResult, aggregate
 
 METRICS_NAME = "metrics.json"
-
-
-@dataclass(frozen=True)
-class EvalConfig:
-    """Everything that determines an evaluation's results (the worker count does not)."""
-
-    agent: str
-    seed: int = 0
-    max_steps: int = 500
-    sim: SimConfig = field(default_factory=SimConfig)
 
 
 def episode_seed(seed: int, episode_id: str) -> int:
@@ -70,19 +61,6 @@ def episode_seed(seed: int, episode_id: str) -> int:
 def episodes_sha256(episodes: Sequence[Episode]) -> str:
     """Hash of the canonical bytes of the episode list (independent of file compression)."""
     return hashlib.sha256(episodes_to_bytes(list(episodes))).hexdigest()
-
-
-def run_config_record(config: EvalConfig, digest: str, num_episodes: int) -> dict[str, Any]:
-    """The `run.json` payload; every field is checked on resume except the version."""
-    return {
-        "agent": config.agent,
-        "seed": config.seed,
-        "max_steps": config.max_steps,
-        "sim": asdict(config.sim),
-        "episodes_sha256": digest,
-        "num_episodes": num_episodes,
-        "navmem_version": __version__,
-    }
 
 
 def group_by_house(episodes: Sequence[Episode], workers: int) -> list[list[Episode]]:
@@ -194,8 +172,10 @@ def _run_parallel(
 
 
 def _validate(config: EvalConfig, backend: Backend, workers: int, report_samples: int) -> None:
-    if config.agent not in backend.agent_names:
-        raise NavmemError(f"unknown agent {config.agent!r}; choose one of {', '.join(backend.agent_names)}")
+    if config.agent.name not in backend.agent_names:
+        raise NavmemError(f"unknown agent {config.agent.name!r}; choose one of {', '.join(backend.agent_names)}")
+    if backend.spec_check is not None:
+        backend.spec_check(config.agent)
     if workers < 1:
         raise NavmemError(f"--workers must be at least 1, got {workers}")
     if config.max_steps < 1:
@@ -214,7 +194,7 @@ def evaluate(
     log: Callable[[str], None] | None = None,
     stop_after: int | None = None,
 ) -> dict[str, Any] | None:
-    """Evaluate `config.agent` on every episode of `episodes_path` into `out_dir`; returns metrics.
+    """Evaluate the agent of `config.agent` on every episode of `episodes_path` into `out_dir`; returns metrics.
 
     Resumes a run already in `out_dir` (same config and episodes), skipping finished episodes.
     `stop_after` ends the invocation after that many new results (a time-sliced run; rerun to
@@ -236,14 +216,15 @@ def evaluate(
     by_id = {e.episode_id: e for e in episodes}
     # Check everything that can be wrong with an existing run before writing anything.
     check_run_config(out, run_config)
-    read_results(out / RESULTS_NAME, known_ids=set(by_id), repair=False)
+    key = run_config[RUN_KEY_FIELD]
+    read_results(out / RESULTS_NAME, known_ids=set(by_id), repair=False, run_key=key)
 
     out.mkdir(parents=True, exist_ok=True)
     with run_lock(out):
         if not (out / RUN_CONFIG_NAME).exists():
             atomic_write_text(out / RUN_CONFIG_NAME, json.dumps(run_config, indent=2, sort_keys=True) + "\n")
-        _record_pending(out, episodes, backend, config, workers, log, stop_after)
-        records = read_results(out / RESULTS_NAME, known_ids=set(by_id), repair=False)
+        _record_pending(out, episodes, backend, config, key, workers, log, stop_after)
+        records = read_results(out / RESULTS_NAME, known_ids=set(by_id), repair=False, run_key=key)
         if len(records) < len(by_id):
             if log:
                 log(f"stopped with {len(records)}/{len(by_id)} episodes done; rerun the same command to continue")
@@ -263,12 +244,13 @@ def _record_pending(
     episodes: Sequence[Episode],
     backend: Backend,
     config: EvalConfig,
+    key: str,
     workers: int,
     log: Callable[[str], None] | None,
     stop_after: int | None,
 ) -> None:
     """Append a result line for every episode not yet in results.jsonl (at most `stop_after`)."""
-    finished = read_results(out / RESULTS_NAME, known_ids={e.episode_id for e in episodes}, repair=True)
+    finished = read_results(out / RESULTS_NAME, known_ids={e.episode_id for e in episodes}, repair=True, run_key=key)
     pending = [e for e in episodes if e.episode_id not in finished]
     if log:
         log(f"{len(finished)} of {len(episodes)} episodes already done; running {len(pending)} with {workers} worker(s)")
@@ -279,7 +261,7 @@ def _record_pending(
 
         def write(record: dict[str, Any]) -> bool:
             nonlocal written
-            append_record(fh, record)
+            append_record(fh, {**record, RUN_KEY_FIELD: key})
             written += 1
             total = len(finished) + written
             if log and (total % 10 == 0 or total == len(episodes)):
@@ -328,7 +310,7 @@ def metrics_summary(results: Sequence[EpisodeResult], run_config: dict[str, Any]
         "aggregate": _strict_json(agg),
         "seed": run_config["seed"],
         "episodes_sha256": run_config["episodes_sha256"],
-        "agent": {k: run_config[k] for k in ("agent", "seed", "max_steps", "sim")},
+        "agent": {k: run_config[k] for k in ("agent", "checkpoint", "checkpoint_sha256", "options", "seed", "max_steps", "sim")},
         "navmem_version": __version__,
     }
     if "subgoal_success" in agg:
