@@ -10,8 +10,13 @@ sorted, gzip header without timestamp, so the same episodes give the same bytes.
 
 from __future__ import annotations
 
+import contextlib
 import gzip
 import json
+import math
+import os
+import re
+import tempfile
 import zlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -22,6 +27,14 @@ from navmem.errors import NavmemError
 Vec3 = tuple[float, float, float]
 
 MOVE_TO_RADIUS = 3.0  # success radius of move-to goals (seed 001, A.1; VLN-CE)
+MAX_COORDINATE = 1e5  # metres from the scene origin: any real building, far below float trouble
+MAX_DISTANCE = 1e6  # metres of path
+MAX_RADIUS = 1e3  # a success radius wider than a kilometre is a typo
+MAX_INFO_DEPTH = 16  # nesting of the free-form info object
+QUATERNION_TOLERANCE = 1e-2  # |q| may differ from 1 by this much (rounded files)
+MAX_FILE_BYTES = 1 << 30  # an episodes file larger than this (as stored) is refused unread
+MAX_JSON_BYTES = 1 << 30  # ... and so is one that decompresses to more (a gzip bomb stops here)
+MAX_JSON_DEPTH = 64  # nesting of the whole document; episodes files need 5
 
 
 @dataclass(frozen=True)
@@ -61,34 +74,34 @@ class Episode:
 
     @staticmethod
     def from_dict(d: dict[str, Any], source: str = "<episode>") -> Episode:
-        """Build from a dict; NavmemError naming `source` and the field on malformed input."""
+        """Build from a dict; NavmemError naming `source` and the field on malformed input.
+
+        Every number is checked where it is read: finite and in a sensible range (positions within
+        `MAX_COORDINATE` metres, radius > 0, distances >= 0, a unit quaternion), so a NaN, an
+        infinity or a typo like 1e300 is refused here rather than scored.
+        """
         try:
-            goals = tuple(
-                Goal(
-                    position=_vec3(g["position"], "goals[].position"),
-                    radius=float(g.get("radius", MOVE_TO_RADIUS)),
-                    instruction=str(g.get("instruction", "")),
-                    object_id=None if g.get("object_id") is None else int(g["object_id"]),
-                    category=g.get("category"),
-                    geodesic_distance=None if g.get("geodesic_distance") is None else float(g["geodesic_distance"]),
-                )
-                for g in d["goals"]
-            )
+            if not isinstance(d, dict):
+                raise ValueError(f"expected an object, got {type(d).__name__}")
+            goals = tuple(_goal(g, f"goals[{k}]") for k, g in enumerate(_list(d["goals"], "goals")))
             if not goals:
                 raise ValueError("episode has no goals")
-            rotation = tuple(float(v) for v in d["start_rotation"])
-            if len(rotation) != 4:
-                raise ValueError(f"start_rotation must have 4 numbers, got {len(rotation)}")
+            info = d.get("info", {})
+            if not isinstance(info, dict):
+                raise ValueError(f"info must be an object, got {type(info).__name__}")
+            _check_depth(info, "info")
             return Episode(
-                episode_id=str(d["episode_id"]),
-                scene_id=str(d["scene_id"]),
+                episode_id=_text(d["episode_id"], "episode_id"),
+                scene_id=_text(d["scene_id"], "scene_id"),
                 start_position=_vec3(d["start_position"], "start_position"),
-                start_rotation=rotation,
+                start_rotation=_quaternion(d["start_rotation"], "start_rotation"),
                 goals=goals,
-                instruction=str(d.get("instruction", "")),
-                reference_path=tuple(_vec3(p, "reference_path[]") for p in d.get("reference_path", ())),
-                geodesic_distance=float(d.get("geodesic_distance", 0.0)),
-                info=dict(d.get("info", {})),
+                instruction=_text(d.get("instruction", ""), "instruction"),
+                reference_path=tuple(
+                    _vec3(p, f"reference_path[{k}]") for k, p in enumerate(_list(d.get("reference_path", []), "reference_path"))
+                ),
+                geodesic_distance=_number(d.get("geodesic_distance", 0.0), "geodesic_distance", 0.0, MAX_DISTANCE),
+                info=dict(info),
             )
         except KeyError as exc:
             raise NavmemError(f"{source}: episode is missing field {exc.args[0]!r}") from None
@@ -96,26 +109,173 @@ class Episode:
             raise NavmemError(f"{source}: malformed episode ({exc})") from None
 
 
+def _number(v: Any, name: str, lo: float, hi: float, strict_lo: bool = False) -> float:
+    """A finite JSON number in [lo, hi] ((lo, hi] with `strict_lo`); ValueError naming `name` otherwise."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ValueError(f"{name} must be a number, got {type(v).__name__}")
+    try:
+        x = float(v)
+    except OverflowError:
+        raise ValueError(f"{name} is out of range") from None
+    if not math.isfinite(x):
+        raise ValueError(f"{name} must be finite, got {x}")
+    if x < lo or x > hi or (strict_lo and x <= lo):
+        bound = f"> {lo:g}" if strict_lo else f">= {lo:g}"
+        raise ValueError(f"{name} must be {bound} and <= {hi:g}, got {x:g}")
+    return x
+
+
+def _list(v: Any, name: str) -> list[Any]:
+    if not isinstance(v, (list, tuple)):
+        raise ValueError(f"{name} must be a list, got {type(v).__name__}")
+    return list(v)
+
+
+def _text(v: Any, name: str) -> str:
+    if isinstance(v, bool) or not isinstance(v, (str, int)):
+        raise ValueError(f"{name} must be text, got {type(v).__name__}")
+    return str(v)
+
+
 def _vec3(v: Any, name: str) -> Vec3:
-    values = tuple(float(x) for x in v)
+    values = tuple(_number(x, f"{name}[{i}]", -MAX_COORDINATE, MAX_COORDINATE) for i, x in enumerate(_list(v, name)))
     if len(values) != 3:
         raise ValueError(f"{name} must have 3 numbers, got {len(values)}")
     return values  # type: ignore[return-value]
 
 
+def _quaternion(v: Any, name: str) -> tuple[float, float, float, float]:
+    values = tuple(_number(x, f"{name}[{i}]", -2.0, 2.0) for i, x in enumerate(_list(v, name)))
+    if len(values) != 4:
+        raise ValueError(f"{name} must have 4 numbers, got {len(values)}")
+    norm = math.sqrt(sum(x * x for x in values))
+    if abs(norm - 1.0) > QUATERNION_TOLERANCE:
+        raise ValueError(f"{name} must be a unit quaternion [x, y, z, w], its norm is {norm:g}")
+    return values  # type: ignore[return-value]
+
+
+def _goal(g: Any, name: str) -> Goal:
+    if not isinstance(g, dict):
+        raise ValueError(f"{name} must be an object, got {type(g).__name__}")
+    object_id = g.get("object_id")
+    if object_id is not None and (isinstance(object_id, bool) or not isinstance(object_id, int) or abs(object_id) > 2**31):
+        raise ValueError(f"{name}.object_id must be an integer, got {object_id!r}")
+    category = g.get("category")
+    if category is not None and not isinstance(category, str):
+        raise ValueError(f"{name}.category must be text, got {type(category).__name__}")
+    geodesic = g.get("geodesic_distance")
+    return Goal(
+        position=_vec3(g["position"], f"{name}.position"),
+        radius=_number(g.get("radius", MOVE_TO_RADIUS), f"{name}.radius", 0.0, MAX_RADIUS, strict_lo=True),
+        instruction=_text(g.get("instruction", ""), f"{name}.instruction"),
+        object_id=object_id,
+        category=category,
+        geodesic_distance=None if geodesic is None else _number(geodesic, f"{name}.geodesic_distance", 0.0, MAX_DISTANCE),
+    )
+
+
+def _check_depth(value: Any, name: str) -> None:
+    """Refuse containers nested deeper than MAX_INFO_DEPTH (walked without recursion)."""
+    stack = [(value, 1)]
+    while stack:
+        v, depth = stack.pop()
+        if isinstance(v, (dict, list)):
+            if depth > MAX_INFO_DEPTH:
+                raise ValueError(f"{name} is nested deeper than {MAX_INFO_DEPTH} levels")
+            stack.extend((c, depth + 1) for c in (v.values() if isinstance(v, dict) else v))
+            continue
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ValueError(f"{name} holds a non-finite number {v}")
+
+
 def episodes_to_bytes(episodes: list[Episode]) -> bytes:
-    """The exact bytes of an episodes file (deterministic: sorted keys, mtime 0)."""
-    text = json.dumps({"episodes": [e.to_dict() for e in episodes]}, sort_keys=True)
+    """The exact bytes of an episodes file (deterministic: sorted keys, mtime 0; strict JSON)."""
+    try:
+        text = json.dumps({"episodes": [e.to_dict() for e in episodes]}, sort_keys=True, allow_nan=False)
+    except ValueError as exc:  # NaN or infinity somewhere: such a file could not be read back
+        raise NavmemError(f"episodes hold a non-finite number ({exc}); refusing to write invalid JSON") from None
     return gzip.compress(text.encode("utf-8"), mtime=0)
 
 
 def save_episodes(path: str | Path, episodes: list[Episode]) -> None:
-    """Write episodes to `path` (.json.gz) atomically."""
+    """Write episodes to `path` (.json.gz) atomically: a unique temporary name, fsync, rename."""
     path = Path(path)
+    data = episodes_to_bytes(episodes)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(episodes_to_bytes(episodes))
-    tmp.replace(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def _gunzip_bounded(raw: bytes, limit: int, path: Path) -> bytes:
+    """Decompress every gzip member of `raw`, refusing output beyond `limit` bytes before holding it."""
+    out: list[bytes] = []
+    total = 0
+    data = raw
+    while data:
+        d = zlib.decompressobj(wbits=31)
+        while True:
+            chunk = d.decompress(data, max(1, min(1 << 24, limit + 1 - total)))
+            total += len(chunk)
+            out.append(chunk)
+            if total > limit:
+                raise NavmemError(f"{path}: decompresses to more than {limit} bytes; refusing to read it")
+            data = d.unconsumed_tail
+            if d.eof or not data:
+                break
+        if not d.eof:
+            raise NavmemError(f"{path}: truncated or corrupt episodes file (gzip stream ends early)")
+        data = d.unused_data.lstrip(b"\0")  # trailing padding is allowed, as gzip(1) does
+    return b"".join(out)
+
+
+def _refuse_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a JSON number (strict JSON has no NaN or infinities)")
+
+
+_JSON_STRING = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"')  # a JSON string literal, escapes included
+
+
+def _nesting_depth(text: str) -> int:
+    """Deepest bracket nesting of a JSON text, ignoring brackets inside strings (no recursion)."""
+    # Strings hide brackets: drop them first (escaped quotes included), then count.
+    bare = _JSON_STRING.sub("", text)
+    depth = deepest = 0
+    for ch in re.findall(r"[\[\]{}]", bare):
+        depth += 1 if ch in "[{" else -1
+        deepest = max(deepest, depth)
+    return deepest
+
+
+def parse_episodes_json(raw: bytes, path: str | Path) -> Any:
+    """The JSON document of an episodes file's bytes (gzip or plain), bounded in size and depth."""
+    path = Path(path)
+    if len(raw) > MAX_FILE_BYTES:
+        raise NavmemError(f"{path}: {len(raw)} bytes, more than the {MAX_FILE_BYTES} an episodes file may hold")
+    try:
+        body = _gunzip_bounded(raw, MAX_JSON_BYTES, path) if raw[:2] == b"\x1f\x8b" else raw
+        if len(body) > MAX_JSON_BYTES:
+            raise NavmemError(f"{path}: more than {MAX_JSON_BYTES} bytes of JSON; refusing to read it")
+        text = body.decode("utf-8")
+    except (EOFError, OSError, zlib.error, UnicodeDecodeError) as exc:
+        raise NavmemError(f"{path}: truncated or corrupt episodes file ({exc})") from None
+    depth = _nesting_depth(text)
+    if depth > MAX_JSON_DEPTH:
+        raise NavmemError(f"{path}: JSON nested {depth} levels deep, more than {MAX_JSON_DEPTH}; not an episodes file")
+    try:
+        return json.loads(text, parse_constant=_refuse_constant)
+    except json.JSONDecodeError as exc:
+        raise NavmemError(f"{path}: not valid JSON ({exc})") from None
+    except (ValueError, RecursionError) as exc:  # NaN/Infinity, or an integer of thousands of digits
+        raise NavmemError(f"{path}: not valid JSON ({exc})") from None
 
 
 def load_episodes(path: str | Path) -> list[Episode]:
@@ -123,15 +283,10 @@ def load_episodes(path: str | Path) -> list[Episode]:
     path = Path(path)
     if not path.is_file():
         raise NavmemError(f"{path}: episodes file not found")
-    raw = path.read_bytes()
-    try:
-        text = gzip.decompress(raw).decode("utf-8") if raw[:2] == b"\x1f\x8b" else raw.decode("utf-8")
-    except (EOFError, OSError, zlib.error, UnicodeDecodeError) as exc:
-        raise NavmemError(f"{path}: truncated or corrupt episodes file ({exc})") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise NavmemError(f"{path}: not valid JSON ({exc})") from None
+    size = path.stat().st_size
+    if size > MAX_FILE_BYTES:
+        raise NavmemError(f"{path}: {size} bytes, more than the {MAX_FILE_BYTES} an episodes file may hold")
+    data = parse_episodes_json(path.read_bytes(), path)
     if not isinstance(data, dict) or not isinstance(data.get("episodes"), list):
         raise NavmemError(f"{path}: expected an object with an 'episodes' list")
     episodes = [Episode.from_dict(d, source=f"{path}: episodes[{i}]") for i, d in enumerate(data["episodes"])]
