@@ -1,13 +1,18 @@
 """`navmem bench {sim,memory}`: print benchmark figures as JSON lines.
 
 Each benchmark module defines `add_arguments(parser)` and `run(args) -> int`; they load lazily
-because the memory benchmark imports torch and transformers.
+because the memory benchmark imports torch and transformers. Before a benchmark runs, its numeric
+flags are checked against `BOUNDS` (an unbounded `--steps` or `--resolutions 1000000` would
+allocate before failing) and its list flags parsed, so bad input ends with one line.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import re
+
+from navmem.errors import NavmemError
 
 HELP = "run a benchmark and print one JSON line per measurement"
 
@@ -15,6 +20,35 @@ BENCHMARKS = {
     "sim": "navmem.bench.sim",
     "memory": "navmem.bench.memory",
 }
+
+# benchmark -> flag dest -> (lowest, highest) accepted value; None values (defaults) are not checked.
+BOUNDS: dict[str, dict[str, tuple[float, float]]] = {
+    "sim": {
+        "steps": (1, 1_000_000),
+        "seed": (0, 2**63 - 1),
+        "repeats": (1, 1000),
+        "field_runs": (0, 100_000),
+        "follower_steps": (0, 1_000_000),
+    },
+    "memory": {
+        "frames": (1, 100_000),
+        "rates": (1, 64),
+        "height": (16, 4096),
+        "width": (16, 4096),
+        "hidden": (8, 16384),
+        "layers": (1, 256),
+        "kv_heads": (1, 1024),
+        "max_context_tokens": (1, 10_000_000),
+        "max_mem_mb": (1, 10_000_000),
+        "answer_tokens": (1, 4096),
+        "repeats": (1, 1000),
+        "distinct_frames": (1, 1000),
+        "seed": (0, 2**63 - 1),
+        "threads": (1, 1024),
+    },
+}
+RESOLUTION_RANGE = (16, 2048)
+_DEVICE = re.compile(r"^(auto|cpu|cuda(:\d+)?|mps)$")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,6 +61,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         bench_parser.set_defaults(_bench_run=module.run)
 
 
+def check_bench_args(args: argparse.Namespace) -> None:
+    """NavmemError naming the flag for a value outside `BOUNDS` or a malformed list flag."""
+    for dest, (lo, hi) in BOUNDS.get(args.benchmark, {}).items():
+        value = getattr(args, dest, None)
+        for v in value if isinstance(value, (list, tuple)) else [value]:
+            if v is not None and not lo <= v <= hi:
+                raise NavmemError(f"--{dest.replace('_', '-')} must lie in {lo:g}..{hi:g}, got {v:g}")
+    if args.benchmark == "sim":
+        parts = [p.strip() for p in str(args.resolutions).split(",") if p.strip()]
+        try:
+            sizes = [int(p) for p in parts]
+        except ValueError:
+            raise NavmemError(f"--resolutions {args.resolutions!r}: expected comma-separated integers") from None
+        lo, hi = RESOLUTION_RANGE
+        if not sizes or any(not lo <= s <= hi for s in sizes):
+            raise NavmemError(f"--resolutions {args.resolutions!r}: each size must lie in {lo}..{hi}")
+    if args.benchmark == "memory" and not _DEVICE.match(str(args.device)):
+        raise NavmemError(f"--device {args.device!r}: expected auto, cpu, cuda, cuda:N or mps")
+
+
 def run(args: argparse.Namespace) -> int:
-    """Dispatch to the chosen benchmark."""
+    """Check the flags, then dispatch to the chosen benchmark."""
+    check_bench_args(args)
     return int(args._bench_run(args) or 0)

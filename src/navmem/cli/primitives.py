@@ -8,16 +8,20 @@ documented rules of `navmem.data.primitives`, or by a chat model with `--chat-ba
 from __future__ import annotations
 
 import argparse
-import gzip
 import json
 import os
-import zlib
 from collections.abc import Callable
 from pathlib import Path
 
+from navmem.cli.argtypes import float_in, int_in
 from navmem.errors import NavmemError
+from navmem.tasks.jsonfile import read_json
 
 HELP = "classify R2R/RxR instruction clauses into navigation primitives and print the seed's Tab. 7"
+
+# RxR's longest instructions hold a few thousand characters; clause splitting grows faster than
+# linearly with length, so one pathological instruction could stall the whole table.
+MAX_INSTRUCTION_CHARS = 20_000
 
 
 def read_vlnce_instructions(path: str | Path, language: str | None = None) -> list[str]:
@@ -29,12 +33,10 @@ def read_vlnce_instructions(path: str | Path, language: str | None = None) -> li
     path = Path(path)
     if not path.is_file():
         raise NavmemError(f"{path}: no such file")
-    raw = path.read_bytes()
     try:
-        text = gzip.decompress(raw) if raw[:2] == b"\x1f\x8b" else raw
-        data = json.loads(text)
-    except (OSError, EOFError, zlib.error, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise NavmemError(f"{path}: not a VLN-CE json.gz file ({type(exc).__name__}: {exc})") from exc
+        data = read_json(path, "VLN-CE json.gz file")
+    except NavmemError as exc:
+        raise NavmemError(f"{path}: not a VLN-CE json.gz file ({str(exc).removeprefix(f'{path}: ')})") from None
     if not isinstance(data, dict) or not isinstance(data.get("episodes"), list):
         found = sorted(data)[:5] if isinstance(data, dict) else type(data).__name__
         raise NavmemError(f"{path}: expected the VLN-CE layout {{\"episodes\": [...]}}, found {found}")
@@ -44,6 +46,11 @@ def read_vlnce_instructions(path: str | Path, language: str | None = None) -> li
         value = instruction.get("instruction_text") if isinstance(instruction, dict) else None
         if not isinstance(value, str):
             raise NavmemError(f"{path}: episodes[{i}].instruction.instruction_text is missing or not text")
+        if len(value) > MAX_INSTRUCTION_CHARS:
+            raise NavmemError(
+                f"{path}: episodes[{i}].instruction.instruction_text has {len(value)} characters, "
+                f"more than {MAX_INSTRUCTION_CHARS}"
+            )
         lang = instruction.get("language")
         if language and isinstance(lang, str) and not lang.lower().startswith(language.lower()):
             continue
@@ -59,14 +66,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", help="VLN-CE instructions file, e.g. R2R_VLNCE_v1-3/val_seen/val_seen.json.gz")
     parser.add_argument("--language", default=None,
                         help="keep only RxR instructions whose language starts with this, e.g. en (rules read English)")
-    parser.add_argument("--limit", type=int, default=None, help="analyse only the first N instructions")
+    parser.add_argument("--limit", type=int_in(1, 10**9), default=None, help="analyse only the first N instructions")
     parser.add_argument("--chat-base-url", default=None,
                         help="classify with a chat model at this OpenAI-compatible base URL (default: rules)")
     parser.add_argument("--chat-model", default=os.environ.get("NAVMEM_CHAT_MODEL", "gpt-4o"),
                         help="chat model name (default $NAVMEM_CHAT_MODEL or gpt-4o)")
     parser.add_argument("--chat-api-key-env", default="OPENAI_API_KEY",
                         help="environment variable holding the API key (default OPENAI_API_KEY)")
-    parser.add_argument("--chat-timeout", type=float, default=60.0, help="seconds per chat request (default 60)")
+    parser.add_argument("--chat-timeout", type=float_in(0.1, 3600.0), default=60.0, help="seconds per chat request (default 60)")
     parser.add_argument("--chat-cache", default=None,
                         help="cache chat replies in this directory, so a rerun asks nothing twice")
     parser.add_argument("--json", action="store_true", help="print the counts as JSON instead of the table")

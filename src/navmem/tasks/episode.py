@@ -15,14 +15,13 @@ import gzip
 import json
 import math
 import os
-import re
 import tempfile
-import zlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from navmem.errors import NavmemError
+from navmem.tasks.jsonfile import read_json
 
 Vec3 = tuple[float, float, float]
 
@@ -32,9 +31,6 @@ MAX_DISTANCE = 1e6  # metres of path
 MAX_RADIUS = 1e3  # a success radius wider than a kilometre is a typo
 MAX_INFO_DEPTH = 16  # nesting of the free-form info object
 QUATERNION_TOLERANCE = 1e-2  # |q| may differ from 1 by this much (rounded files)
-MAX_FILE_BYTES = 1 << 30  # an episodes file larger than this (as stored) is refused unread
-MAX_JSON_BYTES = 1 << 30  # ... and so is one that decompresses to more (a gzip bomb stops here)
-MAX_JSON_DEPTH = 64  # nesting of the whole document; episodes files need 5
 
 
 @dataclass(frozen=True)
@@ -215,78 +211,12 @@ def save_episodes(path: str | Path, episodes: list[Episode]) -> None:
         raise
 
 
-def _gunzip_bounded(raw: bytes, limit: int, path: Path) -> bytes:
-    """Decompress every gzip member of `raw`, refusing output beyond `limit` bytes before holding it."""
-    out: list[bytes] = []
-    total = 0
-    data = raw
-    while data:
-        d = zlib.decompressobj(wbits=31)
-        while True:
-            chunk = d.decompress(data, max(1, min(1 << 24, limit + 1 - total)))
-            total += len(chunk)
-            out.append(chunk)
-            if total > limit:
-                raise NavmemError(f"{path}: decompresses to more than {limit} bytes; refusing to read it")
-            data = d.unconsumed_tail
-            if d.eof or not data:
-                break
-        if not d.eof:
-            raise NavmemError(f"{path}: truncated or corrupt episodes file (gzip stream ends early)")
-        data = d.unused_data.lstrip(b"\0")  # trailing padding is allowed, as gzip(1) does
-    return b"".join(out)
-
-
-def _refuse_constant(name: str) -> float:
-    raise ValueError(f"{name} is not a JSON number (strict JSON has no NaN or infinities)")
-
-
-_JSON_STRING = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"')  # a JSON string literal, escapes included
-
-
-def _nesting_depth(text: str) -> int:
-    """Deepest bracket nesting of a JSON text, ignoring brackets inside strings (no recursion)."""
-    # Strings hide brackets: drop them first (escaped quotes included), then count.
-    bare = _JSON_STRING.sub("", text)
-    depth = deepest = 0
-    for ch in re.findall(r"[\[\]{}]", bare):
-        depth += 1 if ch in "[{" else -1
-        deepest = max(deepest, depth)
-    return deepest
-
-
-def parse_episodes_json(raw: bytes, path: str | Path) -> Any:
-    """The JSON document of an episodes file's bytes (gzip or plain), bounded in size and depth."""
-    path = Path(path)
-    if len(raw) > MAX_FILE_BYTES:
-        raise NavmemError(f"{path}: {len(raw)} bytes, more than the {MAX_FILE_BYTES} an episodes file may hold")
-    try:
-        body = _gunzip_bounded(raw, MAX_JSON_BYTES, path) if raw[:2] == b"\x1f\x8b" else raw
-        if len(body) > MAX_JSON_BYTES:
-            raise NavmemError(f"{path}: more than {MAX_JSON_BYTES} bytes of JSON; refusing to read it")
-        text = body.decode("utf-8")
-    except (EOFError, OSError, zlib.error, UnicodeDecodeError) as exc:
-        raise NavmemError(f"{path}: truncated or corrupt episodes file ({exc})") from None
-    depth = _nesting_depth(text)
-    if depth > MAX_JSON_DEPTH:
-        raise NavmemError(f"{path}: JSON nested {depth} levels deep, more than {MAX_JSON_DEPTH}; not an episodes file")
-    try:
-        return json.loads(text, parse_constant=_refuse_constant)
-    except json.JSONDecodeError as exc:
-        raise NavmemError(f"{path}: not valid JSON ({exc})") from None
-    except (ValueError, RecursionError) as exc:  # NaN/Infinity, or an integer of thousands of digits
-        raise NavmemError(f"{path}: not valid JSON ({exc})") from None
-
-
 def load_episodes(path: str | Path) -> list[Episode]:
     """Read an episodes file (.json.gz or .json); NavmemError on missing, truncated or malformed files."""
     path = Path(path)
     if not path.is_file():
         raise NavmemError(f"{path}: episodes file not found")
-    size = path.stat().st_size
-    if size > MAX_FILE_BYTES:
-        raise NavmemError(f"{path}: {size} bytes, more than the {MAX_FILE_BYTES} an episodes file may hold")
-    data = parse_episodes_json(path.read_bytes(), path)
+    data = read_json(path, "episodes file")
     if not isinstance(data, dict) or not isinstance(data.get("episodes"), list):
         raise NavmemError(f"{path}: expected an object with an 'episodes' list")
     episodes = [Episode.from_dict(d, source=f"{path}: episodes[{i}]") for i, d in enumerate(data["episodes"])]
