@@ -81,10 +81,11 @@ def check_args(args: argparse.Namespace) -> None:
         check_out_dir(os.fspath(out))
 
 
-def _os_error_line(exc: OSError) -> str:
+def _os_error_line(exc: OSError, out: object) -> str:
     what = "disk full" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else (exc.strerror or type(exc).__name__)
-    where = f" writing {exc.filename}" if exc.filename else ""
-    return f"{what}{where} ({errno.errorcode.get(exc.errno or 0, 'error')}); nothing half-written was kept"
+    where = f" at {exc.filename}" if exc.filename else (f" under {out}" if out is not None else "")
+    code = errno.errorcode.get(exc.errno or 0, "error")
+    return f"{what}{where} ({code}); unfinished files were removed, rerun the same command to resume"
 
 
 def _quiet_stdout() -> None:
@@ -125,7 +126,7 @@ def _dispatch(argv: list[str]) -> int:
         raise
     except OSError as exc:
         _sweep(sweep)
-        print(f"{prefix}: error: {_os_error_line(exc)}", file=sys.stderr)
+        print(f"{prefix}: error: {_os_error_line(exc, getattr(args, 'out', None))}", file=sys.stderr)
         return EXIT_BAD_INPUT
 
 

@@ -64,18 +64,22 @@ def run_lock(run_dir: Path) -> Iterator[None]:
 def append_record(fh: IO[str], record: dict[str, Any]) -> None:
     """Append one JSON line and make it durable before returning.
 
-    If the write fails (a full disk), the file is cut back to its previous end, so no torn line
-    is left for the next run to find.
+    The line goes to the file descriptor directly (no buffer that could flush a line's tail
+    later); if writing fails (a full disk), the file is cut back to its previous end, so no torn
+    line is left for the next run to find.
     """
+    data = (json.dumps(record) + "\n").encode("utf-8")
     fh.flush()
-    start = os.fstat(fh.fileno()).st_size
+    fd = fh.fileno()
+    start = os.fstat(fd).st_size
     try:
-        fh.write(json.dumps(record) + "\n")
-        fh.flush()
-        os.fsync(fh.fileno())
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view):]
+        os.fsync(fd)
     except OSError:
         with contextlib.suppress(OSError):
-            os.ftruncate(fh.fileno(), start)
+            os.ftruncate(fd, start)
         raise
 
 

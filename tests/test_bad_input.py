@@ -1,0 +1,406 @@
+"""Bad input over every verb: one line on stderr naming the problem, exit 2, nothing half-written.
+
+Most cases run `navmem.cli.main.main` in this process (fast); a few run the real `navmem` process
+to see what a user sees (no traceback, exit codes 2, 130 and 141). Every case checks that `--out`
+holds nothing that was left unfinished: no temporary file, no torn results line.
+"""
+
+from __future__ import annotations
+
+import errno
+import gzip
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from navmem.cli.main import main
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests" / "eval"))  # real_episodes: hand-sampled episodes in a real house
+
+VALID_EPISODE = {
+    "episode_id": "e0",
+    "scene_id": "house_00009",
+    "start_position": [1.0, 0.0, 2.0],
+    "start_rotation": [0.0, 0.0, 0.0, 1.0],
+    "goals": [{"position": [3.0, 0.0, 2.0], "radius": 3.0, "instruction": "go", "geodesic_distance": 2.0}],
+    "instruction": "go",
+    "geodesic_distance": 2.0,
+    "info": {},
+}
+
+
+def _episode_text(change: str) -> bytes:
+    """An episodes file whose one episode has the bad value `change` names (raw JSON where needed)."""
+    ep = json.loads(json.dumps(VALID_EPISODE))
+    raw = None
+    if change == "nan-position":
+        ep["start_position"][0] = float("nan")  # json.dumps writes the non-JSON token NaN
+    elif change == "inf-goal":
+        raw = json.dumps({"episodes": [ep]}).replace("[3.0, 0.0, 2.0]", "[1e999, 0.0, 2.0]")
+    elif change == "huge-position":
+        ep["start_position"][2] = 1e300
+    elif change == "string-coordinate":
+        ep["start_position"][1] = "0"
+    elif change == "zero-radius":
+        ep["goals"][0]["radius"] = 0
+    elif change == "negative-radius":
+        ep["goals"][0]["radius"] = -1.5
+    elif change == "infinite-geodesic":
+        raw = json.dumps({"episodes": [ep]}).replace('"geodesic_distance": 2.0}', '"geodesic_distance": Infinity}')
+    elif change == "negative-geodesic":
+        ep["geodesic_distance"] = -3.0
+    elif change == "zero-quaternion":
+        ep["start_rotation"] = [0, 0, 0, 0]
+    elif change == "nan-rotation":
+        ep["start_rotation"][3] = float("nan")
+    elif change == "fractional-object-id":
+        ep["goals"][0]["object_id"] = 1.5
+    elif change == "deep-info":
+        deep: dict = {}
+        node = deep
+        for _ in range(30):
+            node["x"] = {}
+            node = node["x"]
+        ep["info"] = deep
+    elif change == "deep-json":
+        raw = "[" * 100_000 + "]" * 100_000
+    elif change == "huge-integer":
+        raw = json.dumps({"episodes": [ep]}).replace('"radius": 3.0', '"radius": ' + "9" * 5000)
+    elif change == "no-goals":
+        ep["goals"] = []
+    elif change == "goals-not-a-list":
+        ep["goals"] = {"position": [0, 0, 0]}
+    text = raw if raw is not None else json.dumps({"episodes": [ep]})
+    return gzip.compress(text.encode(), mtime=0)
+
+
+EPISODE_CASES = [
+    ("nan-position", r"not valid JSON \(NaN is not a JSON number"),
+    ("inf-goal", r"goals\[0\]\.position\[0\] must be finite"),
+    ("huge-position", r"start_position\[2\] must be >= -100000 and <= 100000, got 1e\+300"),
+    ("string-coordinate", r"start_position\[1\] must be a number, got str"),
+    ("zero-radius", r"goals\[0\]\.radius must be > 0"),
+    ("negative-radius", r"goals\[0\]\.radius must be > 0 and <= 1000, got -1\.5"),
+    ("infinite-geodesic", r"Infinity is not a JSON number"),
+    ("negative-geodesic", r"geodesic_distance must be >= 0"),
+    ("zero-quaternion", r"start_rotation must be a unit quaternion"),
+    ("nan-rotation", r"NaN is not a JSON number"),
+    ("fractional-object-id", r"object_id must be an integer, got 1\.5"),
+    ("deep-info", r"info is nested deeper than 16 levels"),
+    ("deep-json", r"JSON nested 100000 levels deep, more than 64"),
+    ("huge-integer", r"not valid JSON"),
+    ("no-goals", r"episode has no goals"),
+    ("goals-not-a-list", r"goals must be a list"),
+]
+
+# (id, argv with {out} {file} {eps} {vlnce} {long}, message regex); every one exits 2 and writes nothing.
+CLI_CASES = [
+    # house
+    ("house-negative-seed", "house --seed -1 --out {out}", r"--seed: must be >= 0, got -1"),
+    ("house-huge-seed", "house --seed 99999999999999999999 --out {out}", r"--seed: 1e\+20 is out of range"),
+    ("house-seed-not-int", "house --seed abc --out {out}", r"argument --seed: invalid int value: 'abc'"),
+    ("house-nan-scale", "house --seed 1 --px-per-m nan --out {out}", r"--px-per-m: expected a finite number"),
+    ("house-inf-scale", "house --seed 1 --px-per-m inf --out {out}", r"--px-per-m: expected a finite number"),
+    ("house-out-is-file", "house --seed 1 --out {file}", r"--out .*: exists and is not a directory"),
+    ("house-out-under-proc", "house --seed 1 --out /proc/navmem-test", r"lies under /proc, a kernel file system"),
+    ("house-out-name-too-long", "house --seed 1 --out {long}", r"name too long \(300 bytes in one part"),
+    ("house-out-under-file", "house --seed 1 --out {file}/sub", r"is a file, not a directory"),
+    ("house-missing-seed", "house --out {out}", r"the following arguments are required: --seed"),
+    ("house-negative-views", "house --seed 1 --views -1 --out {out}", r"--views must be >= 0"),
+    # episodes
+    ("episodes-nan-distance", "episodes --houses 0:2 --min-distance nan --out {out}", r"--min-distance: expected a finite"),
+    ("episodes-negative-seed", "episodes --houses 0:2 --seed -5 --out {out}", r"--seed: must be >= 0, got -5"),
+    ("episodes-out-is-file", "episodes --houses 0:2 --out {file}", r"exists and is not a directory"),
+    ("episodes-float-count", "episodes --houses 0:2 --per-house 1e3 --out {out}", r"invalid int value: '1e3'"),
+    ("episodes-bad-range", "episodes --houses abc --out {out}", r"--houses 'abc': expected A:B"),
+    ("episodes-dev", "episodes --houses 0:2 --out /dev/shm/../null-navmem", r"lies under /dev"),
+    # eval
+    ("eval-zero-steps", "eval --agent random --episodes {eps} --out {out} --max-steps 0", r"--max-steps: must lie in 1\.\.100000"),
+    ("eval-nan-steps", "eval --agent random --episodes {eps} --out {out} --max-steps nan", r"expected an integer, got 'nan'"),
+    ("eval-zero-workers", "eval --agent random --episodes {eps} --out {out} --workers 0", r"--workers: must lie in 1\.\.256"),
+    ("eval-huge-size", "eval --agent random --episodes {eps} --out {out} --size 100000", r"--size: must lie in 16\.\.2048"),
+    ("eval-negative-seed", "eval --agent random --episodes {eps} --out {out} --seed -1", r"--seed: must lie in 0\.\."),
+    ("eval-set-no-equals", "eval --agent random --episodes {eps} --out {out} --set p_stop", r"expected key=value, got 'p_stop'"),
+    ("eval-set-twice", "eval --agent random --episodes {eps} --out {out} --set p_stop=0.1 --set p_stop=0.2", r"--set p_stop: given twice"),
+    ("eval-unknown-agent", "eval --agent greedy --episodes {eps} --out {out}", r"unknown agent 'greedy'"),
+    ("eval-baseline-checkpoint", "eval --agent random --checkpoint {file} --episodes {eps} --out {out}", r"agent 'random' takes no checkpoint"),
+    ("eval-missing-checkpoint", "eval --agent vlm --checkpoint {out}-ckpt --episodes {eps} --out {out}", r"--checkpoint .*-ckpt: no such file"),
+    ("eval-unknown-option", "eval --agent frontier --set speed=2 --episodes {eps} --out {out}", r"unknown option\(s\) speed; valid options: "),
+    ("eval-nan-option", "eval --agent random --set p_stop=nan --episodes {eps} --out {out}", r"p_stop='nan': expected a finite number"),
+    ("eval-missing-episodes", "eval --agent random --episodes {out}-none.json.gz --out {out}", r"episodes file not found"),
+    ("eval-out-is-file", "eval --agent random --episodes {eps} --out {file}", r"exists and is not a directory"),
+    ("eval-out-proc", "eval --agent random --episodes {eps} --out /proc/self/navmem", r"lies under /proc"),
+    ("eval-out-too-long", "eval --agent random --episodes {eps} --out {long}", r"name too long"),
+    # generate
+    ("generate-out-is-file", "generate vlmb --houses 0:2 --out {file}", r"exists and is not a directory"),
+    ("generate-negative-seed", "generate vlmb --houses 0:2 --seed -1 --out {out}", r"--seed: must be >= 0"),
+    ("generate-zero-workers", "generate vlmb --houses 0:2 --workers 0 --out {out}", r"--workers must be >= 1"),
+    ("generate-unknown-pipeline", "generate bogus --houses 0:2 --out {out}", r"invalid choice: 'bogus'"),
+    ("generate-empty-range", "generate vlmb --houses 3:3 --out {out}", r"selects no house"),
+    # primitives
+    ("primitives-zero-limit", "primitives {vlnce} --limit 0", r"--limit: must lie in 1\.\."),
+    ("primitives-nan-timeout", "primitives {vlnce} --chat-timeout nan", r"--chat-timeout: expected a finite number"),
+    ("primitives-missing", "primitives {out}-none.json.gz", r"no such file"),
+    ("primitives-nan-file", "primitives {vlnce_nan}", r"not a VLN-CE json.gz file \(not valid JSON \(NaN"),
+    ("primitives-deep-file", "primitives {vlnce_deep}", r"JSON nested 5000 levels deep"),
+    ("primitives-long-instruction", "primitives {vlnce_long}", r"instruction_text has 30000 characters, more than 20000"),
+    # bench
+    ("bench-zero-steps", "bench sim --steps 0", r"--steps must lie in 1\.\.1e\+06, got 0"),
+    ("bench-huge-resolution", "bench sim --resolutions 1000000", r"--resolutions '1000000': each size must lie in 16\.\.2048"),
+    ("bench-bad-resolutions", "bench sim --resolutions a,b", r"expected comma-separated integers"),
+    ("bench-negative-repeats", "bench sim --repeats -1", r"--repeats must lie in 1\.\.1000, got -1"),
+    ("bench-zero-frames", "bench memory --frames 0 10", r"--frames must lie in 1\.\.100000, got 0"),
+    ("bench-bad-device", "bench memory --device gpu7", r"--device 'gpu7': expected auto, cpu"),
+    ("bench-nan-budget", "bench memory --max-mem-mb nan", r"--max-mem-mb: expected a finite number"),
+    ("bench-no-benchmark", "bench", r"the following arguments are required: <benchmark>"),
+    # the entry point
+    ("unknown-verb", "teleport --now", r"invalid choice: 'teleport'"),
+    ("eval-no-arguments", "eval", r"the following arguments are required: --agent, --episodes, --out"),
+]
+
+
+@pytest.fixture
+def paths(tmp_path) -> dict[str, str]:
+    """Placeholders of the cases: a fresh --out, an existing file, valid episodes and VLN-CE files."""
+    from real_episodes import sample_real_episodes
+
+    from navmem.tasks.episode import save_episodes
+
+    eps = tmp_path / "episodes.json.gz"
+    save_episodes(eps, sample_real_episodes(1, 0))
+    file = tmp_path / "a_file.txt"
+    file.write_text("keep me\n")
+    vlnce = {"episodes": [{"instruction": {"instruction_text": "Turn left and stop."}}]}
+    files = {"vlnce": vlnce, "vlnce_nan": {"episodes": [{"x": float("nan")}]}}
+    files["vlnce_long"] = {"episodes": [{"instruction": {"instruction_text": "go " * 10_000}}]}
+    out = {}
+    for name, data in files.items():
+        (tmp_path / f"{name}.json").write_text(json.dumps(data))
+        out[name] = str(tmp_path / f"{name}.json")
+    (tmp_path / "vlnce_deep.json").write_text("{" + '"a":{' * 4999 + "}" * 5000)
+    out["vlnce_deep"] = str(tmp_path / "vlnce_deep.json")
+    return {**out, "out": str(tmp_path / "out"), "file": str(file), "eps": str(eps),
+            "long": str(tmp_path / ("n" * 300)), "root": str(tmp_path)}
+
+
+def assert_nothing_half_written(root: Path) -> None:
+    """No temporary file anywhere under `root`; every results line complete JSON; JSON files valid."""
+    for p in root.rglob("*"):
+        assert ".tmp" not in p.name, f"left behind: {p}"
+        if p.is_file() and p.name.endswith(".jsonl"):
+            data = p.read_bytes()
+            assert not data or data.endswith(b"\n"), f"torn line in {p}"
+            for line in data.splitlines():
+                json.loads(line)
+        elif p.is_file() and p.suffix == ".json" and p.parent != root:  # not the test's own input files
+            json.loads(p.read_text())
+
+
+def run_main(argv: list[str], capsys) -> tuple[int, str]:
+    code = main(argv)
+    return code, capsys.readouterr().err
+
+
+def assert_one_line(err: str, pattern: str) -> None:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, f"expected one line, got: {err!r}"
+    assert "Traceback" not in err
+    import re
+
+    assert re.search(pattern, lines[0]), f"{pattern!r} not in {lines[0]!r}"
+
+
+@pytest.mark.parametrize("argv, pattern", [c[1:] for c in CLI_CASES], ids=[c[0] for c in CLI_CASES])
+def test_bad_flags(paths, capsys, argv, pattern):
+    args = [a.format(**paths) for a in argv.split()]
+    try:
+        code = main(args)
+    except SystemExit as exc:  # argparse refusals exit from inside parse_args
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2
+    assert_one_line(err, pattern)
+    assert not Path(paths["out"]).exists()
+    assert Path(paths["file"]).read_text() == "keep me\n"
+    assert_nothing_half_written(Path(paths["root"]))
+
+
+@pytest.mark.parametrize("change, pattern", EPISODE_CASES, ids=[c[0] for c in EPISODE_CASES])
+def test_bad_episode_files(tmp_path, capsys, change, pattern):
+    bad = tmp_path / "bad.json.gz"
+    bad.write_bytes(_episode_text(change))
+    out = tmp_path / "out"
+    code, err = run_main(["eval", "--agent", "random", "--episodes", str(bad), "--out", str(out)], capsys)
+    assert code == 2
+    assert_one_line(err, pattern)
+    assert not out.exists()
+
+
+# ---- failures while working: disk full, Ctrl-C, a closed pipe, a read-only directory ----------------
+
+ENV = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+NAVMEM = [sys.executable, "-m", "navmem.cli.main"]
+
+
+def _eval_argv(eps: str, out: Path, *extra: str) -> list[str]:
+    return ["eval", "--agent", "random", "--episodes", eps, "--out", str(out), "--size", "16",
+            "--max-steps", "30", "--report-samples", "0", *extra]
+
+
+@pytest.fixture
+def three_episodes(tmp_path) -> str:
+    from real_episodes import sample_real_episodes
+
+    from navmem.tasks.episode import save_episodes
+
+    path = tmp_path / "three.json.gz"
+    save_episodes(path, sample_real_episodes(3, 0))
+    return str(path)
+
+
+@pytest.mark.parametrize("fail_at", [1, 3], ids=["writing-run-json", "writing-second-result"])
+def test_disk_full_leaves_no_temporary_file_or_torn_line(tmp_path, capsys, monkeypatch, three_episodes, fail_at):
+    out = tmp_path / "run"
+    real_fsync, calls = os.fsync, []
+
+    def fsync(fd: int) -> None:  # the disk fills up at the `fail_at`-th durable write
+        calls.append(fd)
+        if len(calls) >= fail_at:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        real_fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    code, err = run_main(_eval_argv(three_episodes, out), capsys)
+    assert code == 2
+    assert_one_line(err.replace("navmem eval: 0 of 3", "").strip().splitlines()[-1], r"disk full under .*run \(ENOSPC\)")
+    assert_nothing_half_written(out)
+    results = out / "results.jsonl"
+    assert (results.read_bytes().count(b"\n") if results.exists() else 0) == max(0, fail_at - 2)
+    monkeypatch.setattr(os, "fsync", real_fsync)
+    assert main(_eval_argv(three_episodes, out)) == 0  # space again: the run resumes and finishes
+    assert results.read_bytes().count(b"\n") == 3
+
+
+def _mount(*args: str) -> bool:
+    if os.geteuid() != 0 or not sys.platform.startswith("linux"):
+        return False
+    return subprocess.run(["mount", *args], capture_output=True).returncode == 0
+
+
+def test_disk_full_on_a_real_small_file_system(tmp_path, capsys, three_episodes):
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    if not _mount("-t", "tmpfs", "-o", "size=8k", "tmpfs", str(disk)):
+        pytest.skip("cannot mount a tmpfs here (needs root)")
+    try:
+        code, err = run_main(_eval_argv(three_episodes, disk / "run", "--max-steps", "200"), capsys)
+        assert code == 2
+        assert "disk full" in err.strip().splitlines()[-1] and "Traceback" not in err
+        assert_nothing_half_written(disk)
+    finally:
+        subprocess.run(["umount", str(disk)], check=True)
+
+
+@pytest.fixture
+def read_only_dir(tmp_path):
+    """A directory nobody can write to: a read-only bind mount as root, else mode 0555."""
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    if os.geteuid() == 0:
+        if not _mount("--bind", "-o", "ro", str(ro), str(ro)):
+            pytest.skip("cannot make a read-only mount here")
+        yield ro
+        subprocess.run(["umount", str(ro)], check=True)
+    else:
+        ro.chmod(0o555)
+        yield ro
+        ro.chmod(0o755)
+
+
+@pytest.mark.parametrize("verb", ["house", "eval"], ids=["house", "eval"])
+def test_out_under_a_read_only_directory(read_only_dir, capsys, three_episodes, verb):
+    out = read_only_dir / "out"
+    argv = ["house", "--seed", "1", "--out", str(out)] if verb == "house" else _eval_argv(three_episodes, out)
+    code, err = run_main(argv, capsys)
+    assert code == 2
+    assert_one_line(err, r"(is on a read-only file system|is not writable \(permission denied\))")
+    assert not out.exists()
+
+
+def test_ctrl_c_in_a_verb_is_one_line_and_130(monkeypatch, capsys, paths):
+    import navmem.cli.primitives as primitives
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(primitives, "run", interrupted)
+    code, err = run_main(["primitives", paths["vlnce"]], capsys)
+    assert code == 130
+    assert_one_line(err, r"^navmem primitives: interrupted; rerun the same command to resume$")
+
+
+def test_ctrl_c_during_eval_leaves_a_resumable_run(tmp_path, three_episodes):
+    out = tmp_path / "run"
+    argv = [*NAVMEM, *_eval_argv(three_episodes, out, "--max-steps", "400", "--set", "p_stop=0")]
+    proc = subprocess.Popen(argv, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    results = out / "results.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None and not (results.exists() and results.stat().st_size):
+        time.sleep(0.02)
+    if proc.poll() is not None:
+        pytest.fail(f"the run ended before it could be interrupted: {proc.stderr.read()}")
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=60) == 130
+    err = proc.stderr.read()
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1] == "navmem eval: interrupted; rerun the same command to resume"
+    assert_nothing_half_written(out)
+    done = results.read_bytes().count(b"\n")
+    assert 1 <= done < 3
+    rerun = subprocess.run(argv, env=ENV, capture_output=True, text=True, timeout=300)
+    assert rerun.returncode == 0, rerun.stderr
+    ids = [json.loads(line)["episode_id"] for line in results.read_text().splitlines()]
+    assert sorted(ids) == sorted(set(ids)) and len(ids) == 3
+
+
+def test_closed_stdout_ends_quietly(paths):
+    proc = subprocess.Popen([*NAVMEM, "primitives", paths["vlnce"], "--json"], env=ENV,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # the reader is gone before anything is written
+    assert proc.wait(timeout=60) == 141
+    assert proc.stderr.read() == b""
+
+
+def test_bench_sim_into_head_ends_quietly(tmp_path):
+    cmd = " ".join([*NAVMEM, "bench", "sim", "--steps", "1", "--repeats", "1", "--resolutions", "16",
+                    "--renderers", "numpy", "--field-runs", "1", "--follower-steps", "1"])
+    script = f"{cmd} 2>{tmp_path / 'err'} | head -1; echo status=${{PIPESTATUS[0]}}"
+    proc = subprocess.run(["bash", "-c", script], env=ENV, capture_output=True, text=True, timeout=120)
+    first, status = proc.stdout.strip().splitlines()
+    assert json.loads(first)["measure"] == "setup"
+    assert status in ("status=0", "status=141")
+    assert (tmp_path / "err").read_text() == ""
+
+
+@pytest.mark.parametrize(
+    "argv, pattern",
+    [
+        ("house --seed -3 --out {out}", r"^navmem house: error: --seed: must be >= 0, got -3$"),
+        ("eval --agent random --episodes {eps} --out {file}", r"exists and is not a directory$"),
+        ("bench sim --resolutions 1000000", r"each size must lie in 16\.\.2048$"),
+    ],
+    ids=["negative-seed", "out-is-a-file", "unbounded-resolution"],
+)
+def test_the_real_process_prints_one_line(paths, argv, pattern):
+    args = [a.format(**paths) for a in argv.split()]
+    proc = subprocess.run([*NAVMEM, *args], env=ENV, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert_one_line(proc.stderr, pattern)
+    assert not Path(paths["out"]).exists()
