@@ -88,3 +88,30 @@ def test_duplicate_ids_rejected(tmp_path):
     save_episodes(path, [_episode(0), _episode(0)])
     with pytest.raises(NavmemError, match="duplicate episode_id"):
         load_episodes(path)
+
+
+def test_numbers_are_checked_where_read():
+    d = _episode(0).to_dict()
+    assert Episode.from_dict(json.loads(json.dumps(d))) == _episode(0)
+    for path, value, message in [
+        (("goals", 0, "radius"), 0.0, r"goals\[0\].radius must be > 0"),
+        (("goals", 0, "geodesic_distance"), float("inf"), "must be finite"),
+        (("start_position", 1), 2e5, r"start_position\[1\] must be >= -100000"),
+        (("start_rotation", 3), 0.5, "unit quaternion"),
+        (("reference_path", 1, 0), float("nan"), r"reference_path\[1\]\[0\] must be finite"),
+        (("geodesic_distance",), True, "must be a number, got bool"),
+    ]:
+        bad = json.loads(json.dumps(d))
+        node = bad
+        for key in path[:-1]:
+            node = node[key]
+        node[path[-1]] = value
+        with pytest.raises(NavmemError, match=message):
+            Episode.from_dict(bad, source="x")
+
+
+def test_saving_a_nan_is_refused_and_leaves_nothing(tmp_path):
+    bad = Episode(**{**_episode(0).__dict__, "geodesic_distance": float("nan")})
+    with pytest.raises(NavmemError, match="non-finite number"):
+        save_episodes(tmp_path / "e.json.gz", [bad])
+    assert list(tmp_path.iterdir()) == []

@@ -6,9 +6,10 @@ How every verb ends, whatever it does:
 - bad input (a `NavmemError`, a flag argparse refuses, a NaN or out-of-range number, an unusable
   `--out`) prints one line on stderr and exits with status 2, before anything is written where
   that can be known beforehand;
-- an OS error while working (disk full, permission denied) prints one line and exits 2; the
-  temporary files the verb had started under `--out` are removed, so nothing half-written stays;
+- an OS error while working (disk full, permission denied) prints one line and exits 2;
 - Ctrl-C prints one line and exits 130; every verb's output is resumable by rerunning it;
+- after either of those two, the temporary files the verb had started under `--out` are removed,
+  so nothing half-written stays (see `navmem.cli.outdir.TempSweep`);
 - a closed stdout (`navmem bench sim | head -1`) ends quietly with status 141, as for SIGPIPE.
 Anything else is a bug and keeps its traceback.
 """
@@ -115,7 +116,8 @@ def _dispatch(argv: list[str]) -> int:
         sys.stdout.flush()  # a closed pipe shows here, inside the handlers below
         return status
     except NavmemError as exc:
-        _sweep(sweep)
+        # No sweep here: bad input found late is not a half-done write, and a refusal such as
+        # "another navmem eval is writing this run directory" must not touch the other run's files.
         print(f"{prefix}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
