@@ -187,13 +187,14 @@ def test_eval_cli_evaluates_a_saved_tiny_navigator_and_refuses_another_checkpoin
     save_episodes(episodes, sample_real_episodes(1, 0))
     out = tmp_path / "run"
     argv = ["eval", "--agent", "vlm", "--checkpoint", str(ckpt), "--set", "decide_every=3",
-            "--episodes", str(episodes), "--out", str(out), "--size", "96", "--max-steps", "5",
+            "--set", "max_new_tokens=4", "--episodes", str(episodes), "--out", str(out), "--size", "96", "--max-steps", "5",
             "--report-samples", "0"]
     assert main(argv) == 0
     headline = json.loads(capsys.readouterr().out)
     assert headline["num_episodes"] == 1
     run = json.loads((out / "run.json").read_text())
-    assert (run["agent"], run["checkpoint"], run["options"]) == ("vlm", str(ckpt), {"decide_every": "3"})
+    assert (run["agent"], run["checkpoint"]) == ("vlm", str(ckpt))
+    assert run["options"] == {"decide_every": "3", "max_new_tokens": "4"}
     assert run["checkpoint_sha256"] == checkpoint_sha256(ckpt)
     steps = json.loads((out / "results.jsonl").read_text())["steps"]
     assert 1 <= steps <= 5

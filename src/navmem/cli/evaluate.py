@@ -16,15 +16,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of the verb."""
     parser.add_argument("--agent", required=True, help="agent name (random, oracle, frontier, vlm, hiermem)")
     parser.add_argument("--checkpoint", default=None,
-                        help="checkpoint directory of a trained policy (vlm, hiermem); recorded in run.json with a hash")
+                        help="checkpoint of a trained policy (vlm, hiermem); run.json records it with a content hash")
     parser.add_argument("--set", dest="options", metavar="KEY=VALUE", type=key_value, action="append", default=[],
-                        help="an agent option, repeatable (e.g. --set decide_every=4); unknown keys list the valid ones")
+                        help="an agent option, repeatable (e.g. --set decide_every=4); a wrong key lists the valid ones")
     parser.add_argument("--episodes", required=True, help="episodes file (.json.gz or .json)")
     parser.add_argument("--out", required=True, help="run directory; rerunning the same command resumes it")
     parser.add_argument("--workers", type=int_in(1, 256), default=1, help="parallel worker processes (default 1)")
     parser.add_argument("--seed", type=int_in(0, 2**63 - 1), default=0,
                         help="run seed; each episode's agent seed derives from it")
-    parser.add_argument("--max-steps", type=int_in(1, 100_000), default=500, help="step budget per episode (default 500)")
+    parser.add_argument("--max-steps", type=int_in(1, 100_000), default=500,
+                        help="step budget per episode (default 500)")
     parser.add_argument("--report-samples", type=int_in(0, 1000), default=4, help="episodes pictured in report.md")
     parser.add_argument("--size", type=int_in(16, 2048), default=128,
                         help="frame width and height in pixels, 16..2048 (default 128)")

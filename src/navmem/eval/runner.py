@@ -50,6 +50,8 @@ from navmem.tasks.episode import Episode, episodes_to_bytes, load_episodes
 from navmem.tasks.metrics import BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, EpisodeResult, aggregate
 
 METRICS_NAME = "metrics.json"
+# run.json fields that metrics.json repeats under "agent": what was evaluated, and how
+SPEC_FIELDS = ("agent", "checkpoint", "checkpoint_sha256", "options", "seed", "max_steps", "sim")
 
 
 def episode_seed(seed: int, episode_id: str) -> int:
@@ -310,7 +312,7 @@ def metrics_summary(results: Sequence[EpisodeResult], run_config: dict[str, Any]
         "aggregate": _strict_json(agg),
         "seed": run_config["seed"],
         "episodes_sha256": run_config["episodes_sha256"],
-        "agent": {k: run_config[k] for k in ("agent", "checkpoint", "checkpoint_sha256", "options", "seed", "max_steps", "sim")},
+        "agent": {k: run_config[k] for k in SPEC_FIELDS},
         "navmem_version": __version__,
     }
     if "subgoal_success" in agg:

@@ -94,7 +94,8 @@ class Episode:
                 goals=goals,
                 instruction=_text(d.get("instruction", ""), "instruction"),
                 reference_path=tuple(
-                    _vec3(p, f"reference_path[{k}]") for k, p in enumerate(_list(d.get("reference_path", []), "reference_path"))
+                    _vec3(p, f"reference_path[{k}]")
+                    for k, p in enumerate(_list(d.get("reference_path", []), "reference_path"))
                 ),
                 geodesic_distance=_number(d.get("geodesic_distance", 0.0), "geodesic_distance", 0.0, MAX_DISTANCE),
                 info=dict(info),
@@ -154,19 +155,22 @@ def _goal(g: Any, name: str) -> Goal:
     if not isinstance(g, dict):
         raise ValueError(f"{name} must be an object, got {type(g).__name__}")
     object_id = g.get("object_id")
-    if object_id is not None and (isinstance(object_id, bool) or not isinstance(object_id, int) or abs(object_id) > 2**31):
+    integral = isinstance(object_id, int) and not isinstance(object_id, bool)
+    if object_id is not None and (not integral or abs(object_id) > 2**31):
         raise ValueError(f"{name}.object_id must be an integer, got {object_id!r}")
     category = g.get("category")
     if category is not None and not isinstance(category, str):
         raise ValueError(f"{name}.category must be text, got {type(category).__name__}")
     geodesic = g.get("geodesic_distance")
+    if geodesic is not None:
+        geodesic = _number(geodesic, f"{name}.geodesic_distance", 0.0, MAX_DISTANCE)
     return Goal(
         position=_vec3(g["position"], f"{name}.position"),
         radius=_number(g.get("radius", MOVE_TO_RADIUS), f"{name}.radius", 0.0, MAX_RADIUS, strict_lo=True),
         instruction=_text(g.get("instruction", ""), f"{name}.instruction"),
         object_id=object_id,
         category=category,
-        geodesic_distance=None if geodesic is None else _number(geodesic, f"{name}.geodesic_distance", 0.0, MAX_DISTANCE),
+        geodesic_distance=geodesic,
     )
 
 
