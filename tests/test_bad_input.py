@@ -144,6 +144,14 @@ CLI_CASES = [
     ("generate-zero-workers", "generate vlmb --houses 0:2 --workers 0 --out {out}", r"--workers must be >= 1"),
     ("generate-unknown-pipeline", "generate bogus --houses 0:2 --out {out}", r"invalid choice: 'bogus'"),
     ("generate-empty-range", "generate vlmb --houses 3:3 --out {out}", r"selects no house"),
+    ("generate-nan-option", "generate vlmb --houses 0:2 --min-target-fraction nan --out {out}",
+     r"--min-target-fraction: expected a finite number"),
+    ("generate-inf-option", "generate vlmb --houses 0:2 --chat-timeout-s=-inf --out {out}",
+     r"--chat-timeout-s: expected a finite number"),
+    # demo
+    ("demo-out-is-file", "demo --out {file}", r"--out .*: exists and is not a directory"),
+    ("demo-negative-seed", "demo --seed -2 --out {out}", r"--seed: must be >= 0, got -2"),
+    ("demo-huge-houses", "demo --houses 100000000000000000000 --out {out}", r"--houses: 1e\+20 is out of range"),
     # primitives
     ("primitives-zero-limit", "primitives {vlnce} --limit 0", r"--limit: must lie in 1\.\."),
     ("primitives-nan-timeout", "primitives {vlnce} --chat-timeout nan", r"--chat-timeout: expected a finite number"),
