@@ -48,14 +48,15 @@ def build(dry: bool, rate: int, device: Any, dtype: Any) -> Any:
     """The navigator: real-size random weights, or the tiny test configs for a dry run."""
     import torch
 
-    from navmem.models.tiny import tiny_navigator
+    from navmem.policies.astra.tiny import tiny_navigator
 
     if dry:
         return tiny_navigator(rate=rate, seed=0).to(device=device, dtype=dtype)
     from transformers import DINOv3ViTConfig, Qwen2_5_VLConfig, Qwen2_5_VLForConditionalGeneration
 
-    from navmem.models.backbone import FrozenBackbone
-    from navmem.models.qwen_nav import QwenNavigator
+    from navmem.policies.astra.configuration import AstraConfig
+    from navmem.policies.astra.modeling import QwenNavigator
+    from navmem.policies.backbone import FrozenBackbone
 
     config = Qwen2_5_VLConfig(text_config=QWEN25_VL_3B_TEXT, vision_config=QWEN25_VL_3B_VISION, tie_word_embeddings=True)
     torch.manual_seed(0)
@@ -63,11 +64,11 @@ def build(dry: bool, rate: int, device: Any, dtype: Any) -> Any:
         vlm = Qwen2_5_VLForConditionalGeneration._from_config(config, dtype=dtype)
         backbone = FrozenBackbone.from_config(DINOv3ViTConfig(**DINOV3_VITB16), seed=1)
     backbone.to(device=device, dtype=dtype)
-    return QwenNavigator.build(vlm, backbone, rate=rate, seed=2).to(device)
+    return QwenNavigator.build(vlm, backbone, AstraConfig(rate=rate), seed=2).to(device)
 
 
 class Prompt:
-    """Synthetic token ids with the layout of `navmem.models.prompt` (no tokenizer needed)."""
+    """Synthetic token ids with the layout of `navmem.policies.astra.prompt` (no tokenizer needed)."""
 
     def __init__(self, nav: Any, tpf: int, seed: int = 0) -> None:
         """`tpf` image placeholders per frame; ordinary ids drawn from the low vocabulary."""
@@ -171,7 +172,7 @@ def decision_cells(nav: Any, prompt: Prompt, frames: list[int], args: argparse.N
     """Streaming decision vs full recompute at each memory length."""
     import torch
 
-    from navmem.memory.stream import StreamingMemory
+    from navmem.policies.astra.memory import StreamingMemory
 
     nav.configure_training("frozen")
     mem = StreamingMemory(nav, max_frames=None)

@@ -14,8 +14,8 @@ import pytest
 
 from navmem.agents.vlm import VLMAgent, VLMAgentConfig, build_vlm_agent
 from navmem.errors import NavmemError
-from navmem.memory.stream import Decision
-from navmem.models.prompt import format_answer, world_to_map
+from navmem.policies.astra.memory import Decision
+from navmem.policies.coordinates import format_answer, world_to_map
 from navmem.sim.base import Action, SimConfig
 from navmem.agents.base import GoalSpec
 from navmem.tasks.episode import Episode, Goal

@@ -9,8 +9,8 @@ import json
 import pytest
 
 from navmem.bench import memory as bench
-from navmem.models.prompt import frame_segment_ids, prompt_prefix_ids
-from navmem.models.tiny import tiny_tokenizer
+from navmem.policies.astra.prompt import frame_segment_ids, prompt_prefix_ids
+from navmem.policies.astra.tiny import tiny_tokenizer
 
 FIELDS = ("frames", "rate", "tokens_per_frame", "context_tokens", "prefill_s", "decision_s", "recompute_s",
           "peak_mem_mb", "fits")
@@ -59,7 +59,7 @@ def test_smoke_run_prints_one_json_line_per_cell(capsys) -> None:
 
 
 def _query_len() -> int:
-    from navmem.models.prompt import query_suffix_ids
+    from navmem.policies.astra.prompt import query_suffix_ids
 
     return len(query_suffix_ids(tiny_tokenizer()))
 

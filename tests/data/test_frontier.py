@@ -15,7 +15,7 @@ from navmem.data.goals import NEAR_DISTANCE, describe_object, goal_candidates
 from navmem.data.moveto import EXCLUDED_CATEGORIES, snap_goal
 from navmem.data.shard import EPISODE_COLUMNS, SAMPLE_COLUMNS, STEP_COLUMNS
 from navmem.errors import NavmemError
-from navmem.models.prompt import parse_coordinate
+from navmem.policies.coordinates import parse_coordinate
 from navmem.sim.base import Action, AgentState, SimConfig
 from navmem.scene.generate import generate_house
 from navmem.sim.embedded import EmbeddedSimulator

@@ -14,7 +14,7 @@ from navmem.data.lifelong import LifelongConfig, generate_shard
 from navmem.data.moveto import snap_goal
 from navmem.data.shard import SAMPLE_COLUMNS
 from navmem.errors import NavmemError
-from navmem.models.prompt import parse_coordinate
+from navmem.policies.coordinates import parse_coordinate
 from navmem.sim.base import SimConfig
 from navmem.sim.embedded import EmbeddedSimulator
 

@@ -25,7 +25,7 @@ from navmem.data.loader import (
 from navmem.data.shard import Shard
 from navmem.errors import NavmemError
 from navmem.models.prompt import IGNORE_INDEX, format_pose
-from navmem.models.tiny import tiny_navigator, tiny_tokenizer
+from navmem.policies.astra.tiny import tiny_navigator, tiny_tokenizer
 
 H, W = 48, 64  # stored frame size
 NAV_SIZE = (64, 96)  # the navigator's frame size (the loader resizes)

@@ -1,10 +1,10 @@
 """The compressed-memory agent: a `QwenNavigator` over a streaming KV-cache memory, plus a local planner.
 
-Every step the agent appends its (pose, frame) to the memory (`navmem.memory.stream`), so the
+Every step the agent appends its (pose, frame) to the memory (`navmem.policies.astra.memory`), so the
 model's context holds the whole history at ~30 tokens a frame. At a *decision point* — the first
 step, every `decide_every` steps, when the last sub-goal was reached, or when the plan to it
 failed — it asks the model (greedy) for the next frontier or target, parses the
-`<coordinate>x, y</coordinate>` (map convention of `navmem.models.prompt`: x = world x, y = world z)
+`<coordinate>x, y</coordinate>` (map convention of `navmem.policies.coordinates`: x = world x, y = world z)
 and walks there with a local planner:
 
 - in the embedded simulator (it has `.snap` and `.follower`): the simulator's shortest-path
@@ -20,12 +20,18 @@ parse falls back to exploration — the nearest frontier of the agent's own map 
 Multi-step (lifelong) episodes keep the memory across sub-goals: a new sub-goal replaces the
 instruction in the prompt prefix (one cache rebuild, `StreamingMemory.set_prefix`) and forces a
 decision.
+
+`build_vlm_agent(sim, seed, checkpoint, options)` is the builder the agent factory calls: a saved
+navigator (`navmem.policies.factory.load_checkpoint`), or without one the tiny random navigator;
+`options` are strings parsed into `VLMAgentConfig` fields (see `VLM_OPTIONS`).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+from enum import Enum
 from typing import Any
 
 import numpy as np
@@ -36,6 +42,14 @@ from navmem.sim.base import Action, AgentState, Observation
 from navmem.agents.base import GoalSpec
 
 Vec3 = tuple[float, float, float]
+
+
+class Planner(str, Enum):
+    """The local planner that walks to a named point."""
+
+    AUTO = "auto"  # the simulator's follower when it has one, else the agent's map
+    FOLLOWER = "follower"
+    MAP = "map"
 
 
 @dataclass(frozen=True)
@@ -51,9 +65,30 @@ class VLMAgentConfig:
     snap_distance: float = 1.5  # how far a named point may be from navigable floor (m)
     lookahead: float = 0.6  # map planner: metres along the path to the steering waypoint
     heading_tolerance_deg: float = 9.0  # map planner: move forward within this angle of the waypoint
-    planner: str = "auto"  # "auto" (follower when the simulator has one), "follower" or "map"
+    planner: Planner = Planner.AUTO
     instruction_in_prefix: bool = True  # the seed's layout; False puts it in the question suffix
     map: MapConfig = field(default_factory=MapConfig)
+
+    def __post_init__(self) -> None:
+        """Check every setting now, naming the bad value (and the valid ones for the planner)."""
+        try:
+            object.__setattr__(self, "planner", Planner(self.planner))
+        except ValueError:
+            valid = ", ".join(repr(p.value) for p in Planner)
+            raise NavmemError(f"planner {self.planner!r} is not one of {valid}") from None
+        for name in ("decide_every", "max_new_tokens"):
+            if getattr(self, name) < 1:
+                raise NavmemError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.max_frames is not None and self.max_frames < 1:
+            raise NavmemError(f"max_frames must be >= 1 or none, got {self.max_frames}")
+        if self.evict_chunk is not None and not 1 <= self.evict_chunk <= (self.max_frames or self.evict_chunk):
+            raise NavmemError(f"evict_chunk must be in [1, max_frames={self.max_frames}], got {self.evict_chunk}")
+        for name in ("reach_radius", "snap_distance", "lookahead", "heading_tolerance_deg"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise NavmemError(f"{name} must be a finite number > 0, got {value}")
+        if not (math.isfinite(self.stop_margin) and self.stop_margin >= 0):
+            raise NavmemError(f"stop_margin must be a finite number >= 0, got {self.stop_margin}")
 
 
 @dataclass
@@ -79,12 +114,8 @@ class VLMAgent:
 
         Decoding is greedy, so `seed` changes nothing today; it is kept for the factory's signature.
         """
-        from navmem.memory.stream import StreamingMemory
+        from navmem.policies.astra.memory import StreamingMemory
 
-        if config.planner not in ("auto", "follower", "map"):
-            raise NavmemError(f"planner {config.planner!r} must be 'auto', 'follower' or 'map'")
-        if config.decide_every < 1:
-            raise NavmemError(f"decide_every must be >= 1, got {config.decide_every}")
         self.navigator = navigator.eval()
         self.tokenizer = tokenizer
         self.sim = sim
@@ -166,7 +197,7 @@ class VLMAgent:
     def _prefix_ids(self) -> Any:
         import torch
 
-        from navmem.models.prompt import prompt_prefix_ids
+        from navmem.policies.astra.prompt import prompt_prefix_ids
 
         instruction = self._instruction if self.config.instruction_in_prefix else None
         return torch.tensor([prompt_prefix_ids(self.tokenizer, instruction)])
@@ -186,8 +217,8 @@ class VLMAgent:
     def _remember(self, obs: Observation) -> None:
         import torch
 
-        from navmem.models.processor import frames_to_tensor
-        from navmem.models.prompt import frame_segment_ids
+        from navmem.policies.astra.prompt import frame_segment_ids
+        from navmem.policies.backbone import frames_to_tensor
 
         frame = frames_to_tensor(obs.rgb)
         if self._tpf is None:
@@ -198,7 +229,8 @@ class VLMAgent:
     def _decide(self, state: AgentState) -> None:
         import torch
 
-        from navmem.models.prompt import map_to_world, parse_coordinate, query_suffix_ids
+        from navmem.policies.astra.prompt import query_suffix_ids
+        from navmem.policies.coordinates import AnswerKind, map_to_world, parse_coordinate
 
         self._force_decision = False
         self._since_decision = 0
@@ -219,16 +251,16 @@ class VLMAgent:
             self.stats["unreachable"] += 1
             self._target = None
             return
-        is_target = parsed.kind == "target"
+        is_target = parsed.kind is AnswerKind.TARGET
         self.stats["targets_named"] += int(is_target)
         self._target = _Target(point=snapped, is_target=is_target)
 
     # ---- planning ------------------------------------------------------------------------------
     def _uses_follower(self) -> bool:
-        if self.config.planner == "map":
+        if self.config.planner is Planner.MAP:
             return False
         has = self.sim is not None and hasattr(self.sim, "follower") and hasattr(self.sim, "snap")
-        if self.config.planner == "follower" and not has:
+        if self.config.planner is Planner.FOLLOWER and not has:
             raise NavmemError("planner='follower' needs a simulator with .follower and .snap (the embedded one)")
         return has
 
@@ -304,23 +336,92 @@ def _xz_distance(a: tuple[float, ...], b: tuple[float, ...]) -> float:
     return math.hypot(a[0] - b[0], a[2] - b[2])
 
 
+def _parse_int(text: str) -> int:
+    return int(text)
+
+
+def _parse_optional_int(text: str) -> int | None:
+    return None if text.strip().lower() == "none" else int(text)
+
+
+def _parse_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError("not finite")
+    return value
+
+
+def _parse_bool(text: str) -> bool:
+    lowered = text.strip().lower()
+    if lowered not in ("true", "false", "1", "0", "yes", "no"):
+        raise ValueError("not a boolean")
+    return lowered in ("true", "1", "yes")
+
+
+# option → (parser, what it takes); every VLMAgentConfig field but the map's geometry, plus the tiny
+# navigator's compression rate (a checkpoint carries its own).
+_FIELD_PARSERS: dict[str, tuple[Callable[[str], Any], str]] = {
+    "decide_every": (_parse_int, "an integer"),
+    "max_frames": (_parse_optional_int, "an integer or 'none'"),
+    "evict_chunk": (_parse_optional_int, "an integer or 'none'"),
+    "max_new_tokens": (_parse_int, "an integer"),
+    "reach_radius": (_parse_float, "a number"),
+    "stop_margin": (_parse_float, "a number"),
+    "snap_distance": (_parse_float, "a number"),
+    "lookahead": (_parse_float, "a number"),
+    "heading_tolerance_deg": (_parse_float, "a number"),
+    "planner": (Planner, "one of " + ", ".join(p.value for p in Planner)),
+    "instruction_in_prefix": (_parse_bool, "true or false"),
+}
+VLM_OPTIONS: tuple[str, ...] = (*_FIELD_PARSERS, "rate")
+
+
+def parse_vlm_options(options: Mapping[str, str], checkpoint: str | None = None) -> tuple[VLMAgentConfig, int | None]:
+    """String options → (agent config, tiny navigator rate or None); NavmemError naming the bad key or value."""
+    values: dict[str, Any] = {}
+    rate = None
+    for key, text in options.items():
+        if key not in VLM_OPTIONS:
+            raise NavmemError(f"unknown vlm agent option {key!r}; valid options: {', '.join(VLM_OPTIONS)}")
+        if not isinstance(text, str):
+            raise NavmemError(f"vlm agent option {key}={text!r} must be given as text")
+        if key == "rate":
+            if checkpoint is not None:
+                raise NavmemError("vlm agent option 'rate' is for the tiny navigator; a checkpoint carries its own")
+            from navmem.policies.astra.configuration import RATES, check_rate
+
+            try:
+                rate = check_rate(int(text))
+            except ValueError:
+                raise NavmemError(f"vlm agent option rate={text!r} must be one of {RATES}") from None
+            continue
+        parser, takes = _FIELD_PARSERS[key]
+        try:
+            values[key] = parser(text)
+        except ValueError:
+            raise NavmemError(f"vlm agent option {key}={text!r} must be {takes}") from None
+    return replace(VLMAgentConfig(), **values), rate
+
+
 def build_vlm_agent(
-    sim: Any, seed: int = 0, checkpoint: str | None = None, rate: int = 16, **config: Any
+    sim: Any, seed: int = 0, checkpoint: str | None = None, options: Mapping[str, str] | None = None
 ) -> VLMAgent:
-    """The agent from a navmem checkpoint directory, or — without one — a tiny random navigator.
+    """The agent from a saved navigator checkpoint, or — without one — a tiny random navigator.
 
-    The tiny one (`navmem.models.tiny`) runs closed-loop anywhere and offline; it answers noise, so
-    it mostly explores (its parse failures are counted); `rate` picks its compression (a checkpoint
-    carries its own). `config` overrides `VLMAgentConfig` fields.
+    The tiny one (`navmem.policies.astra.tiny`) runs closed-loop anywhere and offline; it answers
+    noise, so it mostly explores (its parse failures are counted); option `rate` picks its
+    compression. Other options set `VLMAgentConfig` fields (`VLM_OPTIONS` lists them all).
     """
+    config, rate = parse_vlm_options(options or {}, checkpoint)
     if checkpoint is None:
-        from navmem.models.tiny import tiny_navigator, tiny_tokenizer
+        from navmem.policies.astra.configuration import DEFAULT_RATE
+        from navmem.policies.astra.tiny import tiny_navigator
 
-        navigator, tokenizer = tiny_navigator(rate=rate, seed=seed), tiny_tokenizer()
+        navigator = tiny_navigator(rate=DEFAULT_RATE if rate is None else rate, seed=seed)
     else:
-        from navmem.models.processor import NavProcessor
-        from navmem.models.qwen_nav import QwenNavigator
+        from navmem.policies.factory import load_checkpoint
 
-        navigator = QwenNavigator.from_pretrained(checkpoint)
-        tokenizer = NavProcessor.from_pretrained(checkpoint).tokenizer
-    return VLMAgent(navigator, tokenizer, sim=sim, config=VLMAgentConfig(**config), seed=seed)
+        navigator = load_checkpoint(checkpoint, policy="astra")
+        if navigator.tokenizer is None:
+            raise NavmemError(f"checkpoint {checkpoint} has no tokenizer; the vlm agent needs one to prompt the model")
+    return VLMAgent(navigator, navigator.tokenizer, sim=sim, config=config, seed=seed)

@@ -31,7 +31,7 @@ A cell whose memory plus question and answer exceeds `--max-context-tokens` (or,
 visual tokens are computed for `--distinct-frames` real random frames per rate and those segments
 are cycled to fill the memory (attention cost does not depend on what the tokens hold); every
 line says so in `visual_tokens`. The model is a small random Qwen2.5-VL (hidden 256, 4 layers, the
-proportions of the 3B model: see `lm_shape`) with a tiny DINOv3 backbone, from `navmem.models.tiny`.
+proportions of the 3B model: see `lm_shape`) with a tiny DINOv3 backbone, from `navmem.policies.astra.tiny`.
 """
 
 from __future__ import annotations
@@ -213,18 +213,18 @@ class RateBench:
         """Build the navigator and embed `--distinct-frames` random frames once."""
         import torch
 
-        from navmem.memory.stream import StreamingMemory
-        from navmem.models.prompt import frame_segment_ids, prompt_prefix_ids, query_suffix_ids
-        from navmem.models.tiny import tiny_navigator, tiny_tokenizer
+        from navmem.policies.astra.memory import StreamingMemory
+        from navmem.policies.astra.prompt import frame_segment_ids, prompt_prefix_ids, query_suffix_ids
+        from navmem.policies.astra.tiny import TinyShape, tiny_navigator, tiny_tokenizer
 
         self.rate, self.device, self.args = rate, device, args
         self.sync = synchronizer(device)
         heads, kv_heads, intermediate = lm_shape(args.hidden, args.kv_heads)
-        self.nav = tiny_navigator(
-            rate=rate, seed=args.seed, hidden_size=args.hidden, num_hidden_layers=args.layers,
-            intermediate_size=intermediate, num_attention_heads=heads, num_key_value_heads=kv_heads,
-            max_position_embeddings=131072,
-        ).to(device).eval()  # fmt: skip
+        shape = TinyShape(
+            hidden_size=args.hidden, num_hidden_layers=args.layers, intermediate_size=intermediate,
+            num_attention_heads=heads, num_key_value_heads=kv_heads, max_position_embeddings=131072,
+        )  # fmt: skip
+        self.nav = tiny_navigator(rate=rate, seed=args.seed, shape=shape).to(device).eval()
         tok = tiny_tokenizer()
         self.tpf = self.nav.tokens_per_frame(args.height, args.width)
         self.prefix_ids = torch.tensor([prompt_prefix_ids(tok, "Find the chair in the kitchen.")])
@@ -302,7 +302,7 @@ def paired_ratios(bench: RateBench, rounds: int) -> dict[str, Any]:
     load changed. Here the four pieces of work alternate in every round in one process, each round
     gives one ratio, and the median over rounds is quoted, with the minimum and maximum beside it.
     """
-    from navmem.memory.stream import StreamingMemory
+    from navmem.policies.astra.memory import StreamingMemory
 
     args = bench.args
     mems = {}

@@ -47,7 +47,7 @@ from navmem.data.goals import GOAL_KINDS, GoalSpec, goal_candidates, pick_goal
 from navmem.data.moveto import split_of
 from navmem.data.shard import Shard
 from navmem.errors import NavmemError
-from navmem.models.prompt import format_answer, world_to_map
+from navmem.policies.coordinates import format_answer, world_to_map
 from navmem.scene.house import scene_id_for_seed
 from navmem.sim.base import Action, AgentState
 

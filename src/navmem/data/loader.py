@@ -1,13 +1,12 @@
-"""Torch datasets and collators: stored samples → model-ready batches.
+"""Torch datasets: stored samples → model-agnostic samples (each policy's collator makes its tensors).
 
-Two consumers:
+Two kinds:
 
-* the compressed-memory navigator (`NavigatorDataset` + `NavigatorCollator`): a sample's memory frames
-  become float tensors in [0, 1] at the navigator's frame size, each frame's pose (from the `steps`
-  table) becomes prompt text with `models.prompt.format_pose`, and `build_navigation_prompt` builds the
-  token ids with labels masked to the answer. The collator right-pads `input_ids` (pad id), `labels`
-  (-100) and `attention_mask` (0) and concatenates every row's frames in row order, which is the order
-  `QwenNavigator.forward` consumes them.
+* coordinate-answer samples (`CoordinateDataset`): a sample's memory frames as float tensors in [0, 1]
+  at the requested frame size, the pose each was taken at (from the `steps` table), the instruction
+  and the answer text. Nothing here knows a tokenizer or a prompt layout: a policy's processing turns
+  samples into its batches (`navmem.policies.astra.processing.AstraCollator` for the compressed-memory
+  navigator).
 * discrete-action policies (`ActionDataset` + `ActionCollator`): the history of frames up to a maximum
   length, the instruction and the action label. The collator left-pads histories, so `frames[:, -1]` is
   always the current frame, and returns a mask of real frames.
@@ -25,13 +24,14 @@ depends only on (seed, epoch, indices), not on worker count or order; `make_data
 `navmem.data.store.open_dataset(root)`.
 
 **Image goals** (GOAT's third kind, `goal_kind == "image"`): with `include_goal_image` the goal frame is
-put first, as one extra image segment whose pose text is `GOAL_IMAGE_TEXT` instead of a pose.
+put first among the frames, and the sample says so (`goal_image: True`); it has no pose.
 """
 
 from __future__ import annotations
 
 import json
 from collections.abc import Sequence
+from enum import Enum
 from typing import Any, Protocol
 
 import numpy as np
@@ -41,11 +41,10 @@ from torch import Tensor
 from torch.utils.data import DataLoader, Dataset
 
 from navmem.errors import NavmemError
-from navmem.models.prompt import IGNORE_INDEX, build_navigation_prompt, format_answer, format_pose
-from navmem.models.processor import frames_to_tensor
+from navmem.policies.backbone import frames_to_tensor
+from navmem.policies.coordinates import AnswerKind, format_answer
 
-GOAL_IMAGE_TEXT = "goal image"
-COORDINATE_KINDS = ("frontier", "target")
+COORDINATE_KINDS = tuple(k.value for k in AnswerKind)
 SAMPLE_FIELDS = ("sample_id", "episode_id", "pipeline", "instruction", "goal_kind", "answer", "answer_kind",
                  "answer_x", "answer_y", "memory_frames", "target_action", "goal_image_frame", "extra_json")
 
@@ -190,41 +189,40 @@ class _SampleTable:
         return row, slice_memory(history, length if cap is None else min(length, cap))
 
 
-# ----------------------------------------------------------------------------------- navigator
-class NavigatorDataset(Dataset):
-    """Coordinate-answer samples (frontier / target) as navigator prompts with frames and masked labels."""
+# ----------------------------------------------------------------------------------- coordinates
+class AnswerStyle(str, Enum):
+    """Which answer text a coordinate sample carries."""
+
+    STORED = "stored"  # the stored answer text
+    SENTENCE = "sentence"  # rebuilt with `format_answer` from answer_kind / answer_x / answer_y
+
+
+class CoordinateDataset(Dataset):
+    """Coordinate-answer samples (frontier / target): frames, their poses, instruction and answer text."""
 
     def __init__(
         self,
         reader: SampleReader,
-        tokenizer: Any,
-        tokens_per_frame: int,
         frame_size: tuple[int, int] | None,
         memory_lengths: Sequence[int] | None = None,
         seed: int = 0,
-        answer_style: str = "stored",
+        answer_style: AnswerStyle | str = AnswerStyle.STORED,
         include_goal_image: bool = True,
         splits: Sequence[str] | None = None,
         pipelines: Sequence[str] | None = None,
     ) -> None:
-        """`tokens_per_frame` must be the navigator's count at `frame_size` (`navigator_dataset` computes it).
-
-        `answer_style`: "stored" trains on the stored answer text; "sentence" rebuilds it with
-        `format_answer` ("The next frontier is at <coordinate>x, y</coordinate>.").
-        """
-        if answer_style not in ("stored", "sentence"):
-            raise NavmemError(f"answer_style {answer_style!r} must be 'stored' or 'sentence'")
-        if tokens_per_frame < 1:
-            raise NavmemError(f"tokens_per_frame must be >= 1, got {tokens_per_frame}")
+        """`frame_size` (H, W) resizes every frame (None keeps the stored size); see `AnswerStyle`."""
+        try:
+            self.answer_style = AnswerStyle(answer_style)
+        except ValueError:
+            valid = ", ".join(repr(s.value) for s in AnswerStyle)
+            raise NavmemError(f"answer_style {answer_style!r} is not one of {valid}") from None
         self.reader = reader
-        self.tokenizer = tokenizer
-        self.tokens_per_frame = int(tokens_per_frame)
         self.frame_size = None if frame_size is None else (int(frame_size[0]), int(frame_size[1]))
         self.memory_lengths = _check_lengths(memory_lengths)
         self.seed = int(seed)
         self.epoch = 0
-        self.answer_style = answer_style
-        self.include_goal_image = include_goal_image
+        self.include_goal_image = bool(include_goal_image)
         self.table = _SampleTable(
             reader, lambda c, i: c["answer_kind"][i] in COORDINATE_KINDS and bool(c["answer"][i]), splits, pipelines
         )
@@ -239,81 +237,36 @@ class NavigatorDataset(Dataset):
         return len(self.table.rows)
 
     def __getitem__(self, index: int) -> dict[str, Any]:
-        """input_ids, labels, frames (N, 3, H, W) in [0, 1], num_frames, sample_id, memory_frames."""
+        """sample_id, instruction, answer, answer_kind, frames (N, 3, H, W) in [0, 1], poses, goal_image,
+        memory_frames. `poses[i]` is (position, heading) of memory frame i; with `goal_image` the goal
+        frame comes first in `frames`, so N = len(poses) + goal_image."""
         row, memory = self.table.row_and_memory(index, self.seed, self.epoch, self.memory_lengths)
         eid = row["episode_id"]
-        poses: list[str] = [format_pose(*self.poses.pose(eid, f)) for f in memory]
+        poses = [self.poses.pose(eid, f) for f in memory]
         frame_ids = list(memory)
         goal = int(row["goal_image_frame"] if row["goal_image_frame"] is not None else -1)
-        if self.include_goal_image and row["goal_kind"] == "image" and goal >= 0:
-            poses.insert(0, GOAL_IMAGE_TEXT)
+        goal_image = self.include_goal_image and row["goal_kind"] == "image" and goal >= 0
+        if goal_image:
             frame_ids.insert(0, goal)
-        frames = _load_frames(self.reader, eid, frame_ids, self.frame_size)
         answer = str(row["answer"])
-        if self.answer_style == "sentence":
+        if self.answer_style is AnswerStyle.SENTENCE:
             if row["answer_x"] is None or row["answer_y"] is None:
                 raise NavmemError(f"sample {row['sample_id']!r} has no answer_x/answer_y to rebuild its answer")
             answer = format_answer(row["answer_kind"], float(row["answer_x"]), float(row["answer_y"]))
-        prompt = build_navigation_prompt(self.tokenizer, row["instruction"], poses, self.tokens_per_frame, answer)
         return {
-            "input_ids": prompt.input_ids,
-            "labels": prompt.labels,
-            "frames": frames,
-            "num_frames": len(frame_ids),
             "sample_id": row["sample_id"],
+            "instruction": str(row["instruction"]),
+            "answer": answer,
+            "answer_kind": str(row["answer_kind"]),
+            "frames": _load_frames(self.reader, eid, frame_ids, self.frame_size),
+            "poses": poses,
+            "goal_image": goal_image,
             "memory_frames": memory,
         }
 
 
-class NavigatorCollator:
-    """Right-pad prompts; concatenate frames in row order (what `QwenNavigator.forward` expects)."""
-
-    def __init__(self, pad_token_id: int) -> None:
-        """`pad_token_id`: the tokenizer's pad id (padding is masked out, so its value never trains)."""
-        self.pad_token_id = int(pad_token_id)
-
-    def __call__(self, items: Sequence[dict[str, Any]]) -> dict[str, Any]:
-        """input_ids, labels, attention_mask (B, L); frames (ΣN, 3, H, W) or None; num_frames (B,)."""
-        if not items:
-            raise NavmemError("cannot collate an empty batch")
-        longest = max(int(it["input_ids"].shape[0]) for it in items)
-        ids = torch.full((len(items), longest), self.pad_token_id, dtype=torch.long)
-        labels = torch.full((len(items), longest), IGNORE_INDEX, dtype=torch.long)
-        mask = torch.zeros((len(items), longest), dtype=torch.long)
-        for b, it in enumerate(items):
-            n = int(it["input_ids"].shape[0])
-            ids[b, :n] = it["input_ids"]
-            labels[b, :n] = it["labels"]
-            mask[b, :n] = 1
-        chunks = [it["frames"] for it in items if it["frames"].shape[0]]
-        if chunks and len({tuple(c.shape[-2:]) for c in chunks}) > 1:
-            sizes = sorted({tuple(c.shape[-2:]) for c in chunks})
-            raise NavmemError(f"frames of one batch must share a size, got {sizes}; set the dataset's frame_size")
-        return {
-            "input_ids": ids,
-            "labels": labels,
-            "attention_mask": mask,
-            "frames": torch.cat(chunks) if chunks else None,
-            "num_frames": torch.tensor([int(it["num_frames"]) for it in items], dtype=torch.long),
-            "sample_ids": [it["sample_id"] for it in items],
-        }
-
-
-def navigator_dataset(
-    reader: SampleReader,
-    tokenizer: Any,
-    navigator: Any,
-    memory_lengths: Sequence[int] | None = None,
-    seed: int = 0,
-    frame_size: tuple[int, int] | None = None,
-    **kwargs: Any,
-) -> NavigatorDataset:
-    """A `NavigatorDataset` sized for `navigator`: its fixed frame size, else `frame_size`, else the stored one."""
-    size = getattr(getattr(navigator, "config", None), "frame_size", None) or frame_size or _stored_frame_size(reader)
-    return NavigatorDataset(reader, tokenizer, navigator.tokens_per_frame(*size), size, memory_lengths, seed, **kwargs)
-
-
-def _stored_frame_size(reader: SampleReader) -> tuple[int, int]:
+def stored_frame_size(reader: SampleReader) -> tuple[int, int]:
+    """The one frame size a dataset holds (from its info, else its first memory frame); NavmemError if several."""
     sizes = (getattr(reader, "info", None) or {}).get("frames", {}).get("sizes_hw") or []
     if len(sizes) == 1:
         return int(sizes[0][0]), int(sizes[0][1])

@@ -1,27 +1,29 @@
-"""Frozen vision backbone: frames in, a patch-feature grid out.
+"""Frozen vision backbone: frames in, a patch-feature grid out. Model-agnostic: any policy may use it.
 
-The compression tokenizer (`navmem.memory.compressor`) works on a dense grid of patch features.
+The compression tokenizer (`navmem.policies.compression`) works on a dense grid of patch features.
 `FrozenBackbone` wraps any Hugging Face ViT that has a patch grid — DINOv3 (the seed's choice),
 DINOv2 (with or without registers), SigLIP's vision tower — and returns `(N, C, H/p, W/p)` with the
 CLS and register tokens removed. It is always in eval mode with gradients off: the seed freezes
 the backbone so that its semantics stay stable and training stays cheap, and `train()` on a parent
 module must not flip it back (BatchNorm-free ViTs do not care, dropout would).
 
-Input frames are float RGB in [0, 1]; the backbone applies its own normalisation (mean/std from its
-image processor when one is saved beside the weights, else the family's published defaults).
+Input frames are float RGB in [0, 1] (`frames_to_tensor` turns simulator observations, uint8
+H×W×3, into that — the input convention of every policy); the backbone applies its own normalisation
+(mean/std from its image processor when one is saved beside the weights, else the family's
+published defaults).
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
 from navmem.errors import NavmemError
-
-DEFAULT_BACKBONE_ID = "facebook/dinov3-vitb16-pretrain-lvd1689m"
 
 # Published normalisation of each family, used when no preprocessor_config.json sits beside the weights.
 _IMAGENET = ((0.485, 0.456, 0.406), (0.229, 0.224, 0.225))
@@ -32,6 +34,18 @@ _FAMILY_NORM: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {
     "siglip_vision_model": ((0.5, 0.5, 0.5), (0.5, 0.5, 0.5)),
     "siglip": ((0.5, 0.5, 0.5), (0.5, 0.5, 0.5)),
 }
+
+
+def frames_to_tensor(rgb: np.ndarray | Sequence[np.ndarray]) -> Tensor:
+    """uint8 RGB frames, (H, W, 3) or (N, H, W, 3) or a list of (H, W, 3) → float (N, 3, H, W) in [0, 1]."""
+    arr = np.stack(list(rgb)) if not isinstance(rgb, np.ndarray) else rgb
+    if arr.ndim == 3:
+        arr = arr[None]
+    if arr.ndim != 4 or arr.shape[-1] != 3:
+        raise NavmemError(f"frames must be (H, W, 3) or (N, H, W, 3) RGB, got shape {arr.shape}")
+    if arr.dtype != np.uint8:
+        raise NavmemError(f"frames must be uint8 RGB, got dtype {arr.dtype}")
+    return torch.from_numpy(np.ascontiguousarray(arr)).permute(0, 3, 1, 2).float() / 255.0
 
 
 def _model_class(model_type: str) -> type:
@@ -100,9 +114,9 @@ class FrozenBackbone(nn.Module):
 
     @classmethod
     def from_pretrained(
-        cls, path_or_hub_id: str | Path = DEFAULT_BACKBONE_ID, micro_batch: int = 16, **hf_kwargs: object
+        cls, path_or_hub_id: str | Path, micro_batch: int = 16, dtype: torch.dtype | None = None
     ) -> FrozenBackbone:
-        """Load a backbone by local path or hub id (DINOv3 by default) with its own normalisation."""
+        """Load a backbone by local path or hub id with its own normalisation, optionally in `dtype`."""
         from transformers import AutoConfig
 
         source = str(path_or_hub_id)
@@ -111,7 +125,11 @@ class FrozenBackbone(nn.Module):
         except (OSError, ValueError) as exc:
             raise NavmemError(f"cannot load backbone config from {source!r}: {exc}") from exc
         model_cls = _model_class(config.model_type)
-        model = model_cls.from_pretrained(source, **hf_kwargs)
+        kwargs = {"dtype": dtype} if dtype is not None else {}
+        try:
+            model = model_cls.from_pretrained(source, **kwargs)
+        except (OSError, ValueError) as exc:
+            raise NavmemError(f"cannot load backbone weights from {source!r}: {exc}") from exc
         mean, std = _load_normalisation(source, config.model_type)
         return cls(model, mean, std, micro_batch=micro_batch)
 
@@ -126,21 +144,6 @@ class FrozenBackbone(nn.Module):
             "micro_batch": self.micro_batch,
         }
         (path / "backbone.json").write_text(json.dumps(meta, indent=2))
-
-    @classmethod
-    def load_saved(cls, path: str | Path, dtype: torch.dtype | None = None) -> FrozenBackbone:
-        """Load what `save_pretrained` wrote (navmem checkpoints), optionally in `dtype`."""
-        path = Path(path)
-        meta_file = path / "backbone.json"
-        if not meta_file.is_file():
-            raise NavmemError(f"backbone directory {path} has no backbone.json")
-        meta = json.loads(meta_file.read_text())
-        from transformers import AutoConfig
-
-        config = AutoConfig.from_pretrained(path)
-        kwargs = {"dtype": dtype} if dtype is not None else {}
-        model = _model_class(config.model_type).from_pretrained(path, **kwargs)
-        return cls(model, tuple(meta["image_mean"]), tuple(meta["image_std"]), int(meta["micro_batch"]))
 
     # ----------------------------------------------------------------------------------- geometry
     def grid_size(self, height: int, width: int) -> tuple[int, int]:
@@ -177,7 +180,14 @@ class FrozenBackbone(nn.Module):
 
 
 def _load_normalisation(source: str, model_type: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """Mean/std from the checkpoint's image processor, falling back to the family's defaults."""
+    """Mean/std from `save_pretrained`'s backbone.json, else the image processor, else the family's defaults."""
+    saved = Path(source) / "backbone.json"
+    if saved.is_file():
+        try:
+            meta = json.loads(saved.read_text())
+            return tuple(float(v) for v in meta["image_mean"]), tuple(float(v) for v in meta["image_std"])
+        except (ValueError, KeyError, TypeError) as exc:
+            raise NavmemError(f"{saved}: not a backbone description ({exc})") from None
     try:
         from transformers import AutoImageProcessor
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from navmem.models.qwen_nav import QwenNavigator
-from navmem.models.tiny import tiny_navigator, tiny_tokenizer
+from navmem.policies.astra.modeling import QwenNavigator
+from navmem.policies.astra.tiny import tiny_navigator, tiny_tokenizer
 
 
 @functools.lru_cache(maxsize=8)

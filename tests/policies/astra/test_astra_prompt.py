@@ -8,23 +8,25 @@ import pytest
 import torch
 
 from navmem.errors import NavmemError
-from navmem.models.prompt import (
+from navmem.policies.astra.prompt import (
     IGNORE_INDEX,
+    build_navigation_prompt,
+    format_pose,
+    frame_segment_text,
+    prompt_prefix_text,
+    query_suffix_text,
+)
+from navmem.policies.coordinates import (
     FailureReason,
     ParsedCoordinate,
     ParseFailure,
-    build_navigation_prompt,
     format_answer,
     format_coordinate,
-    format_pose,
-    frame_segment_text,
     map_to_world,
     parse_coordinate,
-    prompt_prefix_text,
-    query_suffix_text,
     world_to_map,
 )
-from navmem.models.tiny import COORDINATE_TOKENS, QWEN_SPECIAL_TOKENS
+from navmem.policies.astra.tiny import COORDINATE_TOKENS, QWEN_SPECIAL_TOKENS
 from navmem.sim.base import AgentState
 
 POSES = [AgentState((1.0, 0.0, -2.0), math.pi / 2), ((3.25, 0.0, 4.5), -0.1), "pose x=0.00 y=0.00 heading=0"]

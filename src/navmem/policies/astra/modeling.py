@@ -2,7 +2,7 @@
 
 `QwenNavigator` is composed, not subclassed: `.vlm` is a stock `Qwen2_5_VLForConditionalGeneration`
 whose vision blocks, 2×2 merger and language model are untouched; `.backbone` (frozen DINOv3 or
-another patch-grid ViT) and `.compressor` (`navmem.memory.compressor.CompressionTokenizer`) replace
+another patch-grid ViT) and `.compressor` (`navmem.policies.compression.CompressionTokenizer`) replace
 only Qwen's patch embedding. A compressed grid enters Qwen's first vision block in the merger-window
 order the stock processor would have produced, with the grid's own `grid_thw`, so the vision blocks'
 window attention, 2-D rotary positions and merger behave exactly as for a real image of that grid.
@@ -11,177 +11,143 @@ At rate 1 there is no backbone/compressor: raw pixels go through Qwen's own patc
 The prompt is built in segments (system+instruction, one (pose, frame) per step, the question), and
 `segment_embeddings` places any segment at an M-RoPE position, the way `get_rope_index` numbers it:
 text advances one per token; an image of merged grid (h, w) starting at p gets (t, row, col) =
-(p, p + i, p + j) and the next segment starts at p + max(h, w). The streaming memory appends segments
-to a KV cache with `lm_forward`.
+(p, p + i, p + j) and the next segment starts at p + max(h, w). The streaming memory (`navmem.policies.astra.memory`) appends segments to a KV cache with
+`lm_logits`, so only the tokens whose logits are wanted meet the vocabulary projection.
 
 What trains (`configure_training`): the compressor always; the language model fully, via LoRA
 (peft, injected in place) or not at all; Qwen's vision tower optionally; the backbone never.
+`trainable_state()` is exactly that set (plus the compressor's BatchNorm statistics): what a
+checkpoint holds (`navmem.policies.astra.checkpoint`).
 """
 
 from __future__ import annotations
 
-import json
-import os
-import shutil
-from dataclasses import asdict, dataclass, field, replace
-from pathlib import Path
+from dataclasses import replace
 from typing import Any
 
 import torch
-from safetensors.torch import load_file, save_file
 from torch import LongTensor, Tensor, nn
 from transformers.modeling_outputs import CausalLMOutputWithPast
 
 from navmem.errors import NavmemError
-from navmem.memory.compressor import (
-    QWEN_MAX_PIXELS,
-    QWEN_MIN_PIXELS,
-    CompressionTokenizer,
-    blocks_for_rate,
-    merge_order,
-    run_vision_tower,
-    seeded_compressor,
-    vision_grid,
-)
-from navmem.models.backbone import DEFAULT_BACKBONE_ID, FrozenBackbone
-from navmem.models.processor import QWEN_IMAGE_MEAN, QWEN_IMAGE_STD, NavProcessor, qwen_pixel_patches
-
-DEFAULT_VLM_ID = "Qwen/Qwen2.5-VL-3B-Instruct"
-FORMAT_VERSION = 1
-LM_MODES = ("full", "lora", "frozen")
-
-
-@dataclass(frozen=True)
-class NavigatorConfig:
-    """Everything besides weights that a navigator checkpoint needs (saved as navigator.json)."""
-
-    rate: int = 16
-    hidden_channels: int | None = None  # compressor width; None = backbone width
-    frame_size: tuple[int, int] | None = None  # (H, W) every frame must have; None = any size
-    lm_training: str = "full"  # "full" | "lora" | "frozen"
-    train_vision: bool = False  # Qwen's vision blocks + merger (and patch embed at rate 1)
-    lora_rank: int = 16
-    lora_alpha: int = 32
-    lora_dropout: float = 0.0
-    lora_targets: tuple[str, ...] = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj")
-    qwen_image_mean: tuple[float, ...] = QWEN_IMAGE_MEAN
-    qwen_image_std: tuple[float, ...] = QWEN_IMAGE_STD
-    min_pixels: int = QWEN_MIN_PIXELS
-    max_pixels: int = QWEN_MAX_PIXELS
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        """Validate the enumerations early, naming the bad value."""
-        blocks_for_rate(self.rate)
-        if self.lm_training not in LM_MODES:
-            raise NavmemError(f"lm_training {self.lm_training!r} is not one of {LM_MODES}")
-        if self.frame_size is not None:
-            object.__setattr__(self, "frame_size", (int(self.frame_size[0]), int(self.frame_size[1])))
-
-    @classmethod
-    def from_json(cls, data: dict[str, Any], source: str) -> NavigatorConfig:
-        """Parse navigator.json; NavmemError naming `source` on unknown or missing fields."""
-        known = set(cls.__dataclass_fields__)
-        unknown = set(data) - known - {"format_version"}
-        if unknown:
-            raise NavmemError(f"{source}: unknown navigator fields {sorted(unknown)}")
-        data = {k: v for k, v in data.items() if k in known}
-        for key in ("lora_targets", "qwen_image_mean", "qwen_image_std"):
-            if key in data:
-                data[key] = tuple(data[key])
-        return cls(**data)
+from navmem.policies.astra.configuration import POLICY_NAME, AstraConfig, LMTraining, parse_enum
+from navmem.policies.astra.vision import QWEN_IMAGE_MEAN, QWEN_IMAGE_STD, merge_order, qwen_pixel_patches, run_vision_tower, vision_grid
+from navmem.policies.backbone import FrozenBackbone
+from navmem.policies.compression import CompressionTokenizer, seeded_compressor
 
 
 class QwenNavigator(nn.Module):
     """Backbone + compression tokenizer + stock Qwen2.5-VL, with segment-wise prompt embedding."""
+
+    policy_name = POLICY_NAME  # what a checkpoint records; the policy factory dispatches on it
 
     def __init__(
         self,
         vlm: nn.Module,
         backbone: FrozenBackbone | None,
         compressor: CompressionTokenizer | None,
-        config: NavigatorConfig,
+        config: AstraConfig,
+        tokenizer: Any = None,
     ) -> None:
-        """Compose already-built parts; most callers want `build`, `from_base` or `from_pretrained`."""
+        """Compose already-built parts; most callers want `build`, `from_base` or a checkpoint loader."""
         super().__init__()
-        if (config.rate == 1) != (compressor is None) or (config.rate == 1) != (backbone is None):
-            raise NavmemError(f"rate {config.rate} needs {'no' if config.rate == 1 else 'a'} backbone and compressor")
+        rate = config.rate
+        if (rate == 1) != (compressor is None) or (rate == 1) != (backbone is None):
+            raise NavmemError(f"rate {rate} needs {'no' if rate == 1 else 'a'} backbone and compressor")
+        if compressor is not None and compressor.rate != rate:
+            raise NavmemError(f"the compressor compresses {compressor.rate}x but the config says rate {rate}")
         self.vlm = vlm
         self.backbone = backbone
         self.compressor = compressor
         self.config = config
-        self.rate: int = config.rate
         vcfg = vlm.config.vision_config
         self.merge_size: int = int(vcfg.spatial_merge_size)
         self.image_token_id: int = int(vlm.config.image_token_id)
+        # The vocabulary of the stock weights; a tokenizer with more ids grows it (`fit_tokenizer`),
+        # and a checkpoint then keeps the embeddings, which the stock weights cannot give back.
+        self.base_vocab_size: int = int(vlm.config.get_text_config().vocab_size)
         if compressor is not None and compressor.out_channels != vcfg.hidden_size:
             raise NavmemError(
                 f"compressor emits {compressor.out_channels} channels but Qwen's vision blocks take {vcfg.hidden_size}"
             )
         self._lora = False
+        self.tokenizer: Any = None
+        if tokenizer is not None:
+            self.fit_tokenizer(tokenizer)
         self.configure_training(config.lm_training, config.train_vision)
+
+    @property
+    def rate(self) -> int:
+        """The compression rate (read from the config, its one home)."""
+        return self.config.rate
 
     # ------------------------------------------------------------------------------- building
     @classmethod
     def build(
-        cls, vlm: nn.Module, backbone: FrozenBackbone | None, rate: int = 16, seed: int = 0, **config: Any
+        cls, vlm: nn.Module, backbone: FrozenBackbone | None, config: AstraConfig, seed: int = 0, tokenizer: Any = None
     ) -> QwenNavigator:
         """A navigator around `vlm` with a freshly initialised compressor (weights from `seed`)."""
-        cfg = NavigatorConfig(rate=rate, **config)
         compressor = None
-        if rate != 1:
+        if config.rate != 1:
             if backbone is None:
-                raise NavmemError(f"rate {rate} needs a backbone")
+                raise NavmemError(f"rate {config.rate} needs a backbone")
             compressor = seeded_compressor(
-                backbone.hidden_size, int(vlm.config.vision_config.hidden_size), rate, cfg.hidden_channels, seed
-            )
-            dtype = next(vlm.parameters()).dtype
-            compressor.to(dtype)
-        return cls(vlm, backbone, compressor, cfg)
+                backbone.hidden_size, int(vlm.config.vision_config.hidden_size), config.rate, config.hidden_channels,
+                seed, merge_size=int(vlm.config.vision_config.spatial_merge_size),
+            )  # fmt: skip
+            compressor.to(next(vlm.parameters()).dtype)
+        return cls(vlm, backbone, compressor, config, tokenizer)
 
     @classmethod
-    def from_base(
-        cls,
-        vlm: str | Path = DEFAULT_VLM_ID,
-        rate: int = 16,
-        backbone: str | Path = DEFAULT_BACKBONE_ID,
-        seed: int = 0,
-        dtype: torch.dtype | None = None,
-        **config: Any,
+    def from_base(cls, config: AstraConfig, seed: int = 0, dtype: torch.dtype | None = None) -> QwenNavigator:
+        """Start training: the stock Qwen2.5-VL and backbone of `config.base` (paths or hub ids), new compressor.
+
+        Qwen's image mean/std are read from its preprocessor config when it has one.
+        """
+        vlm = load_stock_vlm(config.base.vlm, dtype)
+        bb = FrozenBackbone.from_pretrained(config.base.backbone, dtype=dtype) if config.rate != 1 else None
+        mean, std = _qwen_normalisation(config.base.vlm)
+        return cls.build(vlm, bb, replace(config, qwen_image_mean=mean, qwen_image_std=std), seed=seed)
+
+    @classmethod
+    def from_random(
+        cls, vlm_config: Any, backbone_config: Any, config: AstraConfig, tokenizer: Any = None
     ) -> QwenNavigator:
-        """Start training: stock Qwen2.5-VL and backbone checkpoints (paths or hub ids), new compressor."""
+        """Random stock parts from Hugging Face configs, seeded by `config.base.random_seed`.
+
+        The vlm draws from the seed, the backbone from seed + 1, the compressor from seed + 2: the
+        same numbers every time, which is what lets a checkpoint of a random base leave it out.
+        """
         from transformers import Qwen2_5_VLForConditionalGeneration
 
-        kwargs = {"dtype": dtype} if dtype is not None else {}
-        try:
-            model = Qwen2_5_VLForConditionalGeneration.from_pretrained(str(vlm), **kwargs)
-        except (OSError, ValueError) as exc:
-            raise NavmemError(f"cannot load Qwen2.5-VL from {str(vlm)!r}: {exc}") from exc
-        bb = FrozenBackbone.from_pretrained(backbone, **kwargs) if rate != 1 else None
-        mean, std = _qwen_normalisation(str(vlm))
-        config.setdefault("qwen_image_mean", mean)
-        config.setdefault("qwen_image_std", std)
-        return cls.build(model, bb, rate=rate, seed=seed, **config)
+        seed = config.base.random_seed
+        if seed is None:
+            raise NavmemError("from_random needs config.base.random_seed")
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            vlm = Qwen2_5_VLForConditionalGeneration(vlm_config)
+        vlm.eval()
+        backbone = FrozenBackbone.from_config(backbone_config, seed=seed + 1) if config.rate != 1 else None
+        return cls.build(vlm, backbone, config, seed=seed + 2, tokenizer=tokenizer)
 
     # ------------------------------------------------------------------------------- training
-    def configure_training(self, lm_training: str = "full", train_vision: bool = False) -> None:
+    def configure_training(self, lm_training: LMTraining | str = LMTraining.FULL, train_vision: bool = False) -> None:
         """Set requires_grad: compressor always, LM per `lm_training`, vision tower if asked, backbone never."""
-        if lm_training not in LM_MODES:
-            raise NavmemError(f"lm_training {lm_training!r} is not one of {LM_MODES}")
-        if self._lora and lm_training != "lora":
+        mode = parse_enum(LMTraining, lm_training, "lm_training")
+        if self._lora and mode is not LMTraining.LORA:
             raise NavmemError("this navigator carries LoRA adapters; it can only train with lm_training='lora'")
-        if lm_training == "lora" and not self._lora:
+        if mode is LMTraining.LORA and not self._lora:
             self._inject_lora()
-        self.config = replace(self.config, lm_training=lm_training, train_vision=train_vision)
+        self.config = replace(self.config, lm_training=mode, train_vision=bool(train_vision))
         for p in self.parameters():
             p.requires_grad_(False)
         if self.compressor is not None:
             self.compressor.requires_grad_(True)
         lm = self.vlm.model.language_model
-        if lm_training == "full":
+        if mode is LMTraining.FULL:
             lm.requires_grad_(True)
             self.vlm.lm_head.requires_grad_(True)
-        elif lm_training == "lora":
+        elif mode is LMTraining.LORA:
             for name, p in lm.named_parameters():
                 p.requires_grad_("lora_" in name)
         if train_vision:
@@ -190,6 +156,19 @@ class QwenNavigator(nn.Module):
             visual.merger.requires_grad_(True)
             if self.rate == 1:
                 visual.patch_embed.requires_grad_(True)
+
+    def trainable_state(self) -> dict[str, Tensor]:
+        """The weights training changes: every trainable parameter, the compressor's buffers, and the
+        embeddings when the vocabulary outgrew the stock one. What a checkpoint saves."""
+        trainable = {n for n, p in self.named_parameters() if p.requires_grad}
+        grown = int(self.vlm.config.get_text_config().vocab_size) != self.base_vocab_size
+        state = {}
+        for name, value in self.state_dict().items():
+            if name in trainable or name.startswith("compressor.") or (
+                grown and name.startswith(("vlm.model.language_model.embed_tokens.", "vlm.lm_head."))
+            ):
+                state[name] = value
+        return state
 
     def _inject_lora(self) -> None:
         from peft import LoraConfig, inject_adapter_in_model
@@ -202,13 +181,14 @@ class QwenNavigator(nn.Module):
         self._lora = True
 
     def fit_tokenizer(self, tokenizer: Any) -> None:
-        """Check `tokenizer` speaks this model's image token; grow the embeddings if it has more ids."""
+        """Adopt `tokenizer` (checked to speak this model's image token); grow the embeddings if it has more ids."""
         image_id = tokenizer.convert_tokens_to_ids("<|image_pad|>")
         if image_id != self.image_token_id:
             raise NavmemError(f"tokenizer's <|image_pad|> is id {image_id}, the model expects {self.image_token_id}")
         vocab = int(self.vlm.config.text_config.vocab_size)
         if len(tokenizer) > vocab:
             self.vlm.resize_token_embeddings(len(tokenizer))
+        self.tokenizer = tokenizer
 
     # ------------------------------------------------------------------------------- geometry
     def tokens_per_frame(self, height: int, width: int) -> int:
@@ -323,29 +303,51 @@ class QwenNavigator(nn.Module):
         return embeds, pos[:, None, :], cur
 
     # ------------------------------------------------------------------------------- language model
+    @property
+    def placeholder_token_ids(self) -> tuple[int, ...]:
+        """Visual placeholder ids (image, video, vision start): an answer never contains them."""
+        config = self.vlm.config
+        names = ("image_token_id", "video_token_id", "vision_start_token_id")
+        return tuple(int(getattr(config, n)) for n in names if getattr(config, n, None) is not None)
+
+    @property
+    def lm_layers(self) -> tuple[int, tuple[str, ...]]:
+        """(number of language-model layers, their attention kinds): the shape of a KV cache for it."""
+        text = self.vlm.config.get_text_config()
+        return int(text.num_hidden_layers), tuple(sorted(set(getattr(text, "layer_types", None) or ("full_attention",))))
+
+    def lm_logits(
+        self, inputs_embeds: Tensor, position_ids: LongTensor, cache: Any = None, attention_mask: Any = None,
+        keep: int = 1,
+    ) -> Tensor:
+        """Logits ``(keep, V)`` of the last `keep` tokens of one row, extending `cache` when given.
+
+        Only those tokens meet the vocabulary projection (at 500 frames × 151k tokens projecting the
+        whole context would alone cost gigabytes): the streaming memory's one entry into the model.
+        """
+        out = self.vlm.model.language_model(
+            inputs_embeds=inputs_embeds, position_ids=position_ids, attention_mask=attention_mask,
+            cache=cache, use_cache=cache is not None,
+        )  # fmt: skip
+        return self.vlm.lm_head(out.last_hidden_state[0, -keep:])
+
     def lm_forward(
         self,
         inputs_embeds: Tensor,
         position_ids: LongTensor,
-        past_key_values: Any = None,
         attention_mask: Tensor | None = None,
         labels: LongTensor | None = None,
-        use_cache: bool = False,
     ) -> CausalLMOutputWithPast:
-        """Qwen's language model + lm_head on embeddings; `.cache` holds the KV cache when use_cache."""
+        """Qwen's language model + lm_head on whole embedded prompts; the loss when `labels` are given."""
         out = self.vlm.model.language_model(
-            inputs_embeds=inputs_embeds,
-            position_ids=position_ids,
-            attention_mask=attention_mask,
-            cache=past_key_values,
-            use_cache=use_cache,
+            inputs_embeds=inputs_embeds, position_ids=position_ids, attention_mask=attention_mask, use_cache=False
         )
         logits = self.vlm.lm_head(out.last_hidden_state)
         loss = None
         if labels is not None:
-            vocab = self.vlm.config.text_config.vocab_size
+            vocab = self.vlm.config.get_text_config().vocab_size
             loss = self.vlm.loss_function(logits=logits, labels=labels, vocab_size=vocab)
-        return CausalLMOutputWithPast(loss=loss, logits=logits, cache=out.cache if use_cache else None)
+        return CausalLMOutputWithPast(loss=loss, logits=logits)
 
     def forward(
         self,
@@ -382,93 +384,6 @@ class QwenNavigator(nn.Module):
             torch.cat(rows_e, 0), torch.cat(rows_p, 1), attention_mask=attention_mask, labels=labels
         )
 
-    # ------------------------------------------------------------------------------- saving
-    def save_pretrained(self, path: str | Path, processor: NavProcessor | None = None) -> None:
-        """Write a checkpoint directory atomically: vlm/ (stock HF), backbone/, compressor, LoRA, json.
-
-        An existing directory is replaced as a whole; pass `processor` to keep its tokenizer inside
-        (`NavProcessor.from_pretrained(path)` reads it back).
-        """
-        path = Path(path)
-        tmp = path.parent / f".{path.name}.tmp-{os.getpid()}"
-        if tmp.exists():
-            shutil.rmtree(tmp)
-        tmp.mkdir(parents=True)
-        vlm_state, lora_state = {}, {}
-        for key, value in self.vlm.state_dict().items():
-            if "lora_" in key:
-                lora_state[key] = value.detach().contiguous()
-            else:
-                vlm_state[key.replace(".base_layer.", ".")] = value
-        self.vlm.save_pretrained(str(tmp / "vlm"), state_dict=vlm_state)
-        if lora_state:
-            save_file(lora_state, str(tmp / "lora.safetensors"))
-        if self.backbone is not None:
-            self.backbone.save_pretrained(tmp / "backbone")
-        if processor is not None:
-            processor.save_pretrained(tmp)
-        if self.compressor is not None:
-            state = {k: v.detach().contiguous() for k, v in self.compressor.state_dict().items()}
-            save_file(state, str(tmp / "compressor.safetensors"))
-        meta = {"format_version": FORMAT_VERSION, **asdict(self.config)}
-        meta["lora"] = self._lora
-        (tmp / "navigator.json").write_text(json.dumps(meta, indent=2))  # written last: marks completeness
-        old = path.parent / f".{path.name}.old-{os.getpid()}"
-        if path.exists():
-            path.rename(old)
-        tmp.rename(path)
-        if old.exists():
-            shutil.rmtree(old)
-
-    @classmethod
-    def from_pretrained(
-        cls, path_or_hub_id: str | Path, dtype: torch.dtype | None = None, rate: int | None = None
-    ) -> QwenNavigator:
-        """Load a navmem checkpoint; a stock Qwen2.5-VL path/hub id loads too, but only with `rate=1`."""
-        path = Path(path_or_hub_id)
-        meta_file = path / "navigator.json"
-        if not meta_file.is_file():
-            if rate == 1:
-                return cls.from_base(path_or_hub_id, rate=1, dtype=dtype)
-            raise NavmemError(
-                f"{path_or_hub_id}: no navigator.json, so no compressor weights; pass rate=1 to use a stock "
-                "Qwen2.5-VL checkpoint as is, or QwenNavigator.from_base(...) to start a new compressor"
-            )
-        meta = json.loads(meta_file.read_text())
-        has_lora = bool(meta.pop("lora", False))
-        config = NavigatorConfig.from_json(meta, str(meta_file))
-        if rate is not None and rate != config.rate:
-            raise NavmemError(f"{path}: checkpoint has rate {config.rate}, asked for rate {rate}")
-        from transformers import Qwen2_5_VLForConditionalGeneration
-
-        kwargs = {"dtype": dtype} if dtype is not None else {}
-        vlm = Qwen2_5_VLForConditionalGeneration.from_pretrained(str(path / "vlm"), **kwargs)
-        vlm.eval()
-        backbone = compressor = None
-        if config.rate != 1:
-            comp_file = path / "compressor.safetensors"
-            if not comp_file.is_file():
-                raise NavmemError(f"{path}: rate {config.rate} checkpoint has no compressor weights ({comp_file.name})")
-            backbone = FrozenBackbone.load_saved(path / "backbone", dtype)
-            compressor = CompressionTokenizer(
-                backbone.hidden_size, int(vlm.config.vision_config.hidden_size), config.rate, config.hidden_channels
-            )
-            _load_strict(compressor, load_file(str(comp_file)), comp_file)
-            compressor.to(next(vlm.parameters()).dtype)
-        nav = cls(vlm, backbone, compressor, replace(config, lm_training="frozen" if has_lora else config.lm_training))
-        if has_lora:
-            nav.configure_training("lora", config.train_vision)
-            lora_file = path / "lora.safetensors"
-            if not lora_file.is_file():
-                raise NavmemError(f"{path}: navigator.json says LoRA but {lora_file.name} is missing")
-            state = load_file(str(lora_file))
-            missing = [k for k, _ in nav.vlm.named_parameters() if "lora_" in k and k not in state]
-            if missing:
-                raise NavmemError(f"{lora_file}: missing LoRA weights {missing[:3]}...")
-            nav.vlm.load_state_dict(state, strict=False)
-        return nav.eval()
-
-
 def _runs(mask: Tensor) -> list[tuple[bool, int, int]]:
     """Maximal runs of equal values in a 1-D bool tensor: (value, start, end)."""
     n = int(mask.numel())
@@ -480,10 +395,15 @@ def _runs(mask: Tensor) -> list[tuple[bool, int, int]]:
     return [(bool(f), a, b) for f, a, b in zip(flags, bounds[:-1], bounds[1:])]
 
 
-def _load_strict(module: nn.Module, state: dict[str, Tensor], source: Path) -> None:
-    missing, unexpected = module.load_state_dict(state, strict=False)
-    if missing or unexpected:
-        raise NavmemError(f"{source}: weights do not fit (missing {missing[:3]}, unexpected {unexpected[:3]})")
+def load_stock_vlm(source: str, dtype: torch.dtype | None = None) -> nn.Module:
+    """A stock Qwen2.5-VL by hub id or path; NavmemError naming the source when it cannot be read."""
+    from transformers import Qwen2_5_VLForConditionalGeneration
+
+    kwargs = {"dtype": dtype} if dtype is not None else {}
+    try:
+        return Qwen2_5_VLForConditionalGeneration.from_pretrained(str(source), **kwargs)
+    except (OSError, ValueError) as exc:
+        raise NavmemError(f"cannot load Qwen2.5-VL from {str(source)!r}: {exc}") from exc
 
 
 def _qwen_normalisation(source: str) -> tuple[tuple[float, ...], tuple[float, ...]]:

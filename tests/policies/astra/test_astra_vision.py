@@ -9,15 +9,14 @@ from transformers import Qwen2VLImageProcessor
 from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import smart_resize
 
 from navmem.errors import NavmemError
-from navmem.memory.compressor import (
-    CompressionTokenizer,
+from navmem.policies.astra.vision import (
     merge_order,
-    padded_grid,
+    qwen_pixel_patches,
     qwen_resized_size,
     raster_order,
     tokens_per_frame,
 )
-from navmem.models.processor import qwen_pixel_patches
+from navmem.policies.compression import CompressionTokenizer, padded_grid
 
 SIZES = [(720, 640), (224, 224), (480, 640), (250, 330), (96, 64)]
 
@@ -87,7 +86,7 @@ def test_compressor_blocks_and_padding_values():
     padded = torch.zeros(3, 8, 48, 40)
     padded[:, :, :45] = feats
     assert torch.allclose(comp.proj(comp.blocks(padded)), out)
-    assert comp.tokens(feats).shape == (3, 120, 12)
+    assert merge_order(out).shape == (3, 120, 12)
 
 
 def test_bad_rates_are_rejected():

@@ -1,83 +1,21 @@
-"""Navigator behaviour: save/load round trips, clear errors, what trains, the training loss."""
+"""Navigator behaviour: clear errors, what trains, the training loss, padded batches (checkpoints: test_astra_checkpoint)."""
 
 from __future__ import annotations
-
-import json
 
 import pytest
 import torch
 import torch.nn.functional as F
 
 from navmem.errors import NavmemError
-from navmem.models.prompt import build_navigation_prompt, format_answer
-from navmem.models.qwen_nav import QwenNavigator
-from navmem.models.tiny import tiny_navigator
+from navmem.policies.astra.prompt import build_navigation_prompt
+from navmem.policies.coordinates import format_answer
+from navmem.policies.astra.tiny import tiny_navigator
 
 
 def _batch(tok, nav, frames, answer="The target is at <coordinate>1.25, -3.50</coordinate>."):
     h, w = frames.shape[-2:]
     poses = [((0.5 * i, 0.0, -0.25 * i), 0.1 * i) for i in range(frames.shape[0])]
     return build_navigation_prompt(tok, "find the sofa", poses, nav.tokens_per_frame(h, w), answer=answer)
-
-
-@pytest.mark.parametrize("rate,lm", [(16, "full"), (4, "lora"), (1, "full")])
-def test_save_then_load_gives_identical_outputs(tmp_path, tok, frames_of, rate, lm):
-    nav = tiny_navigator(rate=rate, seed=5, lm_training=lm)
-    if lm == "lora":  # make the adapters non-trivial (B starts at zero)
-        with torch.no_grad():
-            for name, p in nav.named_parameters():
-                if "lora_B" in name:
-                    p.normal_(0, 0.02)
-    nav.eval()
-    frames = frames_of(2, 64, 96, seed=rate)
-    prompt = _batch(tok, nav, frames)
-    with torch.no_grad():
-        before = nav(prompt.input_ids[None], frames).logits
-    nav.save_pretrained(tmp_path / "ckpt")
-    assert (tmp_path / "ckpt" / "navigator.json").is_file()
-    loaded = QwenNavigator.from_pretrained(tmp_path / "ckpt")
-    with torch.no_grad():
-        after = loaded(prompt.input_ids[None], frames).logits
-    assert torch.equal(before, after)
-    assert loaded.rate == rate and loaded.config.lm_training == lm
-    # Saving again over the same directory replaces it atomically.
-    loaded.save_pretrained(tmp_path / "ckpt")
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt"]
-
-
-def test_saved_vlm_is_a_stock_checkpoint(tmp_path):
-    from transformers import Qwen2_5_VLForConditionalGeneration
-
-    nav = tiny_navigator(rate=16, seed=1, lm_training="lora")
-    nav.save_pretrained(tmp_path / "ckpt")
-    stock = Qwen2_5_VLForConditionalGeneration.from_pretrained(tmp_path / "ckpt" / "vlm")
-    key = "model.language_model.layers.0.self_attn.q_proj.weight"
-    base = nav.vlm.model.language_model.layers[0].self_attn.q_proj.base_layer.weight
-    assert torch.equal(stock.state_dict()[key], base)
-
-
-def test_missing_compressor_weights_is_a_clear_error(tmp_path):
-    nav = tiny_navigator(rate=16, seed=1)
-    nav.save_pretrained(tmp_path / "ckpt")
-    (tmp_path / "ckpt" / "compressor.safetensors").unlink()
-    with pytest.raises(NavmemError, match="no compressor weights"):
-        QwenNavigator.from_pretrained(tmp_path / "ckpt")
-    # A stock Qwen directory (no navigator.json) only loads as the 1x navigator.
-    with pytest.raises(NavmemError, match="no compressor weights"):
-        QwenNavigator.from_pretrained(tmp_path / "ckpt" / "vlm")
-    plain = QwenNavigator.from_pretrained(tmp_path / "ckpt" / "vlm", rate=1)
-    assert plain.rate == 1 and plain.compressor is None
-
-
-def test_corrupt_navigator_json_names_the_field(tmp_path):
-    nav = tiny_navigator(rate=4, seed=1)
-    nav.save_pretrained(tmp_path / "ckpt")
-    meta_file = tmp_path / "ckpt" / "navigator.json"
-    meta = json.loads(meta_file.read_text())
-    meta["rate"] = 8
-    meta_file.write_text(json.dumps(meta))
-    with pytest.raises(NavmemError, match="rate 8"):
-        QwenNavigator.from_pretrained(tmp_path / "ckpt")
 
 
 def test_wrong_frames_are_clear_errors(tok, navigator, frames_of):
@@ -116,8 +54,12 @@ def test_what_trains():
     names = {n for n, p in frozen.named_parameters() if p.requires_grad}
     assert any(n.startswith("vlm.model.visual.blocks.") for n in names)
     assert not any(n.startswith("vlm.model.language_model.") for n in names)
-    with pytest.raises(NavmemError, match="lm_training"):
+    with pytest.raises(NavmemError, match="lm_training 'half' is not one of 'full', 'lora', 'frozen'"):
         frozen.configure_training("half")
+    assert frozen.trainable_state().keys() == {
+        n for n, _ in frozen.state_dict().items()
+        if n.startswith(("compressor.", "vlm.model.visual.blocks.", "vlm.model.visual.merger."))
+    }
 
 
 def test_loss_counts_only_the_answer_and_trains_the_compressor(tok, frames_of):

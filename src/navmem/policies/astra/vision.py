@@ -1,51 +1,42 @@
-"""The visual compression tokenizer: a backbone's patch grid squeezed into a few Qwen vision tokens.
+"""Qwen2.5-VL's vision side: its resize rules, token order, pixel patches and the vision-tower runner.
 
-Following the seed (AstraNav-Memory, "ViT-native visual compression tokenizer"): a frozen ViT gives a
-patch grid (C, H0, W0); N compression blocks, each PixelUnshuffle(2) → Conv3×3 (stride 1) → BatchNorm
-→ SiLU, halve both sides (spatial rate r = 4^N); a final Conv3×3 maps the channels to the width of
-Qwen2.5-VL's vision blocks (1280 for the 3B model). The resulting grid enters Qwen's *first vision
-block* in place of its patch embedding, and Qwen's stock 2×2 patch merger then divides the count by 4.
-Rearranging (PixelUnshuffle) instead of pooling keeps the fine geometry in the channels.
-
-Padding rule (documented because 64× needs it): the patch grid is zero-padded at the bottom/right
-to a multiple of 2^(N+1) on each side, so that the N halvings *and* the merger's 2×2 windows divide
-evenly. For a 720×640 frame at patch 16, (45, 40) becomes
-    4×  (N=1): pad to ×4  → (48, 40) → (24, 20) → merger → 12×10 = 120 tokens
-    16× (N=2): pad to ×8  → (48, 40) → (12, 10) → merger →  6×5  =  30 tokens
-    64× (N=3): pad to ×16 → (48, 48) → ( 6,  6) → merger →  3×3  =   9 tokens
 Rate 1× is no compressor at all: Qwen's own patch embedding on raw pixels, resized by Qwen's image
 processor rules (`qwen_resized_size`: sides rounded to multiples of 28 within a pixel budget); a
-720×640 frame becomes 728×644 → a 52×46 patch grid → 598 tokens.
+720×640 frame becomes 728×644 → a 52×46 patch grid → 598 tokens. Compressed rates feed the
+compression tokenizer's grid (`navmem.policies.compression`) to Qwen's *first vision block* in place of
+its patch embedding, and Qwen's stock 2×2 patch merger then divides the count by 4.
 
 Token order: Qwen's vision tower expects its patches grouped by merger window — for each 2×2 window
 in raster order of windows, its four patches in raster order (see `Qwen2VLImageProcessor.patchify`).
 `merge_order` produces exactly that sequence from a (N, C, H, W) grid; `raster_order` inverts it;
 `run_vision_tower` sends such tokens through Qwen's stock vision blocks and merger.
+
+`qwen_pixel_patches` prepares raw pixels exactly as `Qwen2VLImageProcessor` does — resize to the
+`smart_resize` size (bicubic), normalise with Qwen's CLIP mean/std, cut 14×14 patches, repeat each
+patch over the temporal patch of 2 — but returns them in *raster* order (the navigator regroups them
+into merger windows itself, the same way it does for compressed grids).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from navmem.errors import NavmemError
+from navmem.policies.compression import blocks_for_rate, padded_grid
 
-RATES = (1, 4, 16, 64)
 # Qwen2.5-VL image-processor defaults (preprocessor_config.json of Qwen/Qwen2.5-VL-3B-Instruct).
 QWEN_PATCH = 14
 QWEN_MERGE = 2
 QWEN_MIN_PIXELS = 56 * 56
 QWEN_MAX_PIXELS = 28 * 28 * 1280
-
-
-def blocks_for_rate(rate: int) -> int:
-    """Number of compression blocks N for a rate 4^N; 0 for rate 1; NavmemError otherwise."""
-    if rate not in RATES:
-        raise NavmemError(f"compression rate {rate!r} is not supported; expected one of {RATES}")
-    return int(round(math.log(rate, 4)))
+# OPENAI CLIP normalisation, which Qwen2.5-VL's image processor uses.
+QWEN_IMAGE_MEAN = (0.48145466, 0.4578275, 0.40821073)
+QWEN_IMAGE_STD = (0.26862954, 0.26130258, 0.27577711)
 
 
 def qwen_resized_size(
@@ -77,12 +68,6 @@ def qwen_resized_size(
     return h, w
 
 
-def padded_grid(grid_h: int, grid_w: int, rate: int, merge_size: int = QWEN_MERGE) -> tuple[int, int]:
-    """The backbone patch grid after padding to a multiple of 2^N · merge_size on each side."""
-    mult = (2 ** blocks_for_rate(rate)) * merge_size
-    return -(-grid_h // mult) * mult, -(-grid_w // mult) * mult
-
-
 def vision_grid(
     height: int,
     width: int,
@@ -94,7 +79,7 @@ def vision_grid(
     max_pixels: int = QWEN_MAX_PIXELS,
 ) -> tuple[int, int]:
     """The grid (H, W) of tokens that enters Qwen's first vision block (before the 2×2 merger)."""
-    if rate == 1:
+    if rate == 1:  # Qwen's own patch embedding on resized pixels
         h, w = qwen_resized_size(height, width, qwen_patch_size * merge_size, min_pixels, max_pixels)
         return h // qwen_patch_size, w // qwen_patch_size
     gh, gw = height // patch_size, width // patch_size
@@ -144,77 +129,34 @@ def raster_order(tokens: Tensor, h: int, w: int, merge_size: int = QWEN_MERGE) -
     return x.permute(0, 5, 1, 3, 2, 4).reshape(n, c, h, w)
 
 
-class CompressionBlock(nn.Module):
-    """PixelUnshuffle(2) → Conv3×3 stride 1 → BatchNorm → SiLU: a quarter of the positions."""
+def qwen_pixel_patches(
+    frames: Tensor,
+    image_mean: Sequence[float] = QWEN_IMAGE_MEAN,
+    image_std: Sequence[float] = QWEN_IMAGE_STD,
+    patch_size: int = 14,
+    temporal_patch_size: int = 2,
+    merge_size: int = 2,
+    min_pixels: int = QWEN_MIN_PIXELS,
+    max_pixels: int = QWEN_MAX_PIXELS,
+) -> tuple[Tensor, tuple[int, int]]:
+    """Frames (N, 3, H, W) in [0, 1] → (N·Hp·Wp, 3·T·P·P) flattened patches in raster order, (Hp, Wp).
 
-    def __init__(self, in_channels: int, out_channels: int) -> None:
-        """Map `in_channels` (before the unshuffle) to `out_channels`."""
-        super().__init__()
-        self.unshuffle = nn.PixelUnshuffle(2)
-        self.conv = nn.Conv2d(in_channels * 4, out_channels, kernel_size=3, stride=1, padding=1, bias=False)
-        self.norm = nn.BatchNorm2d(out_channels)
-        self.act = nn.SiLU()
-
-    def forward(self, x: Tensor) -> Tensor:
-        """(N, C, H, W) → (N, C_out, H/2, W/2)."""
-        return self.act(self.norm(self.conv(self.unshuffle(x))))
-
-
-class CompressionTokenizer(nn.Module):
-    """Backbone patch grid → Qwen vision-width grid, compressed 4^N (rates 4, 16, 64)."""
-
-    def __init__(
-        self,
-        in_channels: int,
-        out_channels: int,
-        rate: int = 16,
-        hidden_channels: int | None = None,
-        merge_size: int = QWEN_MERGE,
-    ) -> None:
-        """`in_channels`: backbone width (768 for DINOv3-B); `out_channels`: Qwen vision width (1280)."""
-        super().__init__()
-        n_blocks = blocks_for_rate(rate)
-        if n_blocks == 0:
-            raise NavmemError("rate 1 uses Qwen's own patch embedding; a CompressionTokenizer needs 4, 16 or 64")
-        self.rate = rate
-        self.in_channels = in_channels
-        self.out_channels = out_channels
-        self.hidden_channels = hidden_channels or in_channels
-        self.merge_size = merge_size
-        widths = [in_channels] + [self.hidden_channels] * n_blocks
-        self.blocks = nn.Sequential(*(CompressionBlock(a, b) for a, b in zip(widths[:-1], widths[1:])))
-        self.proj = nn.Conv2d(self.hidden_channels, out_channels, kernel_size=3, stride=1, padding=1)
-
-    def output_grid(self, grid_h: int, grid_w: int) -> tuple[int, int]:
-        """Grid (H, W) this tokenizer emits for a backbone grid (grid_h, grid_w)."""
-        ph, pw = padded_grid(grid_h, grid_w, self.rate, self.merge_size)
-        n = 2 ** len(self.blocks)
-        return ph // n, pw // n
-
-    def forward(self, features: Tensor) -> Tensor:
-        """Backbone grid (N, C_in, H0, W0) → compressed grid (N, C_out, H, W), H and W even."""
-        if features.ndim != 4 or features.shape[1] != self.in_channels:
-            raise NavmemError(
-                f"compressor expects features (N, {self.in_channels}, H, W), got {tuple(features.shape)}"
-            )
-        h0, w0 = features.shape[-2:]
-        ph, pw = padded_grid(h0, w0, self.rate, self.merge_size)
-        # Zero padding at bottom/right: the padded cells are "no image", the same for every frame.
-        x = F.pad(features, (0, pw - w0, 0, ph - h0))
-        return self.proj(self.blocks(x))
-
-    def tokens(self, features: Tensor) -> Tensor:
-        """Backbone grid → (N, H·W, C_out) tokens in Qwen's merger-window order."""
-        return merge_order(self.forward(features), self.merge_size)
-
-
-def seeded_compressor(
-    in_channels: int, out_channels: int, rate: int, hidden_channels: int | None = None, seed: int = 0
-) -> CompressionTokenizer:
-    """A freshly initialised tokenizer whose weights depend only on `seed`."""
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        return CompressionTokenizer(in_channels, out_channels, rate, hidden_channels)
+    The flattening of each patch is (channel, temporal, row, col), what Qwen's Conv3d patch embed reads.
+    """
+    n, c, h, w = frames.shape
+    rh, rw = qwen_resized_size(h, w, patch_size * merge_size, min_pixels, max_pixels)
+    x = frames
+    if (rh, rw) != (h, w):
+        # Qwen resizes with bicubic on the 0-255 image and clips; do the same in [0, 1].
+        x = F.interpolate(x, size=(rh, rw), mode="bicubic", align_corners=False, antialias=True).clamp(0.0, 1.0)
+    mean = torch.tensor(image_mean, dtype=x.dtype, device=x.device).view(1, 3, 1, 1)
+    std = torch.tensor(image_std, dtype=x.dtype, device=x.device).view(1, 3, 1, 1)
+    x = (x - mean) / std
+    hp, wp = rh // patch_size, rw // patch_size
+    p = patch_size
+    x = x.reshape(n, c, hp, p, wp, p).permute(0, 2, 4, 1, 3, 5)  # (n, hp, wp, c, p, p)
+    x = x.unsqueeze(4).expand(-1, -1, -1, -1, temporal_patch_size, -1, -1)
+    return x.reshape(n * hp * wp, c * temporal_patch_size * p * p), (hp, wp)
 
 
 def run_vision_tower(visual: nn.Module, tokens: Tensor, grid: tuple[int, int]) -> Tensor:

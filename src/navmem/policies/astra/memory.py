@@ -28,12 +28,11 @@ agent, one memory.
 
 from __future__ import annotations
 
-import inspect
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import torch
-from torch import Tensor, nn
+from torch import LongTensor, Tensor
 from transformers import DynamicCache
 from transformers.cache_utils import DynamicLayer
 
@@ -149,23 +148,36 @@ def new_cache(num_layers: int) -> DynamicCache:
     return cache
 
 
-def _cache_kwarg(lm: nn.Module) -> str:
-    """The forward keyword for the KV cache: recent transformers call it `cache`, older `past_key_values`."""
-    try:
-        params = inspect.signature(lm.forward).parameters
-    except (TypeError, ValueError):
-        return "past_key_values"
-    return "cache" if "cache" in params else "past_key_values"
+class StreamingModel(Protocol):
+    """What the memory needs from a navigator (`QwenNavigator` is one): embedding, logits, cache shape."""
+
+    placeholder_token_ids: tuple[int, ...]
+    lm_layers: tuple[int, tuple[str, ...]]
+
+    def parameters(self) -> Any:
+        """The model's parameters (their device and dtype are the memory's)."""
+        ...
+
+    def segment_embeddings(
+        self, input_ids: LongTensor, frames: Tensor | None, start_position: int
+    ) -> tuple[Tensor, LongTensor, int]:
+        """One segment's (1, L, D) embeddings and (3, 1, L) positions at `start_position`, and the next position."""
+        ...
+
+    def lm_logits(
+        self, inputs_embeds: Tensor, position_ids: LongTensor, cache: Any = None, attention_mask: Any = None,
+        keep: int = 1,
+    ) -> Tensor:
+        """Logits (keep, V) of the last `keep` tokens, extending `cache` when given."""
+        ...
 
 
 class StreamingMemory:
     """The navigator's memory as a KV cache that grows by one (pose, frame) segment at a time.
 
-    `navigator` follows the `QwenNavigator` contract: `.vlm` (a stock
-    `Qwen2_5_VLForConditionalGeneration`) and `segment_embeddings(input_ids, frames, start_position)
-    -> (inputs_embeds (1, L, D), position_ids (3, 1, L), next_position)`. The text model and
-    `lm_head` of `.vlm` are called directly, so appending a segment never projects its tokens onto
-    the vocabulary (at 500 frames × 151k tokens that projection alone would be gigabytes).
+    `navigator` is a `StreamingModel` (a `QwenNavigator`): `segment_embeddings` places each piece at
+    its M-RoPE position and `lm_logits` runs the language model on it, projecting only the tokens
+    whose logits are wanted onto the vocabulary (appending a segment projects one).
 
     Eviction: at most `max_frames` frames are held. When an append would exceed it, the oldest
     frames are dropped until `max_frames - evict_chunk` remain (the prefix always stays), then the
@@ -181,7 +193,7 @@ class StreamingMemory:
 
     def __init__(
         self,
-        navigator: nn.Module,
+        navigator: StreamingModel,
         max_frames: int | None = 500,
         evict_chunk: int | None = None,
         stop_token_ids: tuple[int, ...] = (),
@@ -194,24 +206,13 @@ class StreamingMemory:
         if max_frames is not None and not 1 <= evict_chunk <= max_frames:
             raise NavmemError(f"evict_chunk must be in [1, max_frames={max_frames}], got {evict_chunk}")
         self.navigator = navigator
-        self.vlm = navigator.vlm
         self.max_frames = max_frames
         self.evict_chunk = evict_chunk
         self.stop_token_ids = tuple(int(t) for t in stop_token_ids)
         # An answer never contains visual placeholders: emitted, they would ask for frames that do not
         # exist (an untrained model does emit them), so greedy decoding skips them.
-        config = navigator.vlm.config
-        self.banned_token_ids = tuple(
-            int(getattr(config, name)) for name in ("image_token_id", "video_token_id", "vision_start_token_id")
-            if getattr(config, name, None) is not None
-        )
-        # The text model and lm_head are called directly (as the navigator's own `lm_forward` does) so
-        # that only the tokens whose logits are wanted meet the vocabulary projection.
-        self._lm = navigator.vlm.model.language_model
-        self._cache_kw = _cache_kwarg(self._lm)
-        text_config = navigator.vlm.config.get_text_config()
-        self._num_layers = int(text_config.num_hidden_layers)
-        self._layer_types = tuple(set(getattr(text_config, "layer_types", None) or ("full_attention",)))
+        self.banned_token_ids = tuple(navigator.placeholder_token_ids)
+        self._num_layers, self._layer_types = navigator.lm_layers
         self.prefix: Segment | None = None
         self.segments: list[Segment] = []
         self.cache: DynamicCache | None = None
@@ -233,7 +234,7 @@ class StreamingMemory:
         return prefix + sum(s.length for s in self.segments)
 
     def _device_dtype(self) -> tuple[torch.device, torch.dtype]:
-        p = next(self.vlm.parameters())
+        p = next(iter(self.navigator.parameters()))
         return p.device, p.dtype
 
     def _embed(self, input_ids: Tensor, frames: Tensor | None, start: int) -> tuple[Segment, Tensor, Tensor]:
@@ -266,11 +267,10 @@ class StreamingMemory:
 
     def _run(self, embeds: Tensor, positions: Tensor, keep: int) -> Tensor:
         """One language-model pass that extends `self.cache`; logits ``(keep, V)`` of the last `keep` tokens."""
-        kwargs: dict[str, Any] = {self._cache_kw: self.cache}
+        mask = None
         if embeds.shape[1] == 1 and embeds.device.type == "cpu" and self.cache is not None:
-            kwargs["attention_mask"] = self._decode_mask(self.cache.get_seq_length() + 1, embeds.device)
-        out = self._lm(inputs_embeds=embeds, position_ids=positions, use_cache=self.cache is not None, **kwargs)
-        return self.vlm.lm_head(out.last_hidden_state[0, -keep:])
+            mask = self._decode_mask(self.cache.get_seq_length() + 1, embeds.device)
+        return self.navigator.lm_logits(embeds, positions, cache=self.cache, attention_mask=mask, keep=keep)
 
     def _decode_mask(self, length: int, device: torch.device) -> dict[str, Tensor]:
         """An explicit all-visible (1, 1, 1, length) mask per layer type, for one-token steps on CPU.

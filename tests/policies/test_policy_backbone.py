@@ -7,8 +7,8 @@ import torch
 from transformers import Dinov2Config, Dinov2WithRegistersConfig, SiglipVisionConfig
 
 from navmem.errors import NavmemError
-from navmem.models.backbone import FrozenBackbone
-from navmem.models.tiny import tiny_backbone_config
+from navmem.policies.backbone import FrozenBackbone
+from navmem.policies.astra.tiny import tiny_backbone_config
 
 SMALL = {"hidden_size": 32, "intermediate_size": 64, "num_hidden_layers": 1, "num_attention_heads": 2}
 
@@ -62,11 +62,10 @@ def test_normalisation_defaults_by_family():
 def test_save_load_round_trip(tmp_path, frames_of):
     bb = FrozenBackbone.from_config(tiny_backbone_config(), seed=4)
     bb.save_pretrained(tmp_path / "bb")
-    again = FrozenBackbone.load_saved(tmp_path / "bb")
     frames = frames_of(2, 32, 48)
-    assert torch.equal(bb(frames), again(frames))
     also = FrozenBackbone.from_pretrained(tmp_path / "bb")
     assert torch.equal(bb(frames), also(frames))
+    assert also.image_mean.flatten().tolist() == bb.image_mean.flatten().tolist()
 
 
 def test_bad_inputs(frames_of):

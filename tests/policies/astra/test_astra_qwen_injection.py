@@ -6,9 +6,10 @@ import numpy as np
 import torch
 from transformers import Qwen2VLImageProcessor
 
-from navmem.memory.compressor import merge_order, run_vision_tower
-from navmem.models.prompt import DEFAULT_QUESTION, DEFAULT_SYSTEM, build_navigation_prompt, format_pose
-from navmem.models.prompt import frame_segment_ids, prompt_prefix_ids, query_suffix_ids
+from navmem.policies.astra.memory import new_cache
+from navmem.policies.astra.vision import merge_order, run_vision_tower
+from navmem.policies.astra.prompt import DEFAULT_QUESTION, DEFAULT_SYSTEM, build_navigation_prompt, format_pose
+from navmem.policies.astra.prompt import frame_segment_ids, prompt_prefix_ids, query_suffix_ids
 
 INSTRUCTION = "find the chair in the kitchen"
 POSES = [((1.0, 0.0, -2.0), 0.3), ((1.5, 0.0, -2.5), 0.6)]
@@ -75,13 +76,11 @@ def test_segment_wise_kv_cache_matches_whole_prompt(tok, navigator):
     segments = [(prompt_prefix_ids(tok, INSTRUCTION), None)]
     segments += [(frame_segment_ids(tok, pose, t), frames[i : i + 1]) for i, pose in enumerate(POSES)]
     segments += [(query_suffix_ids(tok), None)]
-    cache, pos, logits = None, 0, []
+    cache, pos, logits = new_cache(nav.lm_layers[0]), 0, []
     with torch.no_grad():
         for seg_ids, seg_frames in segments:
             emb, pids, pos = nav.segment_embeddings(torch.tensor(seg_ids), seg_frames, pos)
-            out = nav.lm_forward(emb, pids, past_key_values=cache, use_cache=True)
-            cache = out.cache
-            logits.append(out.logits)
+            logits.append(nav.lm_logits(emb, pids, cache=cache, keep=emb.shape[1])[None])
         stock = nav.vlm(input_ids=ids, pixel_values=pixel_values, image_grid_thw=grid_thw, mm_token_type_ids=mm)
     assert (torch.cat(logits, 1) - stock.logits).abs().max().item() < 1e-5
 

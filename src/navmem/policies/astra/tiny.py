@@ -6,22 +6,30 @@ No weights can be downloaded in tests, so everything here is built from code:
   pre-tokenised with Qwen2's split pattern, carrying Qwen's special tokens (`<|im_start|>`,
   `<|vision_start|>`, `<|image_pad|>`, ...) plus `<coordinate>` / `</coordinate>`, and a chat
   template with Qwen2.5-VL's layout. Same call → same vocabulary (BPE training is deterministic).
-* `tiny_qwen_config(...)`, `tiny_backbone_config(...)` — miniature Qwen2.5-VL / DINOv3 configs with the
-  real architecture (window attention, full-attention block, M-RoPE sections, registers).
-* `tiny_navigator(rate, seed, **overrides)` — a `QwenNavigator` with random weights from those configs.
+* `tiny_qwen_config(shape)`, `tiny_backbone_config()` — miniature Qwen2.5-VL / DINOv3 configs with the
+  real architecture (window attention, full-attention block, M-RoPE sections, registers); `TinyShape`
+  sizes the language model (the memory benchmark keeps Qwen2.5-VL-3B's proportions in it).
+* `tiny_navigator(rate, seed, ...)` — a `QwenNavigator` with random weights from those configs and the
+  tiny tokenizer attached, so that it saves as a complete checkpoint.
 """
 
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-import torch
+from navmem.errors import NavmemError
+from navmem.policies.astra.configuration import DEFAULT_RATE, AstraConfig, BaseWeights, LMTraining
 
 if TYPE_CHECKING:
     from transformers import PreTrainedTokenizerFast
 
-    from navmem.models.qwen_nav import QwenNavigator
+    from navmem.policies.astra.modeling import QwenNavigator
+
+# What a tiny navigator's config records as its base: random weights, never a download.
+TINY_VLM_SOURCE = "tiny-qwen2.5-vl"
+TINY_BACKBONE_SOURCE = "tiny-dinov3"
 
 # Qwen2's special tokens, in Qwen's own order, then navmem's answer tags.
 QWEN_SPECIAL_TOKENS = (
@@ -123,12 +131,33 @@ def tiny_tokenizer(vocab_size: int = 600) -> PreTrainedTokenizerFast:
     return tokenizer
 
 
-def tiny_qwen_config(vocab_size: int | None = None, **overrides: object) -> object:
-    """A miniature `Qwen2_5_VLConfig` with token ids matching `tiny_tokenizer()`.
+@dataclass(frozen=True)
+class TinyShape:
+    """Sizes of the tiny language model; the vision tower and backbone stay miniature."""
 
-    Overrides go to the text config (hidden_size, num_hidden_layers, num_attention_heads, ...), or
-    to the vision config when prefixed `vision_` (vision_hidden_size, vision_depth, ...).
-    """
+    hidden_size: int = 64
+    intermediate_size: int = 128
+    num_hidden_layers: int = 2
+    num_attention_heads: int = 4
+    num_key_value_heads: int = 2
+    max_position_embeddings: int = 4096
+
+    def __post_init__(self) -> None:
+        """Refuse sizes Qwen's attention cannot take, naming them."""
+        for name in ("hidden_size", "intermediate_size", "num_hidden_layers", "num_attention_heads",
+                     "num_key_value_heads", "max_position_embeddings"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise NavmemError(f"tiny {name} must be an integer >= 1, got {value!r}")
+        if self.hidden_size % self.num_attention_heads or self.num_attention_heads % self.num_key_value_heads:
+            raise NavmemError(
+                f"tiny shape: {self.num_attention_heads} heads must divide hidden size {self.hidden_size} "
+                f"and be a multiple of {self.num_key_value_heads} key/value heads"
+            )
+
+
+def tiny_qwen_config(shape: TinyShape = TinyShape(), vocab_size: int | None = None) -> object:
+    """A miniature `Qwen2_5_VLConfig` with token ids matching `tiny_tokenizer()`, its text model sized by `shape`."""
     from transformers import Qwen2_5_VLConfig
 
     tok = tiny_tokenizer()
@@ -148,34 +177,26 @@ def tiny_qwen_config(vocab_size: int | None = None, **overrides: object) -> obje
     }
     text = {
         "vocab_size": vocab,
-        "hidden_size": 64,
-        "intermediate_size": 128,
-        "num_hidden_layers": 2,
-        "num_attention_heads": 4,
-        "num_key_value_heads": 2,
-        "max_position_embeddings": 4096,
-        "rope_parameters": None,
+        "hidden_size": shape.hidden_size,
+        "intermediate_size": shape.intermediate_size,
+        "num_hidden_layers": shape.num_hidden_layers,
+        "num_attention_heads": shape.num_attention_heads,
+        "num_key_value_heads": shape.num_key_value_heads,
+        "max_position_embeddings": shape.max_position_embeddings,
         "bos_token_id": ids["<|endoftext|>"],
         "eos_token_id": ids["<|im_end|>"],
         "pad_token_id": ids["<|endoftext|>"],
     }
-    for key, value in overrides.items():
-        if key.startswith("vision_"):
-            vision[key[len("vision_") :]] = value
-        else:
-            text[key] = value
-    vision["out_hidden_size"] = text["hidden_size"]
-    head_dim = int(text["hidden_size"]) // int(text["num_attention_heads"])
-    if text["rope_parameters"] is None:
-        # M-RoPE splits head_dim/2 frequencies into (temporal, height, width) sections.
-        half = head_dim // 2
-        t_sec = half // 4
-        h_sec = (half - t_sec) // 2
-        text["rope_parameters"] = {
-            "rope_type": "default",
-            "rope_theta": 1_000_000.0,
-            "mrope_section": [t_sec, h_sec, half - t_sec - h_sec],
-        }
+    vision["out_hidden_size"] = shape.hidden_size
+    # M-RoPE splits head_dim/2 frequencies into (temporal, height, width) sections.
+    half = shape.hidden_size // shape.num_attention_heads // 2
+    t_sec = half // 4
+    h_sec = (half - t_sec) // 2
+    text["rope_parameters"] = {
+        "rope_type": "default",
+        "rope_theta": 1_000_000.0,
+        "mrope_section": [t_sec, h_sec, half - t_sec - h_sec],
+    }
     return Qwen2_5_VLConfig(
         text_config=text,
         vision_config=vision,
@@ -187,41 +208,35 @@ def tiny_qwen_config(vocab_size: int | None = None, **overrides: object) -> obje
     )
 
 
-def tiny_backbone_config(**overrides: object) -> object:
+def tiny_backbone_config() -> object:
     """A miniature DINOv3 ViT config (patch 16, 4 register tokens)."""
     from transformers import DINOv3ViTConfig
 
-    kwargs: dict[str, object] = {
-        "patch_size": 16,
-        "hidden_size": 32,
-        "intermediate_size": 64,
-        "num_hidden_layers": 2,
-        "num_attention_heads": 2,
-        "num_register_tokens": 4,
-        "image_size": 224,
-    }
-    kwargs.update(overrides)
-    return DINOv3ViTConfig(**kwargs)
+    return DINOv3ViTConfig(
+        patch_size=16, hidden_size=32, intermediate_size=64, num_hidden_layers=2, num_attention_heads=2,
+        num_register_tokens=4, image_size=224,
+    )
 
 
-def tiny_navigator(rate: int = 16, seed: int = 0, **overrides: object) -> QwenNavigator:
-    """A `QwenNavigator` with random weights (depends only on `seed`), from the tiny configs.
+def tiny_navigator(
+    rate: int = DEFAULT_RATE,
+    seed: int = 0,
+    lm_training: LMTraining | str = LMTraining.FULL,
+    frame_size: tuple[int, int] | None = None,
+    hidden_channels: int | None = None,
+    shape: TinyShape = TinyShape(),
+) -> QwenNavigator:
+    """A `QwenNavigator` with random weights (depending only on `seed`) from the tiny configs.
 
-    Overrides: text-config fields (hidden_size=256, num_hidden_layers=4, ...), `vision_*` fields,
-    `backbone_*` fields for the DINOv3 config, and `hidden_channels` / `frame_size` for the navigator.
+    Its config records a random base (`BaseWeights.random_seed = seed`), so a checkpoint of it
+    rebuilds the frozen parts exactly.
     """
-    from navmem.models.backbone import FrozenBackbone
-    from navmem.models.qwen_nav import QwenNavigator
+    from navmem.policies.astra.modeling import QwenNavigator
 
-    nav_keys = {"hidden_channels", "frame_size", "lm_training"}
-    nav_kwargs = {k: overrides.pop(k) for k in list(overrides) if k in nav_keys}
-    bb_kwargs = {k[len("backbone_") :]: overrides.pop(k) for k in list(overrides) if k.startswith("backbone_")}
-    config = tiny_qwen_config(**overrides)
-    from transformers import Qwen2_5_VLForConditionalGeneration
-
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        vlm = Qwen2_5_VLForConditionalGeneration(config)
-    vlm.eval()
-    backbone = FrozenBackbone.from_config(tiny_backbone_config(**bb_kwargs), seed=seed + 1) if rate != 1 else None
-    return QwenNavigator.build(vlm, backbone, rate=rate, seed=seed + 2, **nav_kwargs)
+    config = AstraConfig(
+        rate=rate, hidden_channels=hidden_channels, frame_size=frame_size, lm_training=lm_training,
+        base=BaseWeights(vlm=TINY_VLM_SOURCE, backbone=TINY_BACKBONE_SOURCE, random_seed=seed),
+    )  # fmt: skip
+    return QwenNavigator.from_random(
+        tiny_qwen_config(shape), tiny_backbone_config() if rate != 1 else None, config, tokenizer=tiny_tokenizer()
+    )

@@ -11,8 +11,8 @@ import pytest
 import torch
 
 from navmem.errors import NavmemError
-from navmem.memory.stream import GrowableLayer, StreamingMemory, new_cache
-from navmem.models.tiny import tiny_navigator
+from navmem.policies.astra.memory import GrowableLayer, StreamingMemory, new_cache
+from navmem.policies.astra.tiny import tiny_navigator
 
 H, W = 96, 128  # small frames; rate 4 still gives several tokens each (checked below)
 
@@ -194,8 +194,8 @@ def test_growable_layer_equals_concatenation_and_crops() -> None:
 
 def test_decoding_never_emits_visual_placeholders() -> None:
     """A model that prefers <|image_pad|> still answers: placeholders are skipped, not fed back."""
-    from navmem.models.prompt import prompt_prefix_ids, query_suffix_ids
-    from navmem.models.tiny import tiny_tokenizer
+    from navmem.policies.astra.prompt import prompt_prefix_ids, query_suffix_ids
+    from navmem.policies.astra.tiny import tiny_tokenizer
 
     nav = tiny_navigator(rate=4, seed=0).eval()
     tok = tiny_tokenizer()

@@ -1,1 +1,0 @@
-"""Visual memory: the compression tokenizer and the streaming KV-cache memory."""
