@@ -1,4 +1,4 @@
-"""The compressed-memory agent closed-loop in the embedded simulator.
+"""The compressed-memory agent closed-loop in the embedded simulator, its options, and its checkpoints.
 
 Two kinds of runs: with the tiny random navigator (valid actions, memory and counters consistent,
 no crash), and with its decisions replaced by a scripted answer naming the true goal, which checks
@@ -12,7 +12,7 @@ import math
 
 import pytest
 
-from navmem.agents.vlm import VLMAgent, VLMAgentConfig, build_vlm_agent
+from navmem.agents.vlm import VLM_OPTIONS, Planner, VLMAgent, VLMAgentConfig, build_vlm_agent, parse_vlm_options
 from navmem.errors import NavmemError
 from navmem.policies.astra.memory import Decision
 from navmem.policies.coordinates import format_answer, world_to_map
@@ -43,7 +43,7 @@ def sim(episodes):
 
 @pytest.fixture(scope="module")
 def agent(sim) -> VLMAgent:
-    return build_vlm_agent(sim, seed=0, rate=4, decide_every=4, max_frames=12, max_new_tokens=8)
+    return build_vlm_agent(sim, seed=0, options={"rate": "4", "decide_every": "4", "max_frames": "12", "max_new_tokens": "8"})
 
 
 def _script(agent: VLMAgent, answer: str) -> list[int]:
@@ -85,7 +85,7 @@ def test_random_model_runs_closed_loop(agent, sim, episodes) -> None:
 
 @pytest.mark.parametrize("planner", ["follower", "map"])
 def test_scripted_target_answer_reaches_goal_and_stops(sim, episodes, planner) -> None:
-    agent = build_vlm_agent(sim, seed=0, rate=4, decide_every=6, max_frames=60, planner=planner)
+    agent = build_vlm_agent(sim, seed=0, options={"rate": "4", "decide_every": "6", "max_frames": "60", "planner": planner})
     episode = episodes[1]
     goal = episode.goals[0]
     x, y = world_to_map(goal.position)
@@ -99,7 +99,7 @@ def test_scripted_target_answer_reaches_goal_and_stops(sim, episodes, planner) -
 
 
 def test_unparseable_answer_explores_and_is_counted(sim, episodes) -> None:
-    agent = build_vlm_agent(sim, seed=0, rate=4, decide_every=3, max_frames=30)
+    agent = build_vlm_agent(sim, seed=0, options={"rate": "4", "decide_every": "3", "max_frames": "30"})
     _script(agent, "I am not sure where to go.")
     episode = episodes[0]
     obs = sim.reset(episode)
@@ -114,13 +114,13 @@ def test_unparseable_answer_explores_and_is_counted(sim, episodes) -> None:
 
 
 def test_bad_config_and_order_are_clear_errors(sim, episodes) -> None:
-    with pytest.raises(NavmemError, match="planner"):
-        build_vlm_agent(sim, rate=4, planner="teleport")
-    agent = build_vlm_agent(None, rate=4, planner="map")
+    with pytest.raises(NavmemError, match="planner='teleport' must be one of auto, follower, map"):
+        build_vlm_agent(sim, options={"rate": "4", "planner": "teleport"})
+    agent = build_vlm_agent(None, options={"rate": "4", "planner": "map"})
     obs = sim.reset(episodes[0])
     with pytest.raises(NavmemError, match="reset"):
         agent.act(obs)
-    bad = build_vlm_agent(None, rate=4, planner="follower")
+    bad = build_vlm_agent(None, options={"rate": "4", "planner": "follower"})
     bad.reset(episodes[0])
     _script(bad, format_answer("frontier", 0.0, 0.0))
     with pytest.raises(NavmemError, match="follower"):
@@ -136,7 +136,7 @@ def test_bad_config_and_order_are_clear_errors(sim, episodes) -> None:
 
 def test_lifelong_chain_keeps_memory_across_subgoals(sim) -> None:
     chain = sample_moveto([14], 1, 3, seed=11, config=MoveToConfig(size=SIZE)).episodes[0]
-    agent = build_vlm_agent(sim, seed=0, rate=4, decide_every=8, max_frames=None)
+    agent = build_vlm_agent(sim, seed=0, options={"rate": "4", "decide_every": "8", "max_frames": "None"})
     answers = {i: format_answer("target", *world_to_map(g.position)) for i, g in enumerate(chain.goals)}
     seen: list[tuple[int, int]] = []
 
@@ -156,3 +156,88 @@ def test_lifelong_chain_keeps_memory_across_subgoals(sim) -> None:
         1 for a, b in zip(chain.goals, chain.goals[1:]) if a.instruction != b.instruction
     ) and distinct >= 1
     assert sorted({s for s, _ in seen}) == list(range(len(chain.goals)))
+
+
+def test_options_are_parsed_into_typed_settings() -> None:
+    config, rate = parse_vlm_options({"decide_every": "5", "max_frames": "none", "planner": "map",
+                                      "reach_radius": "0.75", "instruction_in_prefix": "false", "rate": "64"})
+    assert config.decide_every == 5 and config.max_frames is None and config.planner is Planner.MAP
+    assert config.reach_radius == 0.75 and config.instruction_in_prefix is False and rate == 64
+    assert parse_vlm_options({}) == (VLMAgentConfig(), None)
+    # every config field but the map geometry is an option, and nothing else is
+    from dataclasses import fields
+
+    assert set(VLM_OPTIONS) == {f.name for f in fields(VLMAgentConfig)} - {"map"} | {"rate"}
+
+
+@pytest.mark.parametrize(
+    "options,message",
+    [
+        ({"colour": "red"}, "unknown vlm agent option 'colour'; valid options: decide_every, "),
+        ({"decide_every": "often"}, "decide_every='often' must be an integer"),
+        ({"decide_every": "0"}, "decide_every must be >= 1"),
+        ({"reach_radius": "nan"}, "reach_radius='nan' must be a number"),
+        ({"snap_distance": "-1"}, "snap_distance must be a finite number > 0"),
+        ({"instruction_in_prefix": "maybe"}, "must be true or false"),
+        ({"rate": "8"}, r"rate 8 is not supported; expected one of \(1, 4, 16, 64\)"),
+        ({"rate": "fast"}, "rate='fast' must be one of"),
+        ({"max_frames": "4", "evict_chunk": "9"}, r"evict_chunk must be in \[1, max_frames=4\]"),
+    ],
+    ids=["unknown", "not-int", "zero", "nan", "negative", "not-bool", "bad-rate", "rate-text", "chunk"],
+)
+def test_bad_options_are_one_line_errors(options, message) -> None:
+    with pytest.raises(NavmemError, match=message) as err:
+        parse_vlm_options(options)
+    assert "\n" not in str(err.value)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    from navmem.policies.astra.tiny import tiny_navigator
+    from navmem.policies.factory import save_checkpoint
+
+    path = tmp_path_factory.mktemp("vlm") / "ckpt"
+    save_checkpoint(tiny_navigator(rate=4, seed=7), path)
+    return path
+
+
+def test_agent_from_a_checkpoint_runs_and_matches_the_saved_navigator(sim, episodes, checkpoint) -> None:
+    import torch
+
+    from navmem.policies.astra.tiny import tiny_navigator
+
+    agent = build_vlm_agent(sim, seed=0, checkpoint=str(checkpoint), options={"decide_every": "3", "max_new_tokens": "6"})
+    reference = VLMAgent(tiny_navigator(rate=4, seed=7), agent.tokenizer, sim=sim,
+                         config=VLMAgentConfig(decide_every=3, max_new_tokens=6))
+    assert agent.navigator.rate == 4 and agent.config.decide_every == 3
+    episode = episodes[0]
+    goal = GoalSpec.from_episode(episode)
+    obs = sim.reset(episode)
+    agent.reset(goal)
+    reference.reset(goal)
+    for _ in range(6):
+        obs.instruction, obs.subgoal = episode.goals[0].instruction, 0
+        action = agent.act(obs)
+        assert action == reference.act(obs) and agent.last_answer == reference.last_answer
+        if action == Action.STOP:
+            break
+        obs = sim.step(action)
+    assert agent.stats == reference.stats and agent.stats["decisions"] >= 2
+    query = torch.tensor([agent.tokenizer("Where?", add_special_tokens=False)["input_ids"]])
+    assert torch.equal(agent.memory.query_logits(query), reference.memory.query_logits(query))
+
+
+def test_bad_checkpoints_for_the_agent_are_one_line_errors(tmp_path, checkpoint) -> None:
+    import json
+    import shutil
+
+    with pytest.raises(NavmemError, match="no such directory"):
+        build_vlm_agent(None, checkpoint=str(tmp_path / "missing"))
+    with pytest.raises(NavmemError, match="'rate' is for the tiny navigator"):
+        build_vlm_agent(None, checkpoint=str(checkpoint), options={"rate": "16"})
+    other = tmp_path / "other"
+    shutil.copytree(checkpoint, other)
+    meta = json.loads((other / "config.json").read_text())
+    (other / "config.json").write_text(json.dumps(dict(meta, policy="hiermem")))
+    with pytest.raises(NavmemError, match="is a 'hiermem' policy, not 'astra'"):
+        build_vlm_agent(None, checkpoint=str(other))

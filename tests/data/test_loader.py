@@ -1,5 +1,6 @@
-"""Loaders: stored samples → navigator prompts / action histories, memory-length sampling, determinism,
-and the acceptance check: a loader batch through the tiny navigator's forward gives a finite loss."""
+"""Loaders: stored samples → model-agnostic coordinate samples / action histories, memory-length sampling,
+determinism, and the acceptance check: a loader batch, collated by the astra policy, through the tiny
+navigator's forward gives a finite loss."""
 
 from __future__ import annotations
 
@@ -12,19 +13,17 @@ import pytest
 import torch
 
 from navmem.data.loader import (
-    GOAL_IMAGE_TEXT,
     ActionCollator,
     ActionDataset,
-    NavigatorCollator,
-    NavigatorDataset,
+    CoordinateDataset,
     choose_memory_length,
     make_dataloader,
-    navigator_dataset,
     slice_memory,
 )
 from navmem.data.shard import Shard
 from navmem.errors import NavmemError
-from navmem.models.prompt import IGNORE_INDEX, format_pose
+from navmem.policies.astra.processing import AstraCollator, navigator_frame_size
+from navmem.policies.astra.prompt import GOAL_IMAGE_TEXT, IGNORE_INDEX, format_pose
 from navmem.policies.astra.tiny import tiny_navigator, tiny_tokenizer
 
 H, W = 48, 64  # stored frame size
@@ -98,52 +97,64 @@ def _pose_of(shard: Shard, eid: str, frame: int) -> str:
     return format_pose((step["x"], step["y"], step["z"]), step["heading"])
 
 
-# ----------------------------------------------------------------------------------- navigator
-def test_navigator_item_frames_poses_prompt_and_labels(shard, tok):
-    ds = NavigatorDataset(MemoryReader(shard), tok, tokens_per_frame=2, frame_size=(H, W))
+def _prompt(tok, item, tokens_per_frame: int = 1):
+    """The astra prompt of one model-agnostic sample."""
+    return AstraCollator(tok, tokens_per_frame).prompt(item)
+
+
+# ----------------------------------------------------------------------------------- coordinates
+def test_coordinate_item_frames_poses_prompt_and_labels(shard, tok):
+    ds = CoordinateDataset(MemoryReader(shard), frame_size=(H, W))
     assert len(ds) == 8  # 3 frontier + 1 image-goal sample per episode; action samples are not served
     item = ds[1]  # episode 0, frontier sample at t=4: frames 0..4
     assert item["sample_id"] == "h3-e0-f4" and item["memory_frames"] == [0, 1, 2, 3, 4]
     expected = torch.from_numpy(shard.frames["h3-e0"][:5]).permute(0, 3, 1, 2).float() / 255.0
     assert torch.equal(item["frames"], expected)
-    text = tok.decode(item["input_ids"])
+    # model-agnostic: the poses as numbers, the answer as text, nothing tokenised
+    step = next(s for s in shard.steps if s["episode_id"] == "h3-e0" and s["frame_index"] == 2)
+    assert item["poses"][2] == ((step["x"], step["y"], step["z"]), step["heading"]) and len(item["poses"]) == 5
+    assert item["answer"] == "<coordinate>1.25, -3.50</coordinate>" and item["goal_image"] is False
+    assert "input_ids" not in item
+    prompt = _prompt(tok, item, 2)
+    text = tok.decode(prompt.input_ids)
     assert text.startswith("<|im_start|>system\n") and "Instruction: find a chair\n" in text
     for f in range(5):  # the pose each frame was taken at (frame f is step 2f), in order
         assert f"{_pose_of(shard, 'h3-e0', f)}<|vision_start|><|image_pad|><|image_pad|><|vision_end|>" in text
     positions = [text.index(_pose_of(shard, "h3-e0", f)) for f in range(5)]
     assert positions == sorted(positions)
     assert "pose x=0.40 y=-0.80 heading=" + str(round(np.degrees(0.3 * 4)) % 360) in text  # frame 2 = step 4
-    answer = item["labels"][item["labels"] != IGNORE_INDEX]
+    answer = prompt.labels[prompt.labels != IGNORE_INDEX]
     assert tok.decode(answer) == "<coordinate>1.25, -3.50</coordinate><|im_end|>"
-    assert torch.equal(item["input_ids"][-len(answer) :], answer)
+    assert torch.equal(prompt.input_ids[-len(answer) :], answer)
 
 
 def test_sentence_answers_and_image_goals(shard, tok):
-    ds = NavigatorDataset(MemoryReader(shard), tok, 1, (H, W), answer_style="sentence")
+    ds = CoordinateDataset(MemoryReader(shard), (H, W), answer_style="sentence")
     item = ds[3]  # the image-goal sample: goal frame 7 first, then memory 2, 3, 4
-    text = tok.decode(item["input_ids"])
-    assert text.count("<|image_pad|>") == 4 and item["num_frames"] == 4
+    assert item["goal_image"] and item["frames"].shape[0] == 4 and len(item["poses"]) == 3
+    text = tok.decode(_prompt(tok, item).input_ids)
+    assert text.count("<|image_pad|>") == 4
     assert f"\n{GOAL_IMAGE_TEXT}<|vision_start|>" in text
     assert torch.equal(item["frames"][0], torch.from_numpy(shard.frames["h3-e0"][7]).permute(2, 0, 1).float() / 255)
-    assert tok.decode(item["labels"][item["labels"] != IGNORE_INDEX]) == (
-        "The target is at <coordinate>0.50, 2.00</coordinate>.<|im_end|>"
-    )
-    no_goal = NavigatorDataset(MemoryReader(shard), tok, 1, (H, W), include_goal_image=False)[3]
-    assert no_goal["num_frames"] == 3
+    assert item["answer"] == "The target is at <coordinate>0.50, 2.00</coordinate>."
+    no_goal = CoordinateDataset(MemoryReader(shard), (H, W), include_goal_image=False)[3]
+    assert no_goal["frames"].shape[0] == 3 and not no_goal["goal_image"]
+    with pytest.raises(NavmemError, match="answer_style 'prose' is not one of 'stored', 'sentence'"):
+        CoordinateDataset(MemoryReader(shard), (H, W), answer_style="prose")
 
 
 def test_frames_are_resized_into_unit_range(tok):
     shard = make_shard()
     shard.frames["h3-e0"][:] = 200  # a constant image stays constant under any resampling
-    item = NavigatorDataset(MemoryReader(shard), tok, 1, NAV_SIZE)[0]
+    item = CoordinateDataset(MemoryReader(shard), NAV_SIZE)[0]
     assert item["frames"].shape == (2, 3, *NAV_SIZE)
     assert torch.allclose(item["frames"], torch.full_like(item["frames"], 200 / 255), atol=1e-5)
 
 
 def test_filters_by_split_and_pipeline(shard, tok):
     reader = MemoryReader(shard)
-    assert {NavigatorDataset(reader, tok, 1, None, splits=["val_unseen"])[i]["sample_id"][:5] for i in range(4)} == {"h3-e1"}
-    assert len(NavigatorDataset(reader, tok, 1, None, pipelines=["frontier"])) == 4
+    assert {CoordinateDataset(reader, None, splits=["val_unseen"])[i]["sample_id"][:5] for i in range(4)} == {"h3-e1"}
+    assert len(CoordinateDataset(reader, None, pipelines=["frontier"])) == 4
     assert len(ActionDataset(reader, splits=["train"])) == 12
 
 
@@ -155,24 +166,24 @@ def test_memory_length_sampling(shard, tok):
     assert choose_memory_length(None, 7, rng) == 7
     assert slice_memory([3, 4, 5, 6], 2) == [5, 6] and slice_memory([3, 4], 0) == []
 
-    ds = NavigatorDataset(MemoryReader(shard), tok, 1, None, memory_lengths=[2, 4], seed=5)
+    ds = CoordinateDataset(MemoryReader(shard), None, memory_lengths=[2, 4], seed=5)
     seen = set()
     for epoch in range(6):
         ds.set_epoch(epoch)
         item = ds[2]  # history frames 0..9
         assert item["memory_frames"] in ([8, 9], [6, 7, 8, 9])
         assert item["frames"].shape[0] == len(item["memory_frames"])
-        assert tok.decode(item["input_ids"]).count("<|vision_start|>") == len(item["memory_frames"])
+        assert tok.decode(_prompt(tok, item).input_ids).count("<|vision_start|>") == len(item["memory_frames"])
         seen.add(len(item["memory_frames"]))
     assert seen == {2, 4}
     with pytest.raises(NavmemError, match="memory_lengths"):
-        NavigatorDataset(MemoryReader(shard), tok, 1, None, memory_lengths=[0, 4])
+        CoordinateDataset(MemoryReader(shard), None, memory_lengths=[0, 4])
 
 
 def test_same_seed_same_items_and_order(shard, tok):
     def run(seed: int) -> tuple[list[str], list[list[int]]]:
-        ds = NavigatorDataset(MemoryReader(shard), tok, 1, None, memory_lengths=[1, 2, 3], seed=seed)
-        loader = make_dataloader(ds, NavigatorCollator(tok.pad_token_id), batch_size=3, seed=seed, epoch=1)
+        ds = CoordinateDataset(MemoryReader(shard), None, memory_lengths=[1, 2, 3], seed=seed)
+        loader = make_dataloader(ds, AstraCollator(tok, 1), batch_size=3, seed=seed, epoch=1)
         ids = [sid for batch in loader for sid in batch["sample_ids"]]
         return ids, [ds[i]["memory_frames"] for i in range(len(ds))]
 
@@ -181,28 +192,13 @@ def test_same_seed_same_items_and_order(shard, tok):
     assert sorted(a[0]) == sorted(c[0]) and (a[0] != c[0] or a[1] != c[1])
 
 
-def test_collator_pads_and_concatenates_in_order(shard, tok):
-    ds = NavigatorDataset(MemoryReader(shard), tok, 1, (H, W))
-    items = [ds[i] for i in (0, 2, 3)]
-    batch = NavigatorCollator(tok.pad_token_id)(items)
-    lengths = [len(it["input_ids"]) for it in items]
-    assert batch["input_ids"].shape == (3, max(lengths))
-    assert batch["attention_mask"].sum(1).tolist() == lengths
-    for b, it in enumerate(items):
-        n = lengths[b]
-        assert torch.equal(batch["input_ids"][b, :n], it["input_ids"])
-        assert (batch["input_ids"][b, n:] == tok.pad_token_id).all()
-        assert (batch["labels"][b, n:] == IGNORE_INDEX).all()
-    assert torch.equal(batch["frames"], torch.cat([it["frames"] for it in items]))
-    assert batch["num_frames"].tolist() == [2, 10, 4]
-    with pytest.raises(NavmemError, match="share a size"):
-        NavigatorCollator(0)([items[0], dict(items[1], frames=torch.zeros(1, 3, 8, 8))])
-
-
 def test_loader_batch_through_tiny_navigator_gives_finite_loss(shard, tok, nav):
-    ds = navigator_dataset(MemoryReader(shard), tok, nav, memory_lengths=[2, 3], seed=0)
-    assert ds.frame_size == NAV_SIZE and ds.tokens_per_frame == nav.tokens_per_frame(*NAV_SIZE)
-    batch = NavigatorCollator(tok.pad_token_id)([ds[i] for i in (0, 3, 6)])
+    reader = MemoryReader(shard)
+    size = navigator_frame_size(nav, reader)
+    ds = CoordinateDataset(reader, size, memory_lengths=[2, 3], seed=0)
+    collate = AstraCollator.for_navigator(nav, size)
+    assert size == NAV_SIZE and collate.tokens_per_frame == nav.tokens_per_frame(*NAV_SIZE)
+    batch = collate([ds[i] for i in (0, 3, 6)])
     assert batch["frames"].shape[-2:] == NAV_SIZE
     out = nav(batch["input_ids"], batch["frames"], labels=batch["labels"], attention_mask=batch["attention_mask"])
     assert torch.isfinite(out.loss) and out.loss.item() > 0
@@ -244,12 +240,12 @@ def test_action_dataset_and_collator(shard, tok):
 def test_missing_pose_is_a_clear_error(tok):
     shard = make_shard()
     shard.steps = [s for s in shard.steps if not (s["episode_id"] == "h3-e0" and s["frame_index"] == 1)]
-    ds = NavigatorDataset(MemoryReader(shard), tok, 1, None)
+    ds = CoordinateDataset(MemoryReader(shard), None)
     with pytest.raises(NavmemError, match="episode 'h3-e0' frame_index 1"):
         ds[0]
     shard.samples = [{k: v for k, v in s.items() if k != "memory_frames"} for s in shard.samples]
     with pytest.raises(NavmemError, match="memory_frames"):
-        NavigatorDataset(MemoryReader(shard), tok, 1, None)
+        CoordinateDataset(MemoryReader(shard), None)
 
 
 # ----------------------------------------------------------------------------------- the store
@@ -259,20 +255,17 @@ def test_reads_through_the_dataset_store(tmp_path, shard, tok):
     store.finalise_dataset(tmp_path, [shard.house_seed], {"pipeline": "test", "config": {}, "house_seeds": [3]})
     stored = store.open_dataset(tmp_path)
 
-    class Stub:  # navigator_dataset only asks a navigator for its frame size and token count
+    class Stub:  # navigator_frame_size only asks a navigator for its fixed frame size
         config = type("C", (), {"frame_size": None})()
 
-        @staticmethod
-        def tokens_per_frame(h: int, w: int) -> int:
-            return 3
-
-    from_store = navigator_dataset(stored, tok, Stub(), memory_lengths=[2, 4], seed=9)
-    in_memory = NavigatorDataset(MemoryReader(shard), tok, 3, (H, W), memory_lengths=[2, 4], seed=9)
-    assert from_store.frame_size == (H, W) and len(from_store) == len(in_memory)
+    size = navigator_frame_size(Stub(), stored)
+    from_store = CoordinateDataset(stored, size, memory_lengths=[2, 4], seed=9)
+    in_memory = CoordinateDataset(MemoryReader(shard), (H, W), memory_lengths=[2, 4], seed=9)
+    assert size == (H, W) and len(from_store) == len(in_memory)
     for i in range(len(in_memory)):
         a, b = from_store[i], in_memory[i]
-        assert a["sample_id"] == b["sample_id"]
-        assert torch.equal(a["input_ids"], b["input_ids"]) and torch.equal(a["frames"], b["frames"])
+        assert a["sample_id"] == b["sample_id"] and a["poses"] == b["poses"] and a["answer"] == b["answer"]
+        assert torch.equal(a["frames"], b["frames"])
     actions = ActionDataset(stored, max_history=3)
     assert len(actions) == 24 and torch.equal(actions[5]["frames"], ActionDataset(MemoryReader(shard), 3)[5]["frames"])
 
@@ -285,7 +278,7 @@ def test_eval_only_samples_are_never_served(tok):
     for s in shard.samples:
         if s["sample_id"] in marked:
             s["extra_json"] = json.dumps({"eval_only": True})
-    nav_ds = NavigatorDataset(MemoryReader(shard), tok, tokens_per_frame=2, frame_size=(H, W))
+    nav_ds = CoordinateDataset(MemoryReader(shard), frame_size=(H, W))
     act_ds = ActionDataset(MemoryReader(shard))
     served = {nav_ds[i]["sample_id"] for i in range(len(nav_ds))} | {act_ds[i]["sample_id"] for i in range(len(act_ds))}
     assert served and not served & marked
