@@ -163,14 +163,6 @@ def category(name: str) -> CategorySpec:
         raise NavmemError(f"unknown object category {name!r}; known: {', '.join(sorted(CATEGORIES))}") from None
 
 
-def color_rgb(name: str) -> Vec3:
-    """The RGB of a colour name; NavmemError if it is not in COLORS."""
-    try:
-        return COLORS[name]
-    except KeyError:
-        raise NavmemError(f"unknown colour name {name!r}; known: {', '.join(COLORS)}") from None
-
-
 def rotate_local(x: float, z: float, yaw: float) -> tuple[float, float]:
     """A local floor offset (x, z) rotated by yaw into the world frame (see the module docstring)."""
     c, s = math.cos(yaw), math.sin(yaw)

@@ -64,6 +64,37 @@ def test_only_trainable_weights_are_saved(tmp_path):
     assert {k for k in keys if k.startswith("vlm.")} and all("lora_" in k for k in keys if k.startswith("vlm."))
 
 
+def test_a_trained_vision_tower_round_trips(tmp_path, tok, frames_of):
+    nav = tiny_navigator(rate=16, seed=6, lm_training="frozen")
+    nav.configure_training("frozen", train_vision=True)
+    _perturb(nav, "vlm.model.visual.merger.")
+    frames = frames_of(1, 64, 96)
+    before = _logits(nav.eval(), tok, frames)
+    save_checkpoint(nav, tmp_path / "ckpt")
+    loaded = load_checkpoint(tmp_path / "ckpt")
+    assert loaded.config.train_vision and torch.equal(before, _logits(loaded, tok, frames))
+
+
+def test_a_base_from_stock_checkpoint_directories(tmp_path, tok, frames_of):
+    """from_base on saved stock Qwen2.5-VL and backbone directories; the checkpoint reloads them from there."""
+    from navmem.policies.astra.configuration import AstraConfig, BaseWeights
+    from navmem.policies.astra.modeling import QwenNavigator
+
+    stock = tiny_navigator(rate=4, seed=8)
+    stock.vlm.save_pretrained(tmp_path / "qwen")
+    stock.backbone.save_pretrained(tmp_path / "dino")
+    config = AstraConfig(rate=4, lm_training="frozen", base=BaseWeights(str(tmp_path / "qwen"), str(tmp_path / "dino")))
+    nav = QwenNavigator.from_base(config, seed=3).eval()
+    assert torch.equal(nav.vlm.lm_head.weight, stock.vlm.lm_head.weight)
+    frames = frames_of(1, 64, 64)
+    before = _logits(nav, tok, frames)
+    save_checkpoint(nav, tmp_path / "ckpt")
+    assert load_checkpoint(tmp_path / "ckpt").config.base.vlm == str(tmp_path / "qwen")
+    assert torch.equal(before, _logits(load_checkpoint(tmp_path / "ckpt"), tok, frames))
+    with pytest.raises(NavmemError, match="cannot load Qwen2.5-VL from"):
+        QwenNavigator.from_base(AstraConfig(rate=4, base=BaseWeights(str(tmp_path / "nothing"), str(tmp_path / "dino"))))
+
+
 def test_saving_again_replaces_the_checkpoint_and_leaves_nothing_else(tmp_path):
     save_checkpoint(tiny_navigator(rate=4, seed=1), tmp_path / "ckpt")
     nav = tiny_navigator(rate=16, seed=2)
