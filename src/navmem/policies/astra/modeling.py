@@ -181,7 +181,11 @@ class QwenNavigator(nn.Module):
         self._lora = True
 
     def fit_tokenizer(self, tokenizer: Any) -> None:
-        """Adopt `tokenizer` (checked to speak this model's image token); grow the embeddings if it has more ids."""
+        """Adopt `tokenizer`: checked for Qwen's special tokens and this model's image id, given the
+        `<coordinate>` tags when it lacks them; the embeddings grow if it then has more ids."""
+        from navmem.policies.astra.processing import NavProcessor
+
+        tokenizer = NavProcessor(tokenizer).tokenizer  # adds the tags first, so the growth covers them
         image_id = tokenizer.convert_tokens_to_ids("<|image_pad|>")
         if image_id != self.image_token_id:
             raise NavmemError(f"tokenizer's <|image_pad|> is id {image_id}, the model expects {self.image_token_id}")
