@@ -1,0 +1,103 @@
+"""The hierarchical-memory agent: Move-to-Anything's policy acting step by step through its streaming state.
+
+Every step the agent feeds `obs.rgb` to a `HierMemState` (one vision-tower call; the short-term
+window slides, the long-term slots update from cached features, the instruction's prefix stays
+cached) and returns the argmax of the four action logits — deterministic, nothing generated or parsed.
+Multi-step episodes keep the memory across sub-goals: a new sub-goal's instruction (its own, or the
+episode's when it has none) only rebuilds the prefix cache.
+
+`build_hiermem_agent(sim, seed, checkpoint, options)` loads a checkpoint directory written by
+`navmem.policies.hiermem.checkpoint.save_checkpoint`, or builds the tiny random policy without one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from navmem.agents.base import Agent, GoalSpec
+from navmem.errors import NavmemError
+from navmem.sim.base import Action, Observation
+
+OPTIONS = ("device", "window", "long_term", "image_size")  # the last three only for the tiny policy
+
+
+class HierMemAgent:
+    """A `HierMemPolicy` behind the Agent protocol (see module doc)."""
+
+    def __init__(self, policy: Any, seed: int = 0) -> None:
+        """`policy` in eval mode; `seed` is kept for the factory's signature (argmax needs none)."""
+        from navmem.policies.hiermem.streaming import HierMemState
+
+        self.policy = policy.eval()
+        self.seed = int(seed)
+        self.state = HierMemState(self.policy)
+        self.goal: GoalSpec | None = None
+        self._subgoal = -1
+        self.last_logits: Any = None
+        # cumulative over episodes, as the other agents' stats are
+        self.stats: dict[str, int] = {"steps": 0, "episodes": 0, "instruction_changes": 0}
+
+    def reset(self, goal: GoalSpec) -> None:
+        """New episode: empty memory, the first sub-goal's instruction in the cached prefix."""
+        if not goal.goals:
+            raise NavmemError(f"episode {goal.episode_id}: no goals")
+        self.goal = goal
+        self._subgoal = 0
+        self.state.reset(self._instruction(0, ""))
+        self.stats["episodes"] += 1
+
+    def act(self, obs: Observation) -> Action:
+        """Remember the view, then the most likely of the four actions."""
+        if self.goal is None:
+            raise NavmemError("agent.act called before agent.reset(goal)")
+        index = int(obs.subgoal)
+        if not 0 <= index < len(self.goal.goals):
+            raise NavmemError(f"episode {self.goal.episode_id}: sub-goal {index} out of range ({len(self.goal.goals)} goals)")
+        if index != self._subgoal:
+            self._subgoal = index
+            before = self.state.stats.prefix_builds
+            self.state.set_instruction(self._instruction(index, obs.instruction))
+            self.stats["instruction_changes"] += int(self.state.stats.prefix_builds != before)
+        logits = self.state.step(obs.rgb)
+        self.last_logits = logits
+        self.stats["steps"] += 1
+        return Action(int(logits.argmax()))
+
+    def _instruction(self, index: int, fallback: str) -> str:
+        assert self.goal is not None
+        return self.goal.goals[index].instruction or fallback or self.goal.instruction
+
+
+def build_hiermem_agent(sim: Any, seed: int = 0, checkpoint: str | None = None,
+                        options: Mapping[str, str] | None = None) -> Agent:  # fmt: skip
+    """The agent from a hiermem checkpoint directory, or the tiny random policy (seeded) without one.
+
+    `options` (strings, as the CLI passes them): `device` ("cpu", "cuda", ...); for the tiny policy
+    also `window`, `long_term` and `image_size`. `sim` is not needed: the policy sees only frames.
+    """
+    opts = dict(options or {})
+    unknown = sorted(set(opts) - set(OPTIONS))
+    if unknown:
+        raise NavmemError(f"hiermem agent: unknown option {unknown[0]!r}; options are {', '.join(OPTIONS)}")
+    device = opts.pop("device", "cpu")
+    if checkpoint is not None:
+        if opts:
+            raise NavmemError(f"hiermem agent: option {sorted(opts)[0]!r} applies only without a checkpoint")
+        from navmem.policies.hiermem.checkpoint import load_checkpoint
+
+        policy = load_checkpoint(checkpoint, device=device)
+    else:
+        from navmem.policies.hiermem.configuration import HierMemConfig
+        from navmem.policies.hiermem.tiny import tiny_policy
+
+        ints = {}
+        for key, default in (("window", 4), ("long_term", 8), ("image_size", 32)):
+            raw = opts.get(key, str(default))
+            try:
+                ints[key] = int(raw)
+            except ValueError:
+                raise NavmemError(f"hiermem agent: option {key} must be an integer, got {raw!r}") from None
+        config = HierMemConfig(window=ints["window"], long_term=ints["long_term"], frame_size=ints["image_size"])
+        policy = tiny_policy(config, seed=int(seed), image_size=ints["image_size"]).to(device)
+    return HierMemAgent(policy, seed=seed)

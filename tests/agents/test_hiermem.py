@@ -1,0 +1,99 @@
+"""The hierarchical-memory agent closed-loop in the embedded simulator (tiny random policy, and a checkpoint)."""
+
+from __future__ import annotations
+
+import pytest
+
+from navmem.agents.base import GoalSpec
+from navmem.agents.hiermem import HierMemAgent, build_hiermem_agent
+from navmem.errors import NavmemError
+from navmem.sim.base import Action, SimConfig
+from navmem.tasks.episode import Episode
+
+generate = pytest.importorskip("navmem.scene.generate")
+embedded = pytest.importorskip("navmem.sim.embedded")
+
+from navmem.data.moveto import MoveToConfig, sample_moveto  # noqa: E402
+
+SIZE = 48
+
+
+@pytest.fixture(scope="module")
+def episodes() -> list[Episode]:
+    return sample_moveto([14], 2, 1, seed=5, config=MoveToConfig(size=SIZE)).episodes
+
+
+@pytest.fixture(scope="module")
+def chain() -> Episode:
+    return sample_moveto([14], 1, 3, seed=11, config=MoveToConfig(size=SIZE)).episodes[0]
+
+
+@pytest.fixture(scope="module")
+def sim():
+    s = embedded.EmbeddedSimulator(SimConfig(width=SIZE, height=SIZE))
+    yield s
+    s.close()
+
+
+def _run(agent: HierMemAgent, sim, episode: Episode, steps: int, switch_at: int | None = None) -> list[Action]:
+    obs = sim.reset(episode)
+    agent.reset(GoalSpec.from_episode(episode))
+    actions = []
+    for step in range(steps):
+        index = 1 if switch_at is not None and step >= switch_at else 0
+        obs.subgoal, obs.instruction = index, episode.goals[index].instruction
+        action = agent.act(obs)
+        assert isinstance(action, Action)
+        actions.append(action)
+        # keep walking whatever the random policy says, so the memory sees a changing view
+        obs = sim.step(Action.TURN_LEFT if action == Action.STOP else action)
+    return actions
+
+
+def test_tiny_agent_runs_deterministically_with_one_tower_call_a_step(sim, episodes) -> None:
+    agent = build_hiermem_agent(sim, seed=0, checkpoint=None, options={"window": "2", "long_term": "3"})
+    first = _run(agent, sim, episodes[0], 8)
+    assert agent.stats["steps"] == 8 and agent.state.num_frames == 8
+    st = agent.state.stats
+    assert st.vision_frames == 8 and st.full_vision_frames == sum(range(1, 9))
+    again = _run(build_hiermem_agent(sim, seed=0, checkpoint=None, options={"window": "2", "long_term": "3"}),
+                 sim, episodes[0], 8)  # fmt: skip
+    assert first == again
+    # a second episode starts from an empty memory
+    _run(agent, sim, episodes[1], 3)
+    assert agent.state.num_frames == 3 and agent.stats["episodes"] == 2
+
+
+def test_subgoal_change_keeps_memory_and_swaps_instruction(sim, chain) -> None:
+    agent = build_hiermem_agent(sim, seed=1, checkpoint=None, options={})
+    _run(agent, sim, chain, 6, switch_at=3)
+    assert agent.state.num_frames == 6
+    changed = chain.goals[0].instruction != chain.goals[1].instruction
+    assert agent.stats["instruction_changes"] == int(changed)
+    assert agent.state._instruction == (chain.goals[1].instruction or chain.instruction)
+
+
+def test_agent_from_a_checkpoint_acts_like_the_saved_policy(sim, episodes, tmp_path) -> None:
+    from navmem.policies.hiermem.checkpoint import save_checkpoint
+
+    built = build_hiermem_agent(sim, seed=3, checkpoint=None, options={})
+    save_checkpoint(built.policy, tmp_path / "ckpt")
+    loaded = build_hiermem_agent(sim, seed=0, checkpoint=str(tmp_path / "ckpt"), options={"device": "cpu"})
+    assert _run(built, sim, episodes[1], 5) == _run(loaded, sim, episodes[1], 5)
+
+
+def test_bad_options_and_order_are_clear_errors(sim, episodes, tmp_path) -> None:
+    with pytest.raises(NavmemError, match="unknown option 'temperature'"):
+        build_hiermem_agent(sim, 0, None, {"temperature": "1"})
+    with pytest.raises(NavmemError, match="window must be an integer"):
+        build_hiermem_agent(sim, 0, None, {"window": "eight"})
+    with pytest.raises(NavmemError, match="no such checkpoint"):
+        build_hiermem_agent(sim, 0, str(tmp_path / "missing"), {})
+    agent = build_hiermem_agent(sim, 0, None, {})
+    obs = sim.reset(episodes[0])
+    with pytest.raises(NavmemError, match="before agent.reset"):
+        agent.act(obs)
+    agent.reset(GoalSpec.from_episode(episodes[0]))
+    obs.subgoal = 4
+    with pytest.raises(NavmemError, match="sub-goal 4 out of range"):
+        agent.act(obs)
