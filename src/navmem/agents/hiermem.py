@@ -53,7 +53,8 @@ class HierMemAgent:
             raise NavmemError("agent.act called before agent.reset(goal)")
         index = int(obs.subgoal)
         if not 0 <= index < len(self.goal.goals):
-            raise NavmemError(f"episode {self.goal.episode_id}: sub-goal {index} out of range ({len(self.goal.goals)} goals)")
+            count = len(self.goal.goals)
+            raise NavmemError(f"episode {self.goal.episode_id}: sub-goal {index} out of range ({count} goals)")
         if index != self._subgoal:
             self._subgoal = index
             before = self.state.stats.prefix_builds

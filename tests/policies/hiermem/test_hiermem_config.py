@@ -42,7 +42,8 @@ def test_bad_settings_are_one_line_errors(changes: dict, field: str) -> None:
 
 
 def test_dict_round_trip_and_bad_dicts() -> None:
-    c = HierMemConfig(window=3, long_term=6, aggregator="none", temporal_embedding=False, action_words=("s", "f", "l", "r"))
+    c = HierMemConfig(window=3, long_term=6, aggregator="none", temporal_embedding=False,
+                      action_words=("s", "f", "l", "r"))  # fmt: skip
     assert HierMemConfig.from_dict(c.to_dict()) == c
     with pytest.raises(NavmemError, match="unknown field 'windw'"):
         HierMemConfig.from_dict({"windw": 3})

@@ -112,7 +112,8 @@ def test_each_distinct_frame_goes_through_the_tower_once(policy_of, frames) -> N
 def test_weighted_loss_equals_the_hand_formula(policy_of, frames) -> None:
     policy = policy_of(BASE)
     fr = frames(5, seed=7)
-    samples = [{"frames": fr[: k + 2], "instruction": "go", "action": k, "weight": w} for k, w in enumerate([1.0, 3.0, 0.5, 2.0])]
+    weights = [1.0, 3.0, 0.5, 2.0]
+    samples = [{"frames": fr[: k + 2], "instruction": "go", "action": k, "weight": w} for k, w in enumerate(weights)]
     batch = policy.processor.collate(samples)
     with torch.no_grad():
         logits = policy.action_logits(batch)
@@ -120,6 +121,8 @@ def test_weighted_loss_equals_the_hand_formula(policy_of, frames) -> None:
     ce = -torch.log_softmax(logits, dim=-1)[torch.arange(4), torch.tensor([0, 1, 2, 3])]
     w = torch.tensor([1.0, 3.0, 0.5, 2.0])
     assert torch.allclose(loss, (ce * w).sum() / w.sum(), atol=1e-6)
+    with torch.no_grad():
+        assert torch.equal(policy(batch, loss=True), loss) and torch.equal(policy(batch), logits)
     with pytest.raises(NavmemError, match="no 'actions'"):
         policy.loss(policy.processor.collate([{"frames": fr, "instruction": "go"}]))
 
@@ -139,17 +142,17 @@ def test_parameter_groups_respect_frozen_parts() -> None:
 
 def test_training_steps_lower_the_loss_and_trainable_weights_round_trip(frames) -> None:
     policy = tiny_policy(BASE, seed=2).train()
-    fr = frames(6, seed=8)
-    batch = policy.processor.collate([{"frames": fr[: k + 1], "instruction": "go", "action": k % 4} for k in range(6)])
-    opt = torch.optim.AdamW(policy.parameter_groups(3e-3), weight_decay=0.0)
+    fr = frames(5, seed=8)  # 5 frames: the last sample has one long-term slot
+    batch = policy.processor.collate([{"frames": fr[: k + 2], "instruction": "go", "action": k} for k in range(4)])
+    opt = torch.optim.AdamW(policy.parameter_groups(1e-3), weight_decay=0.0)
     first = None
-    for _ in range(25):
+    for _ in range(12):
         loss = policy.loss(batch)
         first = float(loss.detach()) if first is None else first
         opt.zero_grad()
         loss.backward()
         opt.step()
-    assert float(policy.loss(batch)) < 0.5 * first
+    assert float(policy.loss(batch).detach()) < 0.5 * first
     # the frozen-off MLP of a short batch still gets a (zero) gradient, so DDP sees every parameter
     opt.zero_grad()
     policy.loss(policy.processor.collate([{"frames": fr[:1], "instruction": "go", "action": 0}])).backward()

@@ -51,8 +51,8 @@ def test_action_words_are_single_tokens_in_action_order(proc) -> None:
     assert words == ["stop", "forward", "left", "right"]
     assert [Action(i).name for i in range(4)] == ["STOP", "MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT"]
     with pytest.raises(NavmemError, match="action word 'moveforward' is"):
-        HierMemProcessor(tiny_tokenizer(), HierMemConfig(frame_size=32, action_words=("stop", "moveforward", "left", "right")),
-                         tiny_llava_config())  # fmt: skip
+        words = ("stop", "moveforward", "left", "right")
+        HierMemProcessor(tiny_tokenizer(), HierMemConfig(frame_size=32, action_words=words), tiny_llava_config())
     with pytest.raises(NavmemError, match="frame_size 64 must equal"):
         HierMemProcessor(tiny_tokenizer(), HierMemConfig(frame_size=64), tiny_llava_config())
 

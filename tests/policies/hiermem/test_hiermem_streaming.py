@@ -32,7 +32,8 @@ def test_streaming_equals_full_recompute(policy_of, frames, name: str) -> None:
             state.set_instruction(instruction)  # a sub-goal change at step 7 keeps the frames
             got = state.step(frame)
             with torch.no_grad():
-                want = policy.action_logits(policy.processor.collate([{"frames": fr[: k + 1], "instruction": instruction}]))[0]
+                full = policy.processor.collate([{"frames": fr[: k + 1], "instruction": instruction}])
+                want = policy.action_logits(full)[0]
             worst = max(worst, (got - want).abs().max().item())
     finally:
         hook.remove()

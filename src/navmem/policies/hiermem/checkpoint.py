@@ -46,7 +46,7 @@ def save_checkpoint(policy: Any, directory: str | Path) -> Path:
 
     path = Path(directory)
     if any("lora_" in name for name, _ in policy.named_parameters()):
-        raise NavmemError(f"{path}: the policy carries LoRA adapters; merge them (merge_and_unload) before save_checkpoint")
+        raise NavmemError(f"{path}: the policy carries LoRA adapters; merge them (merge_and_unload) before saving")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex[:8]}"
     tmp.mkdir()
@@ -135,7 +135,8 @@ def load_checkpoint(directory: str | Path, device: str = "cpu") -> Any:
         raise NavmemError(f"{weights}: unreadable weights ({type(exc).__name__})") from None
     tied = {k for k in missing if k == "llava.lm_head.weight" and llava_config.tie_word_embeddings}
     if set(missing) - tied or unexpected:
-        what = f"missing {sorted(set(missing) - tied)[0]!r}" if set(missing) - tied else f"unexpected {sorted(unexpected)[0]!r}"
+        absent = sorted(set(missing) - tied)
+        what = f"missing {absent[0]!r}" if absent else f"unexpected {sorted(unexpected)[0]!r}"
         raise NavmemError(f"{weights}: weights do not match the saved config ({what})")
     return policy.to(device).eval()
 

@@ -73,7 +73,9 @@ class HierMemConfig:
         if not isinstance(self.slot_grid, int) or self.slot_grid < 1:
             raise NavmemError(f"hiermem config: slot_grid must be an int >= 1, got {self.slot_grid!r}")
         if self.long_term_unit not in LONG_TERM_UNITS:
-            raise NavmemError(f"hiermem config: long_term_unit must be one of {LONG_TERM_UNITS}, got {self.long_term_unit!r}")
+            raise NavmemError(
+                f"hiermem config: long_term_unit must be one of {LONG_TERM_UNITS}, got {self.long_term_unit!r}"
+            )
         if self.aggregator not in AGGREGATORS:
             raise NavmemError(f"hiermem config: aggregator must be one of {AGGREGATORS}, got {self.aggregator!r}")
         if not isinstance(self.frame_size, int) or self.frame_size < 1:

@@ -69,12 +69,15 @@ class HierMemPolicy(nn.Module):
         self.hidden_size = dim
         self.grid_side = pooled_side(processor.image_size, processor.patch_size)
         if config.slot_grid > self.grid_side:
-            raise NavmemError(f"hiermem config: slot_grid {config.slot_grid} exceeds a frame's token grid side {self.grid_side}")
+            raise NavmemError(
+                f"hiermem config: slot_grid {config.slot_grid} exceeds a frame's token grid side {self.grid_side}"
+            )
         dtype = llava.get_input_embeddings().weight.dtype
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             self.slot_mlp = SlotMLP(dim).to(dtype) if config.aggregator == "mean_mlp" and config.num_slots else None
-            self.time_embedding = _zero_embedding(config.time_table_size, dim, dtype) if config.temporal_embedding else None
+            time_rows = config.time_table_size
+            self.time_embedding = _zero_embedding(time_rows, dim, dtype) if config.temporal_embedding else None
             self.segment_embedding = _zero_embedding(2, dim, dtype) if config.segment_embedding else None
         self.register_buffer("action_ids", torch.tensor(processor.action_token_ids, dtype=torch.long), persistent=False)
         self._slot_mlp_used = False
@@ -139,7 +142,8 @@ class HierMemPolicy(nn.Module):
             for name in expected:
                 value = state[name]
                 if tuple(value.shape) != tuple(own[name].shape):
-                    raise NavmemError(f"trainable weight {name!r}: shape {tuple(value.shape)}, expected {tuple(own[name].shape)}")
+                    want = tuple(own[name].shape)
+                    raise NavmemError(f"trainable weight {name!r}: shape {tuple(value.shape)}, expected {want}")
                 own[name].copy_(value)
 
     def gradient_checkpointing_enable(self) -> None:
@@ -205,7 +209,9 @@ class HierMemPolicy(nn.Module):
         newline = self.llava.model.image_newline.to(short.dtype)[None]
         return torch.cat([short.reshape(-1, short.shape[-1]), newline]), slots.reshape(-1, slots.shape[-1])
 
-    def sample_tokens(self, features: Tensor, pooled: Tensor | None, index: Tensor, layout: HistoryLayout) -> tuple[Tensor, Tensor]:
+    def sample_tokens(
+        self, features: Tensor, pooled: Tensor | None, index: Tensor, layout: HistoryLayout
+    ) -> tuple[Tensor, Tensor]:
         """One sample's `<image>` and `<history>` runs from the batch's per-frame features."""
         short = features[index[layout.older_frames :]]
         if layout.groups:
@@ -268,9 +274,13 @@ class HierMemPolicy(nn.Module):
         """(B, L, vocab) logits over the whole prompt (what the parity test compares with stock)."""
         return self.llava.lm_head(self._hidden(batch))
 
-    def forward(self, batch: Mapping[str, Any]) -> Tensor:
-        """Same as `action_logits`."""
-        return self.action_logits(batch)
+    def forward(self, batch: Mapping[str, Any], loss: bool = False) -> Tensor:
+        """`action_logits(batch)`, or with `loss=True` `loss(batch)`.
+
+        A DDP wrapper only synchronises gradients of work done through its forward, so a training
+        loop under accelerate calls `model(batch, loss=True)` rather than `model.module.loss(batch)`.
+        """
+        return self.loss(batch) if loss else self.action_logits(batch)
 
     def loss(self, batch: Mapping[str, Any]) -> Tensor:
         """Cross-entropy over the four action logits, weighted per sample (`weights`, e.g. inflection)."""

@@ -68,7 +68,8 @@ class HierMemProcessor:
         self.patch_size = int(vision.patch_size)
         if config.frame_size != self.image_size:
             raise NavmemError(
-                f"hiermem config: frame_size {config.frame_size} must equal the vision tower's image_size {self.image_size}"
+                f"hiermem config: frame_size {config.frame_size} must equal the vision tower's "
+                f"image_size {self.image_size}"
             )
         self.tokens_per_frame = tokens_per_frame(self.image_size, self.patch_size)
         self.short_term_token_id = int(llava_config.video_token_id)
