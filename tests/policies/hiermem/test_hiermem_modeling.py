@@ -123,6 +123,12 @@ def test_weighted_loss_equals_the_hand_formula(policy_of, frames) -> None:
     assert torch.allclose(loss, (ce * w).sum() / w.sum(), atol=1e-6)
     with torch.no_grad():
         assert torch.equal(policy(batch, loss=True), loss) and torch.equal(policy(batch), logits)
+    # with episode ids: VLN-CE's per-episode normalisation, then the mean over episodes
+    grouped = policy.processor.collate([{**s, "episode_id": e} for s, e in zip(samples, "aabb")])
+    with torch.no_grad():
+        per_episode = policy.loss(grouped)
+    want = ((ce[:2] * w[:2]).sum() / w[:2].sum() + (ce[2:] * w[2:]).sum() / w[2:].sum()) / 2
+    assert torch.allclose(per_episode, want, atol=1e-6)
     with pytest.raises(NavmemError, match="no 'actions'"):
         policy.loss(policy.processor.collate([{"frames": fr, "instruction": "go"}]))
 

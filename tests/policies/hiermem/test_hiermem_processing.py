@@ -90,6 +90,18 @@ def test_collator_encodes_each_distinct_frame_once(proc, frames) -> None:
         assert (batch["input_ids"][b, n:] == proc.pad_token_id).all()
 
 
+def test_collator_dedups_by_frame_ids_when_given(proc, frames) -> None:
+    fr = frames(3, seed=2)
+    a = {"frames": fr[:2], "frame_ids": [("ep", 0), ("ep", 1)], "instruction": "x", "action": 0, "episode_id": "ep"}
+    b = {"frames": fr, "frame_ids": [("ep", 0), ("ep", 1), ("ep", 2)], "instruction": "x", "action": 1,
+         "episode_id": "ep"}  # fmt: skip
+    batch = proc.collate([a, b])
+    assert batch["pixel_values"].shape[0] == 3 and batch["episode_ids"] == ["ep", "ep"]
+    assert batch["frame_index"][1].tolist() == [0, 1, 2]
+    with pytest.raises(NavmemError, match="1 frame_ids for 2 frames"):
+        proc.collate([{**a, "frame_ids": [("ep", 0)]}])
+
+
 def test_collator_refuses_bad_samples(proc, frames) -> None:
     with pytest.raises(NavmemError, match="empty batch"):
         proc.collate([])

@@ -283,19 +283,22 @@ class HierMemPolicy(nn.Module):
         return self.loss(batch) if loss else self.action_logits(batch)
 
     def loss(self, batch: Mapping[str, Any]) -> Tensor:
-        """Cross-entropy over the four action logits, weighted per sample (`weights`, e.g. inflection)."""
+        """Cross-entropy over the four action logits, weighted per sample (`weights`, e.g. inflection).
+
+        The normalisation is VLN-CE's (`navmem.data.imitation_loader.weighted_action_loss`): per
+        episode sum w·l / sum w, then the mean over episodes, when the batch has `episode_ids`;
+        otherwise the batch is one group.
+        """
+        from navmem.data.imitation_loader import weighted_action_loss
+
         if "actions" not in batch:
             raise NavmemError("batch has no 'actions': the samples need an 'action' label to compute a loss")
         self._slot_mlp_used = False
         logits = self.action_logits(batch).float()
         labels = batch["actions"].to(logits.device)
-        per_sample = F.cross_entropy(logits, labels, reduction="none")
         weights = batch.get("weights")
-        if weights is None:
-            loss = per_sample.mean()
-        else:
-            weights = weights.to(logits.device, torch.float32)
-            loss = (per_sample * weights).sum() / weights.sum().clamp_min(1e-12)
+        weights = None if weights is None else weights.to(logits.device, torch.float32)
+        loss = weighted_action_loss(logits, labels, weights, batch.get("episode_ids"))
         if self.slot_mlp is not None and not self._slot_mlp_used and torch.is_grad_enabled():
             # a batch of short histories leaves the aggregator unused; a zero-valued term keeps its
             # gradients defined so DDP's all-reduce sees every parameter every step

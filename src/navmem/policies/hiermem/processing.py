@@ -19,7 +19,8 @@ The collator takes model-agnostic samples — `frames` (a list of uint8 H×W×3 
 the current one last; or a (T, 3, H, W) float tensor in [0, 1] as `navmem.data.loader.ActionDataset`
 gives), `instruction`, `action` (an `Action`, its int or its name) and optionally `weight` — and
 encodes each distinct frame once per batch: samples of one episode share most of their frames, so
-frames are deduplicated by content hash and every sample refers to them by index.
+frames are deduplicated (by `frame_ids` where the samples carry them, else by content hash) and every
+sample refers to them by index.
 """
 
 from __future__ import annotations
@@ -156,8 +157,9 @@ class HierMemProcessor:
         """Samples → batch: distinct frames once, right-padded ids, per-sample frame indices, labels.
 
         Keys: `pixel_values` (U, 3, S, S), `input_ids` / `attention_mask` (B, L), `last_index` (B,),
-        `frame_index` (B tensors of indices into `pixel_values`, oldest first), and when every sample
-        has one, `actions` (B,); `weights` (B,) (1 where a sample has none).
+        `frame_index` (B tensors of indices into `pixel_values`, oldest first), `weights` (B,) (1 where
+        a sample has none), and when every sample has one, `actions` (B,) and `episode_ids`. Frames
+        dedup by a sample's `frame_ids` ((episode_id, index) pairs) when it has them, else by content.
         """
         from navmem.sim.base import Action
 
@@ -172,11 +174,18 @@ class HierMemProcessor:
             frames = sample.get("frames")
             if frames is None or len(frames) == 0:
                 raise NavmemError(f"sample {b}: 'frames' is missing or empty (the current frame is needed)")
+            ids = sample.get("frame_ids")
+            if ids is not None and len(ids) != len(frames):
+                raise NavmemError(f"sample {b}: {len(ids)} frame_ids for {len(frames)} frames")
             indices = []
-            for frame in frames:
-                key = by_object.get(id(frame))
-                if key is None:
-                    key = by_object[id(frame)] = _frame_key(frame)
+            for j, frame in enumerate(frames):
+                if ids is not None:
+                    # a stable (episode_id, frame index) id, as navmem.data.imitation_loader gives: no hashing
+                    key = repr((str(ids[j][0]), int(ids[j][1]))).encode()
+                else:
+                    key = by_object.get(id(frame))
+                    if key is None:
+                        key = by_object[id(frame)] = _frame_key(frame)
                 if key not in keys:
                     keys[key] = len(unique)
                     unique.append(frame)
@@ -205,6 +214,8 @@ class HierMemProcessor:
         if any(not np.isfinite(w) or w < 0 for w in weights):
             raise NavmemError(f"sample weights must be finite and >= 0, got {weights}")
         batch["weights"] = torch.tensor(weights, dtype=torch.float32)
+        if all("episode_id" in s for s in samples):
+            batch["episode_ids"] = [str(s["episode_id"]) for s in samples]
         return batch
 
     __call__ = collate

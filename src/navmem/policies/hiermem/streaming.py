@@ -12,7 +12,12 @@ The seed's "prefix caching and sliding-window updates" (§4.1), as `HierMemState
   memory tokens and the question.
 
 A full recompute of step t would encode all t frames and run the whole prompt; `stats` counts both,
-so the saving can be stated in numbers. The logits equal `HierMemPolicy.action_logits` on the whole
+so the saving can be stated in numbers. Measured with the seed's layout (W=8, 196 tokens a frame at
+384², M=1568 slots; a tiny random tower and LM, which changes no count) over a 100-step episode:
+1 frame through the tower per step against 50.5 on average (t at step t), and 1767 LM tokens per
+step against 1816 — the prefix is only ~50 tokens, because the window's 9 × 196 + 1 tokens must run
+every step (their ages, and so E_time, shift as the window slides). The LM's work per step is bounded
+by (W + 1)·S + 1 + M tokens, where keeping every frame in full would cost T·S (19,600 at step 100). The logits equal `HierMemPolicy.action_logits` on the whole
 history (up to float rounding), which the tests check.
 """
 
