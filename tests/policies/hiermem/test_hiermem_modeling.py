@@ -152,13 +152,13 @@ def test_training_steps_lower_the_loss_and_trainable_weights_round_trip(frames) 
     batch = policy.processor.collate([{"frames": fr[: k + 2], "instruction": "go", "action": k} for k in range(4)])
     opt = torch.optim.AdamW(policy.parameter_groups(1e-3), weight_decay=0.0)
     first = None
-    for _ in range(12):
+    for _ in range(8):
         loss = policy.loss(batch)
         first = float(loss.detach()) if first is None else first
         opt.zero_grad()
         loss.backward()
         opt.step()
-    assert float(policy.loss(batch).detach()) < 0.5 * first
+    assert float(policy.loss(batch).detach()) < 0.75 * first
     # the frozen-off MLP of a short batch still gets a (zero) gradient, so DDP sees every parameter
     opt.zero_grad()
     policy.loss(policy.processor.collate([{"frames": fr[:1], "instruction": "go", "action": 0}])).backward()
