@@ -37,6 +37,7 @@ VERBS: dict[str, str] = {
     "bench": "navmem.cli.bench",
     "generate": "navmem.cli.generate",
     "primitives": "navmem.cli.primitives",
+    "train": "navmem.cli.train",
 }
 
 EXIT_BAD_INPUT = 2

@@ -1,0 +1,220 @@
+"""Training configuration: `TrainConfig`, the run config of a recipe, `--set key=value`, hashing and diffs.
+
+A run's config is three dataclass sections, flattened to dotted keys for the command line:
+``policy.*`` (the policy's own config), ``data.*`` (the data builder's) and ``train.*`` (`TrainConfig`:
+optimiser, schedule and loop). `apply_overrides` parses ``--set`` values by the field's type, so a
+wrong type or an unknown key is refused with the key named. `config_hash` hashes the canonical JSON of
+the whole config; a resume compares it and `config_diff` names the keys that differ.
+
+The time budget (``--minutes``) is not part of the config: it only decides when a run stops and
+checkpoints, never what it computes, so a run resumed with another budget still trains identically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import hashlib
+import json
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any
+
+from navmem.errors import NavmemError
+
+PRECISIONS = ("auto", "fp32", "bf16")
+SECTIONS = ("policy", "data", "train")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The optimiser (AdamW), the schedule (linear warm-up, then cosine to `min_lr_ratio`) and the loop."""
+
+    seed: int = field(default=0, metadata={"help": "seeds the data order, the policy's init and every RNG"})
+    steps: int = field(default=200, metadata={"help": "optimiser steps"})
+    batch_size: int = field(default=16, metadata={"help": "samples per micro-batch, over all processes"})
+    grad_accum: int = field(default=1, metadata={"help": "micro-batches per optimiser step"})
+    lr: float = field(default=1e-3, metadata={"help": "peak learning rate (policies may scale it per group)"})
+    weight_decay: float = 0.01
+    beta1: float = 0.9
+    beta2: float = 0.999
+    warmup_steps: int = field(default=10, metadata={"help": "linear warm-up from lr/warmup to lr"})
+    min_lr_ratio: float = field(default=0.1, metadata={"help": "the cosine ends at lr * min_lr_ratio"})
+    clip_norm: float = field(default=1.0, metadata={"help": "gradient-norm clipping; 0 turns it off"})
+    precision: str = field(default="auto", metadata={"help": "auto (bf16 where the GPU has it), fp32 or bf16"})
+    gradient_checkpointing: bool = field(default=False, metadata={"help": "asks the policy to recompute activations"})
+    lora_rank: int = field(default=0, metadata={"help": "LoRA rank on the policy's LoRA targets; 0 = off"})
+    lora_alpha: float = 16.0
+    lora_dropout: float = 0.0
+    checkpoint_every: int = field(default=50, metadata={"help": "steps between checkpoints (and one at the end)"})
+    keep_checkpoints: int = field(default=3, metadata={"help": "the last K checkpoints are kept"})
+    eval_every: int = field(default=50, metadata={"help": "steps between held-out losses; 0 = never"})
+    eval_batches: int = field(default=4, metadata={"help": "held-out batches per held-out loss"})
+    deterministic: bool = field(default=True, metadata={"help": "deterministic torch algorithms"})
+
+    def __post_init__(self) -> None:
+        positive = {"steps": self.steps, "batch_size": self.batch_size, "grad_accum": self.grad_accum,
+                    "checkpoint_every": self.checkpoint_every, "keep_checkpoints": self.keep_checkpoints,
+                    "eval_batches": self.eval_batches}
+        for name, value in positive.items():
+            if value < 1:
+                raise NavmemError(f"train.{name} must be >= 1, got {value}")
+        if not self.lr > 0:
+            raise NavmemError(f"train.lr must be > 0, got {self.lr}")
+        for name in ("warmup_steps", "eval_every", "lora_rank"):
+            if getattr(self, name) < 0:
+                raise NavmemError(f"train.{name} must be >= 0, got {getattr(self, name)}")
+        if self.clip_norm < 0 or self.weight_decay < 0 or not 0 <= self.min_lr_ratio <= 1:
+            raise NavmemError(f"train.clip_norm ({self.clip_norm}) and train.weight_decay ({self.weight_decay}) "
+                              f"must be >= 0 and train.min_lr_ratio ({self.min_lr_ratio}) in [0, 1]")
+        if self.precision not in PRECISIONS:
+            raise NavmemError(f"train.precision {self.precision!r}: choose one of {', '.join(PRECISIONS)}")
+
+
+# ----------------------------------------------------------------------------- flat keys
+def _unwrap_optional(hint: Any) -> tuple[Any, bool]:
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if len(args) == 1:
+            return args[0], True
+    return hint, False
+
+
+def config_to_json(config: Any) -> dict:
+    """A dataclass config as plain JSON values (tuples become lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(config)))
+
+
+def run_config(sections: dict[str, Any]) -> dict:
+    """{"policy": {...}, "data": {...}, "train": {...}} from the three dataclass configs."""
+    return {name: config_to_json(sections[name]) for name in SECTIONS}
+
+
+def flat_keys(config: dict) -> dict[str, Any]:
+    """{"train.lr": 0.001, ...} from a run config (nested dicts become dotted keys)."""
+    out: dict[str, Any] = {}
+    for name, section in config.items():
+        for key, value in section.items():
+            if isinstance(value, dict):
+                for sub, v in value.items():
+                    out[f"{name}.{key}.{sub}"] = v
+            else:
+                out[f"{name}.{key}"] = value
+    return out
+
+
+def config_hash(config: dict) -> str:
+    """sha256 of the canonical JSON of a run config (sorted keys, no whitespace)."""
+    text = json.dumps(config, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def config_diff(old: dict, new: dict) -> list[str]:
+    """'key (old -> new)' for every dotted key whose value differs (or exists on one side only)."""
+    a, b = flat_keys(old), flat_keys(new)
+    missing = object()
+    out = []
+    for key in sorted(set(a) | set(b)):
+        va, vb = a.get(key, missing), b.get(key, missing)
+        if va != vb:
+            show = lambda v: "<absent>" if v is missing else json.dumps(v)  # noqa: E731
+            out.append(f"{key} ({show(va)} -> {show(vb)})")
+    return out
+
+
+# ----------------------------------------------------------------------------- --set
+_TRUE = ("true", "1", "yes", "on")
+_FALSE = ("false", "0", "no", "off")
+
+
+def _parse_scalar(kind: type, text: str, key: str) -> Any:
+    try:
+        if kind is bool:
+            low = text.strip().lower()
+            if low in _TRUE:
+                return True
+            if low in _FALSE:
+                return False
+            raise ValueError
+        if kind is int:
+            return int(text)
+        if kind is float:
+            return float(text)
+        if kind is str:
+            return text
+    except ValueError:
+        raise NavmemError(f"--set {key}={text}: expected a value of type {kind.__name__}") from None
+    raise NavmemError(f"--set {key}: a field of type {kind} cannot be set from the command line")
+
+
+def parse_value(hint: Any, text: str, key: str) -> Any:
+    """`text` as a value of the field type `hint` (int, float, bool, str, tuples of them, Optional)."""
+    kind, optional = _unwrap_optional(hint)
+    if optional and text.strip().lower() in ("none", "null"):
+        return None
+    if typing.get_origin(kind) in (tuple, list):
+        args = [a for a in typing.get_args(kind) if a is not Ellipsis] or [str]
+        parts = [p for p in text.split(",") if p.strip()] if text.strip() else []
+        if len(args) > 1 and len(parts) != len(args):
+            raise NavmemError(f"--set {key}={text}: expected {len(args)} comma-separated values")
+        values = [_parse_scalar(args[min(i, len(args) - 1)], p.strip(), key) for i, p in enumerate(parts)]
+        return tuple(values)
+    return _parse_scalar(kind, text, key)
+
+
+def settable_keys(sections: dict[str, Any]) -> dict[str, tuple[str, str | None, Any]]:
+    """dotted key -> (section, nested field or None, type hint) for every settable field."""
+    out: dict[str, tuple[str, str | None, Any]] = {}
+    for name in SECTIONS:
+        config = sections[name]
+        hints = typing.get_type_hints(type(config))
+        for f in dataclasses.fields(config):
+            if not f.init:
+                continue
+            hint = hints[f.name]
+            inner, _ = _unwrap_optional(hint)
+            if dataclasses.is_dataclass(inner):
+                for sub_name, sub_hint in typing.get_type_hints(inner).items():
+                    out[f"{name}.{f.name}.{sub_name}"] = (name, f.name, sub_hint)
+            else:
+                out[f"{name}.{f.name}"] = (name, None, hint)
+    return out
+
+
+def parse_assignments(items: list[str]) -> dict[str, str]:
+    """["train.lr=0.01", ...] -> {"train.lr": "0.01"}; NavmemError for an item without '='."""
+    out: dict[str, str] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise NavmemError(f"--set {item!r}: expected key=value, e.g. train.lr=3e-4")
+        out[key.strip()] = value
+    return out
+
+
+def apply_overrides(sections: dict[str, Any], assignments: dict[str, str]) -> dict[str, Any]:
+    """New section configs with every `key=value` applied; unknown keys and wrong types are refused."""
+    known = settable_keys(sections)
+    changes: dict[str, dict[str, Any]] = {name: {} for name in SECTIONS}
+    nested: dict[tuple[str, str], dict[str, Any]] = {}
+    for key, text in assignments.items():
+        if key not in known:
+            close = difflib.get_close_matches(key, list(known), n=3)
+            hint = f"; did you mean {', '.join(close)}?" if close else ""
+            raise NavmemError(f"--set {key}: unknown key{hint} (keys: {', '.join(sorted(known))})")
+        section, parent, hint_type = known[key]
+        value = parse_value(hint_type, text, key)
+        if parent is None:
+            changes[section][key.split(".", 1)[1]] = value
+        else:
+            nested.setdefault((section, parent), {})[key.rsplit(".", 1)[1]] = value
+    for (section, parent), values in nested.items():
+        changes[section][parent] = dataclasses.replace(getattr(sections[section], parent), **values)
+    out = {}
+    for name in SECTIONS:
+        try:
+            out[name] = dataclasses.replace(sections[name], **changes[name]) if changes[name] else sections[name]
+        except (TypeError, ValueError) as exc:
+            raise NavmemError(f"--set: bad value for the {name} config: {exc}") from None
+    return out

@@ -1,0 +1,107 @@
+"""`Recipe`: what `navmem train RECIPE` trains, and the table of recipes (one module each, imported lazily).
+
+A recipe names the policy (a builder taking its dataclass config), the data (a builder taking its
+dataclass config, the policy config, the ``--data`` directory or None, and the run's cache
+directory), the training config (`TrainConfig`: optimiser and schedule) and the evaluation run at
+the end (a callable, or None). Every recipe module defines ``RECIPE``; `RECIPES` maps names to
+modules, plain data, so `navmem train --list` needs no import of torch models.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from torch.utils.data import Dataset
+
+from navmem.errors import NavmemError
+from navmem.train.config import TrainConfig
+
+# recipe name -> (module defining RECIPE, one-line summary shown when the module is absent).
+RECIPES: dict[str, tuple[str, str]] = {
+    "toy-cpu": ("navmem.train.recipes.toy_cpu",
+                "a small CNN action policy on vlmb move-to steps; trains in seconds on CPU"),
+    # The hierarchical-memory policy's CPU recipe (issue 9, item 4) is built by another change: it
+    # lands as navmem/train/recipes/hiermem_cpu.py defining RECIPE, and needs no other edit here.
+    "hiermem-cpu": ("navmem.train.recipes.hiermem_cpu",
+                    "the hierarchical-memory policy, tiny configs, <= 15 min on 2 CPU cores"),
+}
+
+
+@dataclass
+class DataBundle:
+    """The data a run trains on: torch datasets of samples, the collator, and where they came from."""
+
+    train: Dataset
+    collate: Callable[[list[Any]], Any]
+    val: Dataset | None = None
+    source: str = ""  # the dataset directory (given with --data, or generated under the run)
+
+
+@dataclass
+class EvalContext:
+    """What a recipe's end-of-run evaluation gets besides the trained policy."""
+
+    run_dir: Path
+    data: DataBundle
+    device: Any
+    config: dict  # the run config (policy, data, train sections)
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """One trainable setting: policy, data, optimiser and schedule, evaluation."""
+
+    name: str
+    summary: str
+    policy_name: str  # recorded in checkpoints: a checkpoint of another policy is refused
+    build_policy: Callable[[Any], Any]  # policy config -> TrainablePolicy (an nn.Module)
+    policy: Any  # the policy's dataclass config
+    build_data: Callable[[Any, Any, Path | None, Path], DataBundle]  # (data cfg, policy cfg, --data, cache dir)
+    data: Any  # the data builder's dataclass config
+    train: TrainConfig
+    evaluate: Callable[[Any, EvalContext], dict] | None = None
+
+    def sections(self) -> dict[str, Any]:
+        """The three config sections, keyed as on the command line."""
+        return {"policy": self.policy, "data": self.data, "train": self.train}
+
+    def with_sections(self, sections: dict[str, Any]) -> Recipe:
+        """The same recipe with other section configs (after ``--set``)."""
+        from dataclasses import replace
+
+        return replace(self, policy=sections["policy"], data=sections["data"], train=sections["train"])
+
+
+def resolve_recipe(name: str) -> Recipe:
+    """The recipe called `name`, imported now; NavmemError for an unknown or not yet built one."""
+    if name not in RECIPES:
+        raise NavmemError(f"unknown recipe {name!r}; choose one of: {', '.join(RECIPES)} (navmem train --list)")
+    module_name = RECIPES[name][0]
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name != module_name:
+            raise
+        raise NavmemError(f"recipe {name!r} is not built in this install (no module {module_name})") from None
+    recipe = getattr(module, "RECIPE", None)
+    if not isinstance(recipe, Recipe):
+        raise NavmemError(f"recipe module {module_name} defines no RECIPE")
+    return recipe
+
+
+def recipe_lines() -> list[str]:
+    """One line per recipe: name, summary, and whether it is available in this install."""
+    width = max(len(n) for n in RECIPES)
+    lines = []
+    for name, (module_name, summary) in RECIPES.items():
+        try:
+            found = importlib.util.find_spec(module_name) is not None
+        except ModuleNotFoundError:
+            found = False
+        lines.append(f"{name:<{width}}  {summary}" + ("" if found else "  [not built yet]"))
+    return lines
