@@ -137,7 +137,10 @@ def train(recipe: Recipe, out: str | Path, data_dir: str | Path | None = None, m
     resume = check_resume(recipe, out, config)
     if cfg.deterministic and torch.cuda.is_available():
         os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
-    accelerator = Accelerator(mixed_precision=_mixed_precision(cfg.precision), split_batches=True)
+    # Without CUDA, accelerate starts its gloo process group only when told the run is on CPU; a
+    # launched multi-process run on a CPU machine would otherwise train N independent copies.
+    on_cpu = not torch.cuda.is_available() and int(os.environ.get("WORLD_SIZE", "1")) > 1
+    accelerator = Accelerator(mixed_precision=_mixed_precision(cfg.precision), split_batches=True, cpu=on_cpu)
     main, rank, world = accelerator.is_main_process, accelerator.process_index, accelerator.num_processes
     if cfg.batch_size % world:
         raise NavmemError(f"train.batch_size={cfg.batch_size} must be divisible by the {world} processes")

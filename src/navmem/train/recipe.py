@@ -77,6 +77,21 @@ class Recipe:
         return replace(self, policy=sections["policy"], data=sections["data"], train=sections["train"])
 
 
+def open_data_dir(path: Path) -> Any:
+    """The finished navmem dataset at ``--data`` PATH; NavmemError for a missing or empty directory,
+    a file, or a directory that is not a (complete) dataset."""
+    from navmem.data.store import open_dataset
+
+    path = Path(path)
+    if not path.exists():
+        raise NavmemError(f"--data {path}: no such directory")
+    if not path.is_dir():
+        raise NavmemError(f"--data {path}: a file, not a dataset directory")
+    if not any(path.iterdir()):
+        raise NavmemError(f"--data {path}: an empty directory, not a navmem dataset")
+    return open_dataset(path)
+
+
 def resolve_recipe(name: str) -> Recipe:
     """The recipe called `name`, imported now; NavmemError for an unknown or not yet built one."""
     if name not in RECIPES:

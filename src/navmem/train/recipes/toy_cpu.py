@@ -18,7 +18,7 @@ import torch
 from navmem.errors import NavmemError
 from navmem.train.batches import fixed_batches
 from navmem.train.config import TrainConfig
-from navmem.train.recipe import DataBundle, EvalContext, Recipe
+from navmem.train.recipe import DataBundle, EvalContext, Recipe, open_data_dir
 from navmem.train.toy_policy import POLICY_NAME, ToyActionPolicy, ToyPolicyConfig
 
 
@@ -58,10 +58,9 @@ def generated_dataset(config: ToyDataConfig, cache_dir: Path) -> Path:
 def build_data(data: ToyDataConfig, policy: ToyPolicyConfig, data_dir: Path | None, cache_dir: Path) -> DataBundle:
     """Action samples of the train split to train on, of val_unseen for the held-out loss."""
     from navmem.data.loader import ActionCollator, ActionDataset
-    from navmem.data.store import open_dataset
 
     root = Path(data_dir) if data_dir is not None else generated_dataset(data, cache_dir)
-    dataset = open_dataset(root)
+    dataset = open_data_dir(root)
     size = (policy.frame_size, policy.frame_size)
     train = ActionDataset(dataset, max_history=policy.history, frame_size=size, seed=data.seed, splits=["train"])
     if len(train) == 0:
