@@ -142,3 +142,18 @@ def test_lora_trains_adapters_beside_the_rest_and_reloads(action_data, tmp_path)
     assert reloaded.keys() == saved.keys() and all(torch.equal(reloaded[k], saved[k]) for k in saved)
     # the frozen base comes out of the seeded build, as in the run: the B matrices moved off zero
     assert any(float(saved[k].abs().max()) > 0 for k in saved if "lora_B" in k)
+
+
+def test_resume_on_other_data_is_refused(action_data, tmp_path):
+    from navmem.train.recipes.toy_cpu import ToyDataConfig, generated_dataset
+
+    run = tmp_path / "run"
+    train(small_recipe({"steps": 2, "eval_every": 0}), run, data_dir=action_data, progress=False)
+    other = generated_dataset(ToyDataConfig(houses="0:2", episodes_per_house=2, render_size=32), tmp_path / "other")
+    with pytest.raises(NavmemError, match="was trained on other data"):
+        train(small_recipe({"steps": 2, "eval_every": 0}), run, data_dir=other, progress=False)
+    # the same dataset copied elsewhere is the same data: the run resumes from it
+    import shutil
+
+    copy = shutil.copytree(action_data, tmp_path / "copy")
+    train(small_recipe({"steps": 2, "eval_every": 0}), run, data_dir=copy, progress=False)

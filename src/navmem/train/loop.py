@@ -104,6 +104,17 @@ def _build_data(recipe: Recipe, data_dir: Path | None, out: Path, accelerator: A
     return bundle
 
 
+def data_fingerprint(bundle: DataBundle) -> str:
+    """sha256 of the dataset's manifest (meta/info.json holds counts, config and no timestamps), or "".
+
+    Not part of the config hash: the same dataset at another path resumes, other data is refused.
+    """
+    import hashlib
+
+    info = Path(bundle.source) / "meta" / "info.json" if bundle.source else None
+    return hashlib.sha256(info.read_bytes()).hexdigest() if info is not None and info.is_file() else ""
+
+
 def _held_out_loss(policy: Any, bundle: DataBundle, config: TrainConfig, accelerator: Any) -> float | None:
     from accelerate.utils import send_to_device
 
@@ -145,6 +156,10 @@ def train(recipe: Recipe, out: str | Path, data_dir: str | Path | None = None, m
     if cfg.batch_size % world:
         raise NavmemError(f"train.batch_size={cfg.batch_size} must be divisible by the {world} processes")
     bundle = _build_data(recipe, Path(data_dir) if data_dir is not None else None, out, accelerator)
+    fingerprint = data_fingerprint(bundle)
+    if resume is not None and resume.manifest.get("data_fingerprint") != fingerprint:
+        raise NavmemError(f"{out} was trained on other data than {bundle.source or 'this recipe builds'} "
+                          "(its meta/info.json differs); rerun with the same --data to resume, or choose a new --out")
 
     previous_determinism = torch.are_deterministic_algorithms_enabled()
     torch.use_deterministic_algorithms(cfg.deterministic)
@@ -196,7 +211,7 @@ def train(recipe: Recipe, out: str | Path, data_dir: str | Path | None = None, m
 
 
 def _save(root: Path, step: int, position: Position, loss: float | None, recipe: Recipe, config: dict, digest: str,
-          accelerator: Any, policy: Any, optimizer: Any, scheduler: Any) -> Path:
+          accelerator: Any, policy: Any, optimizer: Any, scheduler: Any, bundle: DataBundle) -> Path:
     """Write one checkpoint (every process adds its RNG state; the main process seals it)."""
     tmp = ckpt.temp_dir(root, step)
     if accelerator.is_main_process:
@@ -216,7 +231,7 @@ def _save(root: Path, step: int, position: Position, loss: float | None, recipe:
         ckpt.torch_save_atomic(tmp / "scheduler.pt", scheduler.state_dict())
         manifest = {"step": step, "epoch": position.epoch, "batch_offset": position.offset, "config_hash": digest,
                     "policy": recipe.policy_name, "recipe": recipe.name, "world_size": accelerator.num_processes,
-                    "loss": loss}
+                    "loss": loss, "data_fingerprint": data_fingerprint(bundle)}
         final = ckpt.finish(root, tmp, manifest, recipe.train.keep_checkpoints)
     accelerator.wait_for_everyone()
     return final
@@ -287,7 +302,7 @@ def _run(recipe: Recipe, out: Path, config: dict, digest: str, accelerator: Any,
             out_of_time = accelerator.check_trigger()  # every process stops at the same step
             if step % cfg.checkpoint_every == 0 or step == cfg.steps or out_of_time:
                 latest = _save(root, step, position, loss_value, recipe, config, digest, accelerator, policy,
-                               optimizer, scheduler)
+                               optimizer, scheduler, bundle)
             if out_of_time and step < cfg.steps:
                 stopped = "time budget"
                 break
