@@ -157,3 +157,14 @@ def test_resume_on_other_data_is_refused(action_data, tmp_path):
 
     copy = shutil.copytree(action_data, tmp_path / "copy")
     train(small_recipe({"steps": 2, "eval_every": 0}), run, data_dir=copy, progress=False)
+
+
+def test_bf16_autocast_trains_close_to_fp32(action_data, tmp_path):
+    # On CPU bf16 is only taken when asked for (precision=auto picks it on GPUs that have it).
+    train(small_recipe({"steps": 3, "eval_every": 0, "precision": "fp32"}), tmp_path / "fp32", data_dir=action_data,
+          progress=False)
+    train(small_recipe({"steps": 3, "eval_every": 0, "precision": "bf16"}), tmp_path / "bf16", data_dir=action_data,
+          progress=False)
+    full, half = _losses(tmp_path / "fp32"), _losses(tmp_path / "bf16")
+    assert half == pytest.approx(full, rel=2e-2)
+    assert half != full  # the matmuls and convolutions really ran in bf16

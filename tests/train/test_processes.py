@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 import torch
-from conftest import SMALL_SETS, subprocess_env
+from conftest import HOUSES, SMALL_SETS, subprocess_env
 from safetensors.torch import load_file
 
 from navmem.train.config import apply_overrides, parse_assignments
@@ -81,13 +81,17 @@ def test_two_processes_over_gloo_follow_one_process(action_data, tmp_path):
     one = tmp_path / "one"
     train(_recipe(sets), one, data_dir=action_data, progress=False)
     two = tmp_path / "two"
+    # Without --data: the main process generates the fixture's dataset (same config, so the same
+    # samples) under RUN/data while the other waits, then both train on it.
+    same_data = [f"data.houses={HOUSES}", "data.episodes_per_house=3", "data.render_size=32"]
     launch = [sys.executable, "-m", "accelerate.commands.launch", "--multi_gpu", "--num_processes", "2",
               "--num_machines", "1", "--mixed_precision", "no", "--dynamo_backend", "no",
-              "--main_process_port", str(_free_port()), "-m", "navmem.cli.main",
-              *_command(two, action_data, sets)[3:]]
+              "--main_process_port", str(_free_port()), "-m", "navmem.cli.main", "train", "toy-cpu",
+              "--out", str(two), "--quiet", *[a for s in sets + same_data for a in ("--set", s)]]
     result = subprocess.run(launch, env=subprocess_env(), capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-3000:]
-    assert json.loads((two / "run.json").read_text())["world_size"] == 2
+    run_json = json.loads((two / "run.json").read_text())
+    assert run_json["world_size"] == 2 and run_json["data"] == str(two / "data")
     assert sorted(p.name for p in (two / "checkpoints" / "latest").glob("rng-*.json")) == ["rng-0.json", "rng-1.json"]
     a = [r["loss"] for r in read_metrics(one / "metrics.jsonl") if "loss" in r]
     b = [r["loss"] for r in read_metrics(two / "metrics.jsonl") if "loss" in r]

@@ -150,7 +150,16 @@ def train(recipe: Recipe, out: str | Path, data_dir: str | Path | None = None, m
         os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
     # Without CUDA, accelerate starts its gloo process group only when told the run is on CPU; a
     # launched multi-process run on a CPU machine would otherwise train N independent copies.
-    on_cpu = not torch.cuda.is_available() and int(os.environ.get("WORLD_SIZE", "1")) > 1
+    launched = int(os.environ.get("WORLD_SIZE", "1")) > 1
+    on_cpu = not torch.cuda.is_available() and launched
+    if not launched:
+        # accelerate keeps one process-wide state that refuses another precision; a single process
+        # calling `train` again (tests, notebooks) starts from a fresh one.
+        from accelerate.state import AcceleratorState
+
+        reset = getattr(AcceleratorState, "_reset_state", None)
+        if callable(reset):
+            reset(True)
     accelerator = Accelerator(mixed_precision=_mixed_precision(cfg.precision), split_batches=True, cpu=on_cpu)
     main, rank, world = accelerator.is_main_process, accelerator.process_index, accelerator.num_processes
     if cfg.batch_size % world:
@@ -162,7 +171,9 @@ def train(recipe: Recipe, out: str | Path, data_dir: str | Path | None = None, m
                           "(its meta/info.json differs); rerun with the same --data to resume, or choose a new --out")
 
     previous_determinism = torch.are_deterministic_algorithms_enabled()
-    torch.use_deterministic_algorithms(cfg.deterministic)
+    # warn_only: an op without a deterministic kernel (EmbeddingBag's CUDA backward, say) warns instead
+    # of stopping a GPU run; on CPU the kernels used here are deterministic and resumes are bit-exact.
+    torch.use_deterministic_algorithms(cfg.deterministic, warn_only=True)
     try:
         set_seed(cfg.seed)  # the same initial weights on every process
         policy = recipe.build_policy(recipe.policy)
