@@ -52,6 +52,8 @@ class TrainConfig:
     eval_every: int = field(default=50, metadata={"help": "steps between held-out losses; 0 = never"})
     eval_batches: int = field(default=4, metadata={"help": "held-out batches per held-out loss"})
     deterministic: bool = field(default=True, metadata={"help": "deterministic torch algorithms"})
+    find_unused_parameters: bool = field(default=False, metadata={
+        "help": "DDP: allow trainable parameters that a step's loss does not use (slower)"})
 
     def __post_init__(self) -> None:
         positive = {"steps": self.steps, "batch_size": self.batch_size, "grad_accum": self.grad_accum,

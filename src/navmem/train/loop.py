@@ -160,7 +160,11 @@ def train(recipe: Recipe, out: str | Path, data_dir: str | Path | None = None, m
         reset = getattr(AcceleratorState, "_reset_state", None)
         if callable(reset):
             reset(True)
-    accelerator = Accelerator(mixed_precision=_mixed_precision(cfg.precision), split_batches=True, cpu=on_cpu)
+    from accelerate.utils import DistributedDataParallelKwargs
+
+    ddp = DistributedDataParallelKwargs(find_unused_parameters=cfg.find_unused_parameters)
+    accelerator = Accelerator(mixed_precision=_mixed_precision(cfg.precision), split_batches=True, cpu=on_cpu,
+                              kwargs_handlers=[ddp])
     main, rank, world = accelerator.is_main_process, accelerator.process_index, accelerator.num_processes
     if cfg.batch_size % world:
         raise NavmemError(f"train.batch_size={cfg.batch_size} must be divisible by the {world} processes")
@@ -200,7 +204,7 @@ def train(recipe: Recipe, out: str | Path, data_dir: str | Path | None = None, m
             rng_file = resume.path / f"rng-{rank}.json"
             if rng_file.is_file():
                 ckpt.set_rng_state(ckpt.read_json(rng_file))
-            elif main:
+            else:
                 print(f"navmem train: {resume.path} was written by {resume.manifest.get('world_size')} processes; "
                       f"process {rank} starts a fresh RNG (the resume is not bit-exact)", file=sys.stderr)
             step = resume.step
