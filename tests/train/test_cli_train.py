@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from conftest import SMALL_SETS
+from train_helpers import SMALL_SETS
 
 from navmem.cli.main import main
 from navmem.train.recipes.toy_cpu import ToyDataConfig, generated_dataset

@@ -6,7 +6,7 @@ import dataclasses
 
 import pytest
 import torch
-from conftest import small_recipe
+from train_helpers import small_recipe
 from safetensors.torch import load_file
 
 from navmem.errors import NavmemError

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from conftest import small_recipe
+from train_helpers import small_recipe
 
 from navmem.train.loop import train
 from navmem.train.recipe import DataBundle

@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 import torch
-from conftest import HOUSES, SMALL_SETS, subprocess_env
+from train_helpers import HOUSES, SMALL_SETS, subprocess_env
 from safetensors.torch import load_file
 
 from navmem.train.config import apply_overrides, parse_assignments
