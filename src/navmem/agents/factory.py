@@ -125,18 +125,17 @@ def _frontier(sim: Simulator, seed: int, checkpoint: str | None, options: Mappin
     return FrontierAgent(sim, seed=seed, config=config)
 
 
-def _vlm_fields() -> dict[str, Any]:
-    from navmem.agents.vlm import VLMAgentConfig
+def _vlm_precheck(spec: AgentSpec) -> None:
+    from navmem.agents.vlm import parse_vlm_options
 
-    return {**settable_fields(VLMAgentConfig), "rate": int}
+    parse_vlm_options(spec.options, spec.checkpoint)
 
 
 def _vlm(sim: Simulator, seed: int, checkpoint: str | None, options: Mapping[str, str]) -> Agent:
     # The compressed-memory navigator; without a checkpoint, the tiny random one (closed-loop smoke runs).
     from navmem.agents.vlm import build_vlm_agent
 
-    # build_vlm_agent here takes typed keywords: the options are parsed for it by VLMAgentConfig's fields.
-    return build_vlm_agent(sim, seed, checkpoint, **parse_options("vlm", options, _vlm_fields()))
+    return build_vlm_agent(sim, seed, checkpoint, options)
 
 
 def _hiermem_module() -> types.ModuleType:
@@ -148,26 +147,34 @@ def _hiermem_module() -> types.ModuleType:
         raise NavmemError(f"agent 'hiermem': module navmem.agents.hiermem is missing or broken ({exc})") from None
 
 
+def _hiermem_precheck(spec: AgentSpec) -> None:
+    options = _hiermem_module().OPTIONS
+    unknown = sorted(set(spec.options) - set(options))
+    if unknown:
+        raise NavmemError(f"agent 'hiermem': unknown option(s) {', '.join(unknown)}; valid options: {', '.join(options)}")
+
+
 def _hiermem(sim: Simulator, seed: int, checkpoint: str | None, options: Mapping[str, str]) -> Agent:
-    # Move-to-Anything's hierarchical-memory policy (another helper's module, imported only when asked).
+    # Move-to-Anything's hierarchical-memory policy, imported only when asked.
     return _hiermem_module().build_hiermem_agent(sim, seed, checkpoint, options)
 
 
 @dataclass(frozen=True)
 class _Entry:
     build: Builder
-    # The settable options (name -> type) when they can be known without building; None: the builder checks.
+    # The settable options (name -> type) of a baseline; None: `precheck` or the builder checks them.
     fields: Callable[[], dict[str, Any]] | None
     takes_checkpoint: bool
-    check_import: Callable[[], object] | None = None
+    # Checks a policy agent's spec (its module imports, its options parse) without loading a model.
+    precheck: Callable[[AgentSpec], object] | None = None
 
 
 _AGENTS: dict[str, _Entry] = {
     "random": _Entry(_random, _random_fields, False),
     "oracle": _Entry(_oracle, dict, False),
     "frontier": _Entry(_frontier, _frontier_fields, False),
-    "vlm": _Entry(_vlm, _vlm_fields, True),
-    "hiermem": _Entry(_hiermem, None, True, _hiermem_module),
+    "vlm": _Entry(_vlm, None, True, _vlm_precheck),
+    "hiermem": _Entry(_hiermem, None, True, _hiermem_precheck),
 }
 
 AGENT_NAMES: tuple[str, ...] = tuple(_AGENTS)
@@ -187,8 +194,8 @@ def check_spec(spec: AgentSpec | str) -> None:
         _no_checkpoint(spec.name, spec.checkpoint)
     elif spec.checkpoint is not None and not Path(spec.checkpoint).exists():
         raise NavmemError(f"--checkpoint {spec.checkpoint}: no such file or directory")
-    if entry.check_import is not None:
-        entry.check_import()
+    if entry.precheck is not None:
+        entry.precheck(spec)
     if entry.fields is not None:
         parse_options(spec.name, spec.options, entry.fields())
 
