@@ -15,12 +15,11 @@ def start_views(house_seeds, per_house: int, seed: int, size: int) -> list[View]
     out = []
     try:
         for hs in house_seeds:
-            sim.load_scene(scene_id_for_seed(hs))
-            episodes, _, _ = sample_house(sim, hs, per_house, 1, seed, MoveToConfig(size=size))
+            episodes, _, _ = sample_house(sim, scene_id_for_seed(hs), per_house, 1, seed, MoveToConfig(size=size))
             for e in episodes:
                 st = AgentState(e.start_position, quaternion_to_heading(e.start_rotation))
                 obs = sim.set_state(st)
-                out.append(View(e.episode_id, 0, e.instruction, int(e.goals[0].object_id), sim.house, st,
+                out.append(View(e.episode_id, 0, e.instruction, int(e.goals[0].object_id), sim.scene_graph(), st,
                                 obs.rgb.copy(), obs.semantic.copy()))
     finally:
         sim.close()

@@ -78,12 +78,12 @@ def _shows_colour(view: View, obj_id: int, name: str) -> bool:
 
 
 def _in_frame(view: View, category: str) -> list[int]:
-    return [int(i) for i in np.unique(view.semantic) if i >= 0 and view.house.object(int(i)).category == category]
+    return [int(i) for i in np.unique(view.semantic) if i >= 0 and view.scene.object(int(i)).category == category]
 
 
 def _check_relation(view: View, kind: str, anchor_word: str) -> tuple[str, str]:
     """Assert one relation holds; returns (kind, anchor category or room kind)."""
-    house, target, st, sem = view.house, view.target, view.state, view.semantic
+    house, target, st, sem = view.scene, view.target, view.state, view.semantic
     tcols = np.nonzero(sem == target.instance_id)[1]
     if kind == "in_room":
         room = next(r for r in house.rooms if r.room_id == target.room_id)
@@ -168,7 +168,7 @@ def check_sentence(view: View, e: Enrichment) -> None:
         else:
             phrase = next(p for p in REL if rel.startswith(p + " "))
             stated.add(_check_relation(view, REL[phrase], rel[len(phrase) + 1:]))
-    house = view.house
+    house = view.scene
     claimed = set()
     for c in e.claims:
         assert c.object_id == target.instance_id
@@ -220,7 +220,7 @@ def test_ground_truth_is_deterministic_and_varied() -> None:
 
 def test_target_not_in_view_is_rejected() -> None:
     v = make_views([3], 1)[0]
-    blank = View(v.episode_id, 0, v.base_instruction, v.target_id, v.house, v.state, v.rgb, np.full_like(v.semantic, -1))
+    blank = View(v.episode_id, 0, v.base_instruction, v.target_id, v.scene, v.state, v.rgb, np.full_like(v.semantic, -1))
     r = GroundTruthEnricher().enrich(blank, np.random.default_rng(0))
     assert isinstance(r, Rejection) and r.reason == "target not in view"
 
@@ -290,7 +290,7 @@ def test_chat_malformed_replies_are_rejected_with_reason(view: View) -> None:
     expected = ["empty", "cannot move there", "several sentences", "other target", "uncertainty word", None]
     with ChatServer(script) as server:
         enricher = ChatEnricher(_settings(server))
-        got = [enricher.enrich(View(f"ep{i}", 0, view.base_instruction, view.target_id, view.house, view.state,
+        got = [enricher.enrich(View(f"ep{i}", 0, view.base_instruction, view.target_id, view.scene, view.state,
                                     view.rgb, view.semantic), np.random.default_rng(0)) for i in range(len(script))]
         enricher.close()
     for r, want in zip(got, expected):
@@ -333,7 +333,7 @@ def test_chat_gives_up_and_non_retryable_errors() -> None:
 
 
 def test_chat_cache_makes_rerun_free(tmp_path, view: View) -> None:
-    views = [View(f"ep{i}", 0, view.base_instruction, view.target_id, view.house, view.state, view.rgb, view.semantic)
+    views = [View(f"ep{i}", 0, view.base_instruction, view.target_id, view.scene, view.state, view.rgb, view.semantic)
              for i in range(3)]
     reply = f"move to the {view.target.category}"
     with ChatServer(default=reply) as server:
@@ -346,7 +346,7 @@ def test_chat_cache_makes_rerun_free(tmp_path, view: View) -> None:
         b = [second.enrich(v, np.random.default_rng(0)) for v in views]
         assert len(server.requests) == 3 and second.client.requests_sent == 0 and second.client.cache_hits == 3
         # a different prompt (another base instruction) is a different question: asked once more
-        other = View("ep0", 0, "move to the lamp", view.target_id, view.house, view.state, view.rgb, view.semantic)
+        other = View("ep0", 0, "move to the lamp", view.target_id, view.scene, view.state, view.rgb, view.semantic)
         second.enrich(other, np.random.default_rng(0))
         second.close()
         assert len(server.requests) == 4

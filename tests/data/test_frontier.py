@@ -16,8 +16,9 @@ from navmem.data.moveto import EXCLUDED_CATEGORIES, snap_goal
 from navmem.data.shard import EPISODE_COLUMNS, SAMPLE_COLUMNS, STEP_COLUMNS
 from navmem.errors import NavmemError
 from navmem.policies.coordinates import parse_coordinate
-from navmem.sim.base import Action, AgentState, SimConfig
 from navmem.scene.generate import generate_house
+from navmem.scene.house import scene_id_for_seed
+from navmem.sim.base import Action, AgentState, SimConfig
 from navmem.sim.embedded import EmbeddedSimulator
 
 SIZE = 64
@@ -35,7 +36,7 @@ def sim():
 
 @pytest.fixture(scope="module")
 def shards(sim) -> dict:
-    return {h: generate_shard(h, CONFIG, sim) for h in HOUSES}
+    return {h: generate_shard(scene_id_for_seed(h), CONFIG, sim) for h in HOUSES}
 
 
 def _samples(shards) -> list[tuple[int, dict, dict]]:
@@ -76,7 +77,7 @@ def test_chosen_frontier_is_least_cost_at_the_configured_rate(shards) -> None:
 
 @pytest.mark.parametrize("p_best", [0.0, 1.0])
 def test_p_best_extremes(sim, p_best: float) -> None:
-    shard = generate_shard(9, FrontierConfig(seed=3, episodes_per_house=2, size=SIZE, p_best=p_best), sim)
+    shard = generate_shard(scene_id_for_seed(9), FrontierConfig(seed=3, episodes_per_house=2, size=SIZE, p_best=p_best), sim)
     multi = [json.loads(s["extra_json"]) for s in shard.samples if s["answer_kind"] == "frontier"]
     multi = [e for e in multi if len(e["frontiers"]) > 1]
     assert multi
@@ -255,18 +256,18 @@ def test_steps_replay_exactly(sim, shards) -> None:
 
 def test_same_config_same_shard(sim) -> None:
     cfg = FrontierConfig(seed=5, episodes_per_house=2, size=SIZE, max_steps=120)
-    a, b = generate_shard(9, cfg, sim), generate_shard(9, cfg, sim)
+    a, b = generate_shard(scene_id_for_seed(9), cfg, sim), generate_shard(scene_id_for_seed(9), cfg, sim)
     assert (a.episodes, a.steps, a.samples, a.rejected) == (b.episodes, b.steps, b.samples, b.rejected)
     assert a.frames.keys() == b.frames.keys()
     assert all(np.array_equal(a.frames[k], b.frames[k]) for k in a.frames)
-    c = generate_shard(9, FrontierConfig(seed=6, episodes_per_house=2, size=SIZE, max_steps=120), sim)
+    c = generate_shard(scene_id_for_seed(9), FrontierConfig(seed=6, episodes_per_house=2, size=SIZE, max_steps=120), sim)
     assert c.steps != a.steps
 
 
 def test_bad_configs_are_rejected(sim) -> None:
     with pytest.raises(NavmemError, match="size=32"):
-        generate_shard(4, FrontierConfig(size=32), sim)
+        generate_shard(scene_id_for_seed(4), FrontierConfig(size=32), sim)
     with pytest.raises(NavmemError, match="p_best"):
-        generate_shard(4, FrontierConfig(size=SIZE, p_best=1.5), sim)
+        generate_shard(scene_id_for_seed(4), FrontierConfig(size=SIZE, p_best=1.5), sim)
     with pytest.raises(NavmemError, match="goal_kinds"):
-        generate_shard(4, FrontierConfig(size=SIZE, goal_kinds=("smell",)), sim)
+        generate_shard(scene_id_for_seed(4), FrontierConfig(size=SIZE, goal_kinds=("smell",)), sim)

@@ -15,6 +15,7 @@ from navmem.data.moveto import snap_goal
 from navmem.data.shard import SAMPLE_COLUMNS
 from navmem.errors import NavmemError
 from navmem.policies.coordinates import parse_coordinate
+from navmem.scene.house import scene_id_for_seed
 from navmem.sim.base import SimConfig
 from navmem.sim.embedded import EmbeddedSimulator
 
@@ -34,12 +35,12 @@ def sim():
 
 @pytest.fixture(scope="module")
 def long_shard(sim):
-    return generate_shard(HOUSE, LONG, sim)
+    return generate_shard(scene_id_for_seed(HOUSE), LONG, sim)
 
 
 @pytest.fixture(scope="module")
 def short_shard(sim):
-    return generate_shard(9, SHORT, sim)
+    return generate_shard(scene_id_for_seed(9), SHORT, sim)
 
 
 def test_every_requested_memory_length_is_exact(long_shard) -> None:
@@ -128,7 +129,7 @@ def test_short_trajectories_do_not_reach_long_memories(short_shard) -> None:
 def test_same_config_same_shard(sim) -> None:
     cfg = LifelongConfig(seed=4, size=SIZE, min_subtasks=5, max_subtasks=5, memory_lengths=(50, 100),
                          max_steps_per_subtask=80)
-    a, b = generate_shard(9, cfg, sim), generate_shard(9, cfg, sim)
+    a, b = generate_shard(scene_id_for_seed(9), cfg, sim), generate_shard(scene_id_for_seed(9), cfg, sim)
     assert (a.episodes, a.steps, a.samples, a.rejected) == (b.episodes, b.steps, b.samples, b.rejected)
     assert all(np.array_equal(a.frames[k], b.frames[k]) for k in a.frames)
 
@@ -140,6 +141,5 @@ def test_same_config_same_shard(sim) -> None:
     ({"size": 64}, "size=64"),
 ])
 def test_bad_configs_are_rejected(sim, bad: dict, match: str) -> None:
-    cfg = LifelongConfig(**{"size": SIZE, **bad})
-    with pytest.raises(NavmemError, match=match):
-        generate_shard(HOUSE, cfg, sim)
+    with pytest.raises(NavmemError, match=match):  # refused at construction, or by the simulator check
+        generate_shard(scene_id_for_seed(HOUSE), LifelongConfig(**{"size": SIZE, **bad}), sim)

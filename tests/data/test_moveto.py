@@ -17,6 +17,7 @@ from navmem.data.moveto import (
     split_of,
 )
 from navmem.errors import NavmemError
+from navmem.scene.house import scene_id_for_seed
 from navmem.sim.base import Action, AgentState, SimConfig, quaternion_to_heading
 from navmem.tasks.episode import load_episodes
 
@@ -127,7 +128,7 @@ def test_chain_composition(single, chains, sim) -> None:
 
 def test_start_rooms_rotate_over_kinds(single) -> None:
     for seed in HOUSES:
-        rooms = [e.info["start_room"] for e in single.episodes if e.info["house_seed"] == seed]
+        rooms = [e.info["start_room"] for e in single.episodes if e.scene_id == scene_id_for_seed(seed)]
         assert len(set(rooms)) >= min(2, len(rooms))
 
 

@@ -112,7 +112,7 @@ def test_occlusion_by_hiding_half_the_target(views: list[View]) -> None:
     assert visible_fraction(v, SIM) > 0.9 and val.check(v, base_sentence(v)) is None
     rows, cols = np.nonzero(v.semantic == v.target_id)
     cut = np.median(cols)
-    occluder = next(o.instance_id for o in v.house.objects if o.category == "wall")
+    occluder = next(o.instance_id for o in v.scene.objects if o.category == "wall")
     sem = v.semantic.copy()
     hide = cols <= cut + 0.5 * (cols.max() - cut)  # well over half the target's pixels
     sem[rows[hide], cols[hide]] = occluder
@@ -124,7 +124,7 @@ def test_occlusion_by_hiding_half_the_target(views: list[View]) -> None:
 def test_not_unique_when_another_of_its_category_shows(views: list[View]) -> None:
     val = Validator(ValidationConfig(filters=("not_unique",)), SIM)
     for v in views:
-        twin = next((o for o in v.house.objects if o.category == v.target.category and o.instance_id != v.target_id), None)
+        twin = next((o for o in v.scene.objects if o.category == v.target.category and o.instance_id != v.target_id), None)
         if twin is None:
             continue
         assert val.check(v, base_sentence(v)) is None  # Stage 1 already demands uniqueness in view
@@ -138,10 +138,10 @@ def test_not_unique_when_another_of_its_category_shows(views: list[View]) -> Non
 def test_names_something_not_visible(views: list[View]) -> None:
     val = Validator(ValidationConfig(filters=("not_visible",)), SIM)
     v = views[0]
-    cats_in_view = {v.house.object(int(i)).category for i in np.unique(v.semantic) if i >= 0}
+    cats_in_view = {v.scene.object(int(i)).category for i in np.unique(v.semantic) if i >= 0}
     absent = next(c for c in ("piano", "bathtub", "fridge", "bed", "toilet") if c not in cats_in_view)
-    anchor = next(v.house.object(int(i)).category for i in np.unique(v.semantic)
-                  if i >= 0 and v.house.object(int(i)).category not in ("wall", "floor", "ceiling", "door", v.target.category))
+    anchor = next(v.scene.object(int(i)).category for i in np.unique(v.semantic)
+                  if i >= 0 and v.scene.object(int(i)).category not in ("wall", "floor", "ceiling", "door", v.target.category))
     cat = v.target.category
     assert val.check(v, Enrichment(f"move to the {cat} next to the {anchor}")) is None
     assert val.check(v, Enrichment(f"move to the {cat} next to the {absent}")) == REASONS["not_visible"]
@@ -163,7 +163,7 @@ def test_false_claims_and_wrong_attributes(views: list[View]) -> None:
     assert val.check(v, bad) == REASONS["claims"] and not verify_claim(v, bad.claims[0])
     # chat sentences carry no claims: their colour words and rooms are checked against the scene graph
     assert val.check(v, Enrichment(f"move to the {wrong_colour} {t.category}", source="chat")) == REASONS["claims"]
-    room = next(r.kind for r in v.house.rooms if r.room_id == t.room_id)
+    room = next(r.kind for r in v.scene.rooms if r.room_id == t.room_id)
     other_room = next(k for k in ("kitchen", "bathroom", "bedroom", "office") if k != room)
     assert val.check(v, Enrichment(f"move to the {t.category} in the {other_room}", source="chat")) == REASONS["claims"]
     assert val.check(v, Enrichment(f"move to the {t.category} in the {room}", source="chat")) is None

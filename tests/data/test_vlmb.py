@@ -16,6 +16,7 @@ from navmem.data.shard import EPISODE_COLUMNS, SAMPLE_COLUMNS, STEP_COLUMNS
 from navmem.data.validate import VALIDATOR_SYSTEM
 from navmem.data.vlmb import VlmbConfig, episode_from_row, generate_shard, shard_summary
 from navmem.errors import NavmemError
+from navmem.scene.house import scene_id_for_seed
 from navmem.sim.base import Action, SimConfig
 from navmem.sim.embedded import EmbeddedSimulator
 
@@ -34,17 +35,17 @@ def sim():
 
 @pytest.fixture(scope="module")
 def single(sim):
-    return generate_shard(HOUSE, SINGLE, sim)
+    return generate_shard(scene_id_for_seed(HOUSE), SINGLE, sim)
 
 
 @pytest.fixture(scope="module")
 def chain(sim):
-    return generate_shard(HOUSE, CHAIN, sim)
+    return generate_shard(scene_id_for_seed(HOUSE), CHAIN, sim)
 
 
 def test_columns_and_counts(single, chain) -> None:
     for shard in (single, chain):
-        assert shard.house_seed == HOUSE and shard.episodes
+        assert shard.scene_id == scene_id_for_seed(HOUSE) and shard.episodes
         assert all(tuple(r) == EPISODE_COLUMNS for r in shard.episodes)
         assert all(tuple(r) == STEP_COLUMNS for r in shard.steps)
         assert all(tuple(r) == SAMPLE_COLUMNS for r in shard.samples)
@@ -119,7 +120,7 @@ def test_chains_are_composed_and_eval_only(chain) -> None:
 
 
 def test_deterministic(sim, single) -> None:
-    again = generate_shard(HOUSE, SINGLE, sim)
+    again = generate_shard(scene_id_for_seed(HOUSE), SINGLE, sim)
     assert again.episodes == single.episodes and again.steps == single.steps and again.samples == single.samples
     assert again.rejected == single.rejected
     assert all(np.array_equal(again.frames[k], v) for k, v in single.frames.items())
@@ -129,7 +130,7 @@ def test_frame_size_mismatch_is_an_error() -> None:
     other = EmbeddedSimulator(SimConfig(width=32, height=32))
     try:
         with pytest.raises(NavmemError, match="renders 32x32 but frame_size is 64"):
-            generate_shard(HOUSE, SINGLE, other)
+            generate_shard(scene_id_for_seed(HOUSE), SINGLE, other)
     finally:
         other.close()
 
@@ -148,9 +149,9 @@ def test_chat_pipeline_and_cached_rerun(sim, tmp_path) -> None:
         chat = ChatSettings(base_url=server.url, model="m", max_retries=0, cache_dir=str(tmp_path / "cache"))
         cfg = VlmbConfig(seed=4, episodes_per_house=3, frame_size=SIZE, enricher="chat", chat=chat, chat_filter=True,
                          min_target_pixels=12)
-        first = generate_shard(HOUSE, cfg, sim)
+        first = generate_shard(scene_id_for_seed(HOUSE), cfg, sim)
         sent = len(server.requests)
-        second = generate_shard(HOUSE, cfg, sim)
+        second = generate_shard(scene_id_for_seed(HOUSE), cfg, sim)
         assert len(server.requests) == sent  # the rerun is served from the cache
     assert first.episodes and first.episodes == second.episodes
     kinds = [r["messages"][0]["content"] == VALIDATOR_SYSTEM for r in server.requests]

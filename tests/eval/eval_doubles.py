@@ -79,6 +79,10 @@ class PlaneSim:
     def snap(self, p: Sequence[float]) -> tuple[float, float, float]:
         return (float(p[0]), 0.0, float(p[2]))
 
+    def render_topdown(self, paths=(), markers=(), px_per_m: float = 40.0, show_navigable: bool = False,
+                       labels: bool = False) -> None:  # noqa: ANN001
+        return None  # no picture of a plane: the report is text-only
+
     def close(self) -> None:
         self.closed = True
 

@@ -24,7 +24,7 @@ def test_house_verb_without_views(tmp_path: Path) -> None:
 
 def test_house_verb_bad_rooms(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["house", "--seed", "0", "--rooms", "40", "--views", "0", "--out", str(tmp_path)]) == 2
-    assert "num_rooms must be an integer in 4..12, got 40" in capsys.readouterr().err
+    assert "--rooms must lie in 4..12, got 40" in capsys.readouterr().err
 
 
 @pytest.mark.skipif(importlib.util.find_spec("navmem.sim.embedded") is None, reason="simulator not available")

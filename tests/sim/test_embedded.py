@@ -92,7 +92,7 @@ def test_geodesic_snap_follower_and_set_state(house: House, make_sim) -> None:
     sim.reset(_episode(house))
     assert sim.geodesic_distance((1.0, 0.0, 0.6), (1.0, 0.0, 3.4)) == pytest.approx(2.8, abs=0.01)
     assert sim.snap((5.0, 0.0, 1.0)) is not None and sim.snap((50.0, 0.0, 1.0)) is None
-    assert sim.follower.navgrid is sim.navgrid and sim.house is house
+    assert sim.follower.sim is sim and sim.house is house
     obs = sim.set_state(AgentState((3.0, 0.0, 3.0), 7.0))
     assert obs.state.position == (3.0, 0.0, 3.0) and -math.pi <= obs.state.heading <= math.pi
     with pytest.raises(NavmemError, match="off the navigable map"):

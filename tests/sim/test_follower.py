@@ -8,9 +8,23 @@ import numpy as np
 import pytest
 
 from navmem.scene.house import House
-from navmem.sim.base import Action, AgentState
+from navmem.sim.base import Action, AgentState, SimConfig
+from navmem.sim.embedded import navigation_factory
 from navmem.sim.follower import ShortestPathFollower
 from navmem.sim.navgrid import NavGrid
+
+
+def _sim_for(house: House):
+    """A simulator without a renderer over `house`: the follower needs only the Simulator protocol."""
+    sim = navigation_factory(SimConfig())()
+    sim._load(house)  # noqa: SLF001 (a hand-built house has no seed to rebuild it from)
+    return sim
+
+
+@pytest.fixture(scope="module")
+def sim(house: House):
+    """The hand-built house in a simulator (its grid is the `grid` fixture's: same default settings)."""
+    return _sim_for(house)
 
 
 def _pairs(grid: NavGrid, rng: np.random.Generator, n: int, lo: float, hi: float) -> list[tuple[tuple, tuple, float]]:
@@ -26,19 +40,21 @@ def _pairs(grid: NavGrid, rng: np.random.Generator, n: int, lo: float, hi: float
 
 
 def _run(follower: ShortestPathFollower, start: AgentState, goal: tuple, radius: float, cap: int):
+    motion = follower.sim.motion
     actions, states = follower.rollout(start, goal, radius, cap)
     length = sum(math.dist(p.position, q.position) for p, q in zip(states, states[1:]))
     collisions = 0
     state = start
     for action in actions:  # replay through the motion model on its own to count collisions
-        state, hit = follower.motion.step(state, action)
+        state, hit = motion.step(state, action)
         collisions += hit
     assert state == states[-1]
     return actions, states, length, collisions
 
 
-def test_follower_reaches_tight_goals_on_near_geodesic_paths(grid: NavGrid) -> None:
-    follower = ShortestPathFollower(grid)
+def test_follower_reaches_tight_goals_on_near_geodesic_paths(sim) -> None:
+    grid = sim.navgrid
+    follower = ShortestPathFollower(sim)
     rng = np.random.default_rng(3)
     radius = 0.3
     for a, b, d in _pairs(grid, rng, 30, 2.0, 12.0):
@@ -51,9 +67,10 @@ def test_follower_reaches_tight_goals_on_near_geodesic_paths(grid: NavGrid) -> N
         assert collisions == 0
 
 
-def test_move_to_oracle_spl(grid: NavGrid) -> None:
+def test_move_to_oracle_spl(sim) -> None:
     """The move-to setting (3 m radius, goals 3-10 m away, 150-step cap): success 1 and SPL >= 0.98."""
-    follower = ShortestPathFollower(grid)
+    grid = sim.navgrid
+    follower = ShortestPathFollower(sim)
     rng = np.random.default_rng(4)
     spl = []
     for a, b, d in _pairs(grid, rng, 40, 3.0, 10.0):
@@ -63,8 +80,9 @@ def test_move_to_oracle_spl(grid: NavGrid) -> None:
     assert min(spl) >= 0.98
 
 
-def test_chain_of_subgoals_without_reset(grid: NavGrid) -> None:
-    follower = ShortestPathFollower(grid)
+def test_chain_of_subgoals_without_reset(sim) -> None:
+    grid = sim.navgrid
+    follower = ShortestPathFollower(sim)
     goals = [(8.5, 0.0, 1.0), (1.0, 0.0, 7.0), (1.0, 0.0, 1.0)]
     state = AgentState((4.0, 0.0, 3.0), 0.0)
     total = 0.0
@@ -78,8 +96,9 @@ def test_chain_of_subgoals_without_reset(grid: NavGrid) -> None:
     assert total > 5.0
 
 
-def test_stop_margin_and_first_action(grid: NavGrid) -> None:
-    follower = ShortestPathFollower(grid, stop_margin=0.1)
+def test_stop_margin_and_first_action(sim) -> None:
+    grid = sim.navgrid
+    follower = ShortestPathFollower(sim, stop_margin=0.1)
     state = AgentState((1.0, 0.0, 1.0), 0.0)
     # 1.95 m away in a straight line: inside a 2 m radius but not by the margin, so keep going.
     assert follower.next_action(state, (1.0, 0.0, 2.95), 2.0) != Action.STOP
@@ -93,14 +112,16 @@ def test_stop_margin_and_first_action(grid: NavGrid) -> None:
     assert actions[-1] == Action.STOP
 
 
-def test_unreachable_goal_stops_at_once(grid: NavGrid) -> None:
-    follower = ShortestPathFollower(grid)
+def test_unreachable_goal_stops_at_once(sim) -> None:
+    grid = sim.navgrid
+    follower = ShortestPathFollower(sim)
     assert follower.follow(AgentState((1.0, 0.0, 1.0), 0.0), (11.0, 0.0, 1.0), 3.0) == [Action.STOP]
 
 
-def test_object_goal_is_snapped(grid: NavGrid) -> None:
+def test_object_goal_is_snapped(sim) -> None:
     """A goal at an object's centre (the table, not navigable) is approached like its snapped point."""
-    follower = ShortestPathFollower(grid)
+    grid = sim.navgrid
+    follower = ShortestPathFollower(sim)
     actions, states, _, _ = _run(follower, AgentState((1.0, 0.0, 3.5), 0.0), (2.5, 0.0, 2.0), 0.5, 150)
     assert actions[-1] == Action.STOP and grid.geodesic_distance(states[-1].position, (2.5, 0.0, 2.0)) < 0.5
 
@@ -112,8 +133,9 @@ def generated_house() -> House:
 
 
 def test_follower_on_generated_house(generated_house: House) -> None:
-    grid = NavGrid.from_house(generated_house)
-    follower = ShortestPathFollower(grid)
+    sim = _sim_for(generated_house)
+    grid = sim.navgrid
+    follower = ShortestPathFollower(sim)
     rng = np.random.default_rng(8)
     for a, b, d in _pairs(grid, rng, 20, 3.0, 10.0):
         actions, states, length, _ = _run(follower, AgentState(a, 0.0), b, 0.5, 300)
@@ -129,8 +151,9 @@ def test_oracle_acceptance_on_generated_houses() -> None:
     rng = np.random.default_rng(0)
     spl, chain_spl = [], []
     for seed in range(20):
-        grid = NavGrid.from_house(generate.generate_house(100 + seed))
-        follower = ShortestPathFollower(grid)
+        sim = _sim_for(generate.generate_house(100 + seed))
+        grid = sim.navgrid
+        follower = ShortestPathFollower(sim)
         for a, b, d in _pairs(grid, rng, 10, 3.0, 10.0):
             actions, states, length, _ = _run(follower, AgentState(a, float(rng.uniform(-3, 3))), b, 3.0, 150)
             assert actions[-1] == Action.STOP and grid.geodesic_distance(states[-1].position, b) < 3.0

@@ -7,12 +7,13 @@ All three follow the multi-step convention of `agents/base.py`: no reset between
   (default 0.02, the share of STOP in VLN-CE's training actions that its random baseline samples).
   Its Generator is re-seeded on every `reset` from (seed, episode id), so an episode's actions do not
   depend on which episodes ran before it (the evaluation runs episodes on several workers).
-* `OracleAgent`: the simulator's shortest-path follower towards the true current sub-goal; the
-  follower itself stops inside the radius. An upper bound, not a fair competitor.
+* `OracleAgent`: the shortest-path follower (`sim/follower.py`, on the `Simulator` protocol) towards
+  the true current sub-goal; the follower itself stops inside the radius. An upper bound, not a
+  fair competitor.
 * `FrontierAgent`: a classical modular agent (map, frontier exploration, detection, planning) that
   never reads the goal's position. Perception of *what* it sees is ground truth: the semantic
-  observation's instance ids are mapped to categories through the house's object list, as a perfect
-  object detector would. *Where* things are comes only from depth and pose (`agents/mapping.py`).
+  observation's instance ids are mapped to categories through the simulator's `scene_graph()`, as a
+  perfect object detector would. *Where* things are comes only from depth and pose (`agents/mapping.py`).
 """
 
 from __future__ import annotations
@@ -25,8 +26,9 @@ import numpy as np
 
 from navmem.agents.mapping import CostField, MapConfig, OccupancyMap, Plan, backproject
 from navmem.errors import NavmemError
-from navmem.sim.base import Action, AgentState, Observation, Simulator
 from navmem.agents.base import GoalSpec
+from navmem.sim.base import Action, AgentState, Observation, Simulator
+from navmem.sim.follower import ShortestPathFollower
 
 _MOVES = (Action.MOVE_FORWARD, Action.TURN_LEFT, Action.TURN_RIGHT)
 
@@ -72,8 +74,9 @@ class OracleAgent:
     """The shortest-path follower towards the true current sub-goal (uses privileged information)."""
 
     def __init__(self, sim: Simulator) -> None:
-        """Follow on `sim`'s navigation grid (read at every step: the simulator may load another house)."""
+        """Follow on `sim`'s loaded scene (read at every step: the simulator may load another)."""
         self.sim = sim
+        self.follower = ShortestPathFollower(sim)
         self.episode: GoalSpec | None = None
 
     def reset(self, episode: GoalSpec) -> None:
@@ -83,7 +86,7 @@ class OracleAgent:
     def act(self, obs: Observation) -> Action:
         """The follower's next action; STOP inside the goal's radius."""
         goal = self.episode.goals[_current_goal_index(self.episode, obs)]  # type: ignore[union-attr]
-        return self.sim.follower.next_action(obs.state, goal.position, goal.radius)  # type: ignore[attr-defined]
+        return self.follower.next_action(obs.state, goal.position, goal.radius)
 
 
 def category_of_instruction(instruction: str) -> str:
@@ -96,7 +99,7 @@ def category_of_instruction(instruction: str) -> str:
 
 
 @dataclass(frozen=True)
-class FrontierConfig:
+class FrontierAgentConfig:
     """Tunables of the frontier agent."""
 
     stop_distance: float = 1.0  # stop once the map path to the standing cell is shorter than this
@@ -119,8 +122,8 @@ class FrontierAgent:
     stopping at the radius' edge. The true goal position is never read.
     """
 
-    def __init__(self, sim: Simulator, seed: int = 0, config: FrontierConfig = FrontierConfig()) -> None:
-        """Uses `sim.config` (intrinsics) and `sim.house` (instance id -> category, the detector)."""
+    def __init__(self, sim: Simulator, seed: int = 0, config: FrontierAgentConfig = FrontierAgentConfig()) -> None:
+        """Uses `sim.config` (intrinsics) and `sim.scene_graph()` (instance id -> category, the detector)."""
         self.sim = sim
         self.config = config
         self.seed = int(seed)
@@ -128,7 +131,7 @@ class FrontierAgent:
         self.episode: GoalSpec | None = None
         self.map: OccupancyMap | None = None
         self._categories: dict[int, str] = {}
-        self._house_seed: int | None = None
+        self._scene_id: str | None = None
         self._subgoal = -1
         self._category = ""
         self._radius = 3.0
@@ -210,10 +213,10 @@ class FrontierAgent:
 
     # --- parts -----------------------------------------------------------------------------------
     def _refresh_categories(self) -> None:
-        house = self.sim.house  # type: ignore[attr-defined]
-        if house.seed != self._house_seed:
-            self._categories = {o.instance_id: o.category for o in house.objects}
-            self._house_seed = house.seed
+        graph = self.sim.scene_graph()
+        if graph.scene_id != self._scene_id:
+            self._categories = graph.categories()
+            self._scene_id = graph.scene_id
 
     def _goal_plan(self, field: CostField) -> tuple[Plan | None, bool]:
         """A plan towards the target object, and whether it leads to a standing cell in sight of it.

@@ -60,7 +60,11 @@ def camera_focal(config: SimConfig) -> float:
 
 
 def backproject(depth: np.ndarray, state: AgentState, config: SimConfig, stride: int = 1) -> np.ndarray:
-    """World points (N, 3) of the depth pixels (every `stride`-th row and column), row-major order."""
+    """World points (N, 3) of the depth pixels (every `stride`-th row and column), row-major order.
+
+    Heights are world y: the agent's floor (its base y) plus the camera height plus the ray's rise,
+    so the map works on any floor, not only one at y = 0.
+    """
     h, w = depth.shape
     f = camera_focal(config)
     rows = np.arange(0, h, stride)
@@ -70,12 +74,12 @@ def backproject(depth: np.ndarray, state: AgentState, config: SimConfig, stride:
     yn = -(rows + 0.5 - h / 2.0) / f  # up, per unit depth
     fwd = np.array([-math.sin(state.heading), 0.0, -math.cos(state.heading)])
     right = np.array([math.cos(state.heading), 0.0, -math.sin(state.heading)])
-    px, _, pz = state.position
-    cam = np.array([px, config.camera_height, pz])
+    px, py, pz = state.position
+    cam = np.array([px, py + config.camera_height, pz])
     lateral = d * xn[None, :]
     up = d * yn[:, None]
     pts = cam + d[..., None] * fwd + lateral[..., None] * right
-    pts[..., 1] = config.camera_height + up
+    pts[..., 1] = py + config.camera_height + up
     return pts.reshape(-1, 3)
 
 
@@ -192,7 +196,7 @@ class OccupancyMap:
         bd = body[sub].reshape(-1)
         self._mark(pts[fl, 0], pts[fl, 2], FREE)
         self._mark(pts[bd, 0], pts[bd, 2], OCCUPIED)
-        hs = pts[:, 1]
+        hs = pts[:, 1] - state.position[1]  # height above the agent's floor
         tl = (hs > cfg.sight_band[0]) & (hs < cfg.sight_band[1]) & valid[sub].reshape(-1)
         row, col = self.world_to_cell(pts[tl, 0], pts[tl, 2])
         keep = self.inside(row, col)

@@ -7,10 +7,10 @@ failed — it asks the model (greedy) for the next frontier or target, parses th
 `<coordinate>x, y</coordinate>` (map convention of `navmem.policies.coordinates`: x = world x, y = world z)
 and walks there with a local planner:
 
-- in the embedded simulator (it has `.snap` and `.follower`): the simulator's shortest-path
-  follower towards the snapped point;
-- otherwise: fast marching over the agent's own occupancy map (`navmem.agents.mapping`), from
-  depth and pose only.
+- with a simulator (any `Simulator`): the shortest-path follower (`sim/follower.py`) towards the
+  snapped point;
+- without one (or with planner="map"): fast marching over the agent's own occupancy map
+  (`navmem.agents.mapping`), from depth and pose only.
 
 It stops when the latest answer names the target and the agent is inside the goal's radius of that
 point (the radius is part of the task; the goal's position is never read). An answer that does not
@@ -38,8 +38,9 @@ import numpy as np
 
 from navmem.agents.mapping import MapConfig, OccupancyMap
 from navmem.errors import NavmemError
-from navmem.sim.base import Action, AgentState, Observation
 from navmem.agents.base import GoalSpec
+from navmem.sim.base import Action, AgentState, Observation, SimConfig, Simulator
+from navmem.sim.follower import ShortestPathFollower
 
 Vec3 = tuple[float, float, float]
 
@@ -106,7 +107,7 @@ class VLMAgent:
         self,
         navigator: Any,
         tokenizer: Any,
-        sim: Any = None,
+        sim: Simulator | None = None,
         config: VLMAgentConfig = VLMAgentConfig(),
         seed: int = 0,
     ) -> None:
@@ -119,6 +120,7 @@ class VLMAgent:
         self.navigator = navigator.eval()
         self.tokenizer = tokenizer
         self.sim = sim
+        self._follower = None if sim is None else ShortestPathFollower(sim)
         self.config = config
         self.seed = int(seed)
         end_id = tokenizer.convert_tokens_to_ids("<|im_end|>")
@@ -148,11 +150,7 @@ class VLMAgent:
         """New episode: empty memory (the prompt prefix only) and an empty map centred on the start."""
         self.episode = episode
         self._reset_state()
-        sim_config = getattr(self.sim, "config", None)
-        if sim_config is None:
-            from navmem.sim.base import SimConfig
-
-            sim_config = SimConfig()
+        sim_config = self._sim_config()
         self.map = OccupancyMap(episode.start_position, sim_config, self.config.map)
         self._instruction = episode.goals[0].instruction or episode.instruction
         self.memory.reset(self._prefix_ids())
@@ -259,14 +257,14 @@ class VLMAgent:
     def _uses_follower(self) -> bool:
         if self.config.planner is Planner.MAP:
             return False
-        has = self.sim is not None and hasattr(self.sim, "follower") and hasattr(self.sim, "snap")
+        has = self.sim is not None
         if self.config.planner is Planner.FOLLOWER and not has:
-            raise NavmemError("planner='follower' needs a simulator with .follower and .snap (the embedded one)")
+            raise NavmemError("planner='follower' needs a simulator: build the agent with sim=...")
         return has
 
     def _snap(self, point: Vec3) -> Vec3 | None:
         if self._uses_follower():
-            snapped = self.sim.snap(point, self.config.snap_distance)
+            snapped = self.sim.snap(point, self.config.snap_distance)  # type: ignore[union-attr]
             return None if snapped is None else tuple(float(v) for v in snapped)  # type: ignore[return-value]
         assert self.map is not None
         row, col = self.map.world_to_cell(point[0], point[2])
@@ -276,7 +274,7 @@ class VLMAgent:
     def _distance_to(self, state: AgentState, point: Vec3) -> float:
         """Walking distance to the agent's own point: geodesic with the follower, else on its map."""
         if self._uses_follower():
-            return float(self.sim.follower.distance(state.position, point))
+            return float(self._follower.distance(state.position, point))  # type: ignore[union-attr]
         assert self.map is not None
         straight = _xz_distance(state.position, point)
         if straight > self.episode.goals[self._subgoal].radius:  # type: ignore[union-attr]
@@ -291,7 +289,7 @@ class VLMAgent:
         if _xz_distance(state.position, point) <= self.config.reach_radius:
             return None
         if self._uses_follower():
-            action = self.sim.follower.next_action(state, point, self.config.reach_radius)
+            action = self._follower.next_action(state, point, self.config.reach_radius)  # type: ignore[union-attr]
             return None if action == Action.STOP else action
         assert self.map is not None
         targets = self.map.disc_targets(np.array([[point[0], point[2]]]), self.config.reach_radius)
@@ -326,10 +324,8 @@ class VLMAgent:
             raise NavmemError("agent.act called before agent.reset(episode)")
         return self.episode
 
-    def _sim_config(self) -> Any:
-        from navmem.sim.base import SimConfig
-
-        return getattr(self.sim, "config", None) or SimConfig()
+    def _sim_config(self) -> SimConfig:
+        return self.sim.config if self.sim is not None else SimConfig()
 
 
 def _xz_distance(a: tuple[float, ...], b: tuple[float, ...]) -> float:
@@ -404,7 +400,7 @@ def parse_vlm_options(options: Mapping[str, str], checkpoint: str | None = None)
 
 
 def build_vlm_agent(
-    sim: Any, seed: int = 0, checkpoint: str | None = None, options: Mapping[str, str] | None = None
+    sim: Simulator | None, seed: int = 0, checkpoint: str | None = None, options: Mapping[str, str] | None = None
 ) -> VLMAgent:
     """The agent from a saved navigator checkpoint, or — without one — a tiny random navigator.
 

@@ -4,26 +4,40 @@ from __future__ import annotations
 
 import argparse
 
+import math
+
 from navmem.errors import NavmemError
+
+MAX_HOUSES = 100_000  # houses one command may sample: a longer range is a typo, refused before any work
+MAX_SEED = 2**31 - 1
+MAX_SEED_ARG = 2**63 - 1  # the sampling seed: any int numpy accepts
 
 HELP = "sample move-to episodes (VLMB Stage 1) into DIR/episodes.json.gz and DIR/frames/"
 
 
 def parse_house_range(text: str) -> range:
-    """'A:B' -> range(A, B) (B excluded, as Python slices); a single 'A' means just house A."""
+    """'A:B' -> range(A, B) (B excluded, as Python slices); a single 'A' means just house A.
+
+    Bounded before anything is built from it: 0 <= A < B <= 2**31 - 1 and at most MAX_HOUSES houses.
+    """
     parts = text.split(":")
     try:
         if len(parts) == 1:
             a = int(parts[0])
-            return range(a, a + 1)
-        if len(parts) == 2:
+            b = a + 1
+        elif len(parts) == 2:
             a, b = int(parts[0]), int(parts[1])
-            if a < 0 or b < 0:
-                raise ValueError
-            return range(a, b)
+        else:
+            raise ValueError
     except ValueError:
-        pass
-    raise NavmemError(f"--houses {text!r}: expected A:B with 0 <= A (house seeds A..B-1), e.g. 0:10")
+        raise NavmemError(f"--houses {text!r}: expected A:B with 0 <= A < B (house seeds A..B-1), e.g. 0:10") from None
+    if a < 0 or b < 0 or a > MAX_SEED or b > MAX_SEED + 1:
+        raise NavmemError(f"--houses {text!r}: house seeds must lie in 0..{MAX_SEED}")
+    if b <= a:
+        raise NavmemError(f"--houses {text!r}: empty range, no house to sample (B must exceed A; B is excluded)")
+    if b - a > MAX_HOUSES:
+        raise NavmemError(f"--houses {text!r}: {b - a} houses is more than the {MAX_HOUSES} one run may sample")
+    return range(a, b)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -44,33 +58,47 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Sample, write frames then the episodes file, print a per-house summary."""
-    from navmem.data.moveto import MoveToConfig, houses_of_split, sample_moveto, write_moveto_dataset
+    from navmem.data.moveto import (
+        MAX_PER_HOUSE,
+        MAX_SEGMENTS,
+        MoveToConfig,
+        houses_of_split,
+        sample_moveto,
+        write_moveto_dataset,
+    )
+    from navmem.scene.house import scene_id_for_seed
 
+    # Every number is bounded before anything is sampled or allocated.
     houses = parse_house_range(args.houses)
-    seeds = houses_of_split(houses, args.split)
-    if not seeds:
-        raise NavmemError(f"--houses {args.houses} --split {args.split}: no house to sample from")
-    if args.per_house < 1:
-        raise NavmemError(f"--per-house must be >= 1, got {args.per_house}")
-    if args.segments < 1:
-        raise NavmemError(f"--segments must be >= 1, got {args.segments}")
+    if not 1 <= args.per_house <= MAX_PER_HOUSE:
+        raise NavmemError(f"--per-house must lie in 1..{MAX_PER_HOUSE}, got {args.per_house}")
+    if not 1 <= args.segments <= MAX_SEGMENTS:
+        raise NavmemError(f"--segments must lie in 1..{MAX_SEGMENTS}, got {args.segments}")
+    if not 0 <= args.seed <= MAX_SEED_ARG:
+        raise NavmemError(f"--seed must lie in 0..{MAX_SEED_ARG}, got {args.seed}")
     if not 16 <= args.size <= 2048:
         raise NavmemError(f"--size must lie in 16..2048, got {args.size}")
+    for flag, value in (("--min-distance", args.min_distance), ("--max-distance", args.max_distance)):
+        if not math.isfinite(value):
+            raise NavmemError(f"{flag} must be a finite number of metres, got {value}")
+    scene_ids = houses_of_split([scene_id_for_seed(s) for s in houses], args.split)
+    if not scene_ids:
+        raise NavmemError(f"--houses {args.houses} --split {args.split}: no house to sample from")
     from pathlib import Path
 
     config = MoveToConfig(size=args.size, min_distance=args.min_distance, max_distance=args.max_distance)
     # Frames go to disk house by house (only valid episodes have any); episodes.json.gz comes last.
-    result = sample_moveto(seeds, args.per_house, args.segments, args.seed, config,
+    result = sample_moveto(scene_ids, args.per_house, args.segments, args.seed, config,
                            frames_dir=Path(args.out) / "frames")
     for r in result.reports:
         why = ", ".join(f"{k}: {v}" for k, v in sorted(r.rejected.items())) or "-"
-        print(f"house {r.house_seed:5d} ({r.split}): {r.found}/{r.requested} episodes in {r.attempts} attempts"
+        print(f"{r.scene_id} ({r.split}): {r.found}/{r.requested} episodes in {r.attempts} attempts"
               f" (rejected: {why})")
     if not result.episodes:
         raise NavmemError(f"no valid episode found in houses {args.houses} (split {args.split}); nothing written")
     path = write_moveto_dataset(args.out, result)
-    wanted = len(seeds) * args.per_house
+    wanted = len(scene_ids) * args.per_house
     print(f"wrote {len(result.episodes)}/{wanted} episodes ({args.segments} segment(s) each) from "
-          f"{len(seeds)} house(s) to {path}")
+          f"{len(scene_ids)} house(s) to {path}")
     return 0
 

@@ -17,7 +17,7 @@ import numpy as np
 from PIL import Image
 
 from navmem.errors import NavmemError
-from navmem.scene.house import House
+from navmem.sim.base import Navigable, SceneGraph
 
 HELP = "generate a house: house.json, a top-down map and first-person views"
 
@@ -40,20 +40,27 @@ def _save_png(path: Path, image: np.ndarray) -> None:
     tmp.replace(path)
 
 
-def view_poses(house: House, navgrid: object, count: int, rng: np.random.Generator) -> list[tuple[tuple[float, float, float], float]]:
+MAX_SEED = 2**31 - 1  # house seeds are non-negative 31-bit integers (numpy's seed range, a portable int)
+MAX_VIEWS = 64
+MAX_SIZE = 2048
+MAX_PX_PER_M = 400.0
+
+
+def view_poses(graph: SceneGraph, sim: Navigable, count: int,
+               rng: np.random.Generator) -> list[tuple[tuple[float, float, float], float]]:
     """`count` (position, heading) pairs: navigable points near a room's edge facing its centre."""
-    furnished = {r.room_id: 0 for r in house.rooms}
-    for o in house.objects:
+    furnished = {r.room_id: 0 for r in graph.rooms}
+    for o in graph.objects:
         if not o.is_structural and o.room_id in furnished:
             furnished[o.room_id] += 1
-    rooms = sorted(house.rooms, key=lambda r: (-furnished[r.room_id], r.room_id))
+    rooms = sorted(graph.rooms, key=lambda r: (-furnished[r.room_id], r.room_id))
     poses = []
     for k in range(count):
         room = rooms[k % len(rooms)]
         cx, cz = (room.bounds[0] + room.bounds[2]) / 2, (room.bounds[1] + room.bounds[3]) / 2
         best, best_d = None, -1.0
         for _ in range(400):
-            p = navgrid.sample_navigable(rng)  # type: ignore[attr-defined]
+            p = sim.sample_navigable(rng)
             x0, z0, x1, z1 = room.bounds
             if not (x0 + 0.5 < p[0] < x1 - 0.5 and z0 + 0.5 < p[2] < z1 - 0.5):  # not in a doorway
                 continue
@@ -61,8 +68,8 @@ def view_poses(house: House, navgrid: object, count: int, rng: np.random.Generat
             if d > best_d:
                 best, best_d = p, d
         if best is None:  # no navigable point in this room: anywhere, looking at its room's centre
-            best = navgrid.sample_navigable(rng)  # type: ignore[attr-defined]
-            r = house.room_at(best[0], best[2])
+            best = sim.sample_navigable(rng)
+            r = graph.room_at(best[0], best[2])
             if r is not None:
                 cx, cz = (r.bounds[0] + r.bounds[2]) / 2, (r.bounds[1] + r.bounds[3]) / 2
         # heading h faces (-sin h, -cos h): solve for the direction to the centre
@@ -71,38 +78,52 @@ def view_poses(house: House, navgrid: object, count: int, rng: np.random.Generat
     return poses
 
 
+def check_arguments(args: argparse.Namespace) -> None:
+    """Bound every number before anything is generated or allocated; NavmemError naming the flag."""
+    if not 0 <= args.seed <= MAX_SEED:
+        raise NavmemError(f"--seed must lie in 0..{MAX_SEED}, got {args.seed}")
+    if not 0 <= args.views <= MAX_VIEWS:
+        raise NavmemError(f"--views must lie in 0..{MAX_VIEWS}, got {args.views}")
+    if not 8 <= args.size <= MAX_SIZE:
+        raise NavmemError(f"--size must lie in 8..{MAX_SIZE}, got {args.size}")
+    if not (math.isfinite(args.px_per_m) and 0 < args.px_per_m <= MAX_PX_PER_M):
+        raise NavmemError(f"--px-per-m must lie in (0, {MAX_PX_PER_M:g}], got {args.px_per_m}")
+    if args.rooms is not None and not 4 <= args.rooms <= 12:
+        raise NavmemError(f"--rooms must lie in 4..12, got {args.rooms}")
+
+
 def run(args: argparse.Namespace) -> int:
     """Generate, save and render; prints the files written."""
     from navmem.scene.generate import generate_house
     from navmem.scene.topdown import render_topdown
 
-    if args.views < 0 or args.size < 8:
-        raise NavmemError(f"--views must be >= 0 and --size >= 8, got {args.views} and {args.size}")
+    check_arguments(args)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     house = generate_house(args.seed, args.rooms)
     house.save(out / "house.json")
     markers = []
-    navigable = None
+    topdown = None
     if args.views:
         # lazy: the simulator pulls in the renderer (moderngl) only when views are asked for
         from navmem.sim.base import AgentState, SimConfig
-        from navmem.sim.embedded import EmbeddedSimulator
+        from navmem.sim.embedded import embedded_factory
 
-        sim = EmbeddedSimulator(SimConfig(width=args.size, height=args.size, renderer=args.renderer), house)
+        sim = embedded_factory(SimConfig(width=args.size, height=args.size, renderer=args.renderer), house)()
         try:
-            grid = sim.navgrid
-            navigable = (grid.navigable, grid.origin, grid.cell)
-            for k, (pos, heading) in enumerate(view_poses(house, grid, args.views, np.random.default_rng(args.seed))):
+            graph = sim.scene_graph()
+            for k, (pos, heading) in enumerate(view_poses(graph, sim, args.views, np.random.default_rng(args.seed))):
                 obs = sim.set_state(AgentState(pos, heading))
                 _save_png(out / f"view_{k}.png", obs.rgb)
-                ahead = (pos[0] - 0.6 * math.sin(heading), 0.0, pos[2] - 0.6 * math.cos(heading))
+                ahead = (pos[0] - 0.6 * math.sin(heading), pos[1], pos[2] - 0.6 * math.cos(heading))
                 markers += [(ahead, (255, 140, 0), 3, "circle"), (pos, (30, 90, 230), 6, "circle")]
                 print(out / f"view_{k}.png")
+            topdown = sim.render_topdown(markers=markers, px_per_m=args.px_per_m, show_navigable=True, labels=True)
         finally:
             sim.close()
-    _save_png(out / "topdown.png", render_topdown(house, markers=markers, px_per_m=args.px_per_m,
-                                                  navigable=navigable, labels=True))
+    if topdown is None:
+        topdown = render_topdown(house, markers=markers, px_per_m=args.px_per_m, labels=True)
+    _save_png(out / "topdown.png", topdown)
     print(out / "house.json")
     print(out / "topdown.png")
     return 0

@@ -49,8 +49,8 @@ from navmem.data.chat import ChatClient, ChatSettings, system_message, user_mess
 from navmem.data.moveto import EXCLUDED_CATEGORIES
 from navmem.errors import NavmemError
 from navmem.scene.categories import CATEGORIES, COLORS, MATERIALS
-from navmem.scene.house import House, SceneObject
-from navmem.sim.base import AgentState
+from navmem.scene.house import SceneObject
+from navmem.sim.base import AgentState, SceneGraph
 from navmem.sim.renderer import AMBIENT
 
 UNCERTAINTY_WORDS: tuple[str, ...] = (
@@ -135,7 +135,7 @@ class View:
     segment: int
     base_instruction: str
     target_id: int
-    house: House
+    scene: SceneGraph  # the simulator's `scene_graph()`
     state: AgentState
     rgb: np.ndarray  # (H, W, 3) uint8
     semantic: np.ndarray  # (H, W) int32 ids, -1 = nothing
@@ -143,7 +143,7 @@ class View:
     @property
     def target(self) -> SceneObject:
         """The target object."""
-        return self.house.object(self.target_id)
+        return self.scene.object(self.target_id)
 
 
 class Enricher(Protocol):
@@ -271,7 +271,7 @@ def size_class(obj: SceneObject) -> str:
     return "large" if f >= 0.75 else "small" if f <= 0.25 else ""
 
 
-def doorway_header(house: House, room_a: int, room_b: int) -> list[int]:
+def doorway_header(house: SceneGraph, room_a: int, room_b: int) -> list[int]:
     """Instance ids of the "door" headers over doorways joining rooms a and b."""
     ids = []
     for door in house.doors:
@@ -314,7 +314,7 @@ class GroundTruthEnricher:
 
     def facts(self, view: View) -> Facts:
         """Every attribute and relation the view supports for its target."""
-        cfg, house, target = self.config, view.house, view.target
+        cfg, house, target = self.config, view.scene, view.target
         counts = pixel_counts(view.semantic)
         tmask = view.semantic == target.instance_id
         if not tmask.any():

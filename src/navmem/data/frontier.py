@@ -48,8 +48,9 @@ from navmem.data.moveto import split_of
 from navmem.data.shard import Shard
 from navmem.errors import NavmemError
 from navmem.policies.coordinates import format_answer, world_to_map
-from navmem.scene.house import scene_id_for_seed
-from navmem.sim.base import Action, AgentState
+from navmem.scene.house import scene_seed
+from navmem.sim.base import Action, AgentState, Observation, Simulator
+from navmem.sim.follower import ShortestPathFollower
 
 Vec3 = tuple[float, float, float]
 FRONTIER_SNAP = 0.3  # metres: a map frontier cell must lie this close to the true navigable grid
@@ -77,9 +78,38 @@ class FrontierConfig:
     attempts_per_episode: int = 20  # start poses tried per episode before giving it up
     map_cell: float = 0.05
 
+    def __post_init__(self) -> None:
+        check_exploration_settings(self.p_best, self.goal_kinds, self.decision_interval, self.max_steps,
+                                   self.attempts_per_episode, self.map_cell, self.size)
+        if self.episodes_per_house < 1:
+            raise NavmemError(f"frontier config: episodes_per_house must be >= 1, got {self.episodes_per_house}")
+        if not (math.isfinite(self.min_distance) and math.isfinite(self.max_distance)
+                and 0.0 <= self.min_distance <= self.max_distance):
+            raise NavmemError(f"frontier config: need 0 <= min_distance <= max_distance (finite), got "
+                              f"{self.min_distance}, {self.max_distance}")
+
+
+def check_exploration_settings(p_best: float, goal_kinds: tuple[str, ...], decision_interval: int, max_steps: int,
+                               attempts: int, map_cell: float, size: int) -> None:
+    """NavmemError naming the first exploration setting under which no sample could ever be made."""
+    if not (math.isfinite(p_best) and 0.0 <= p_best <= 1.0):
+        raise NavmemError(f"p_best must lie in [0, 1], got {p_best}")
+    if not goal_kinds or any(k not in GOAL_KINDS for k in goal_kinds):
+        raise NavmemError(f"goal_kinds {goal_kinds!r} must be a non-empty subset of {GOAL_KINDS}")
+    if decision_interval < 1:
+        raise NavmemError(f"decision_interval must be >= 1 step, got {decision_interval}")
+    if max_steps < 1:
+        raise NavmemError(f"the step cap must be >= 1 (no step, no decision), got {max_steps}")
+    if attempts < 1:
+        raise NavmemError(f"the attempt budget must be >= 1, got {attempts}")
+    if not (math.isfinite(map_cell) and 0.0 < map_cell <= 1.0):
+        raise NavmemError(f"map_cell must lie in (0, 1] metres, got {map_cell}")
+    if not 8 <= size <= 4096:
+        raise NavmemError(f"size must lie in 8..4096 pixels, got {size}")
+
 
 @dataclass
-class Decision:
+class SubgoalDecision:
     """One decision: the chosen sub-goal and the frontier bookkeeping behind it."""
 
     step: int  # index of the step the decision is taken at
@@ -93,7 +123,7 @@ class Decision:
     chosen: int = -1  # index into frontiers
     best: int = -1
     drew_best: bool = False
-    fallback: Decision | None = None  # the frontier choice at a target decision (`always_frontier`)
+    fallback: SubgoalDecision | None = None  # the frontier choice at a target decision (`always_frontier`)
 
     @property
     def costs(self) -> list[float]:
@@ -114,9 +144,11 @@ class Decision:
 class Explorer:
     """An agent that maps, records every step, and walks with the follower (module doc)."""
 
-    def __init__(self, sim, start: AgentState, config: FrontierConfig, images: tuple[np.ndarray, ...] = ()) -> None:
+    def __init__(self, sim: Simulator, start: AgentState, config: FrontierConfig,
+                 images: tuple[np.ndarray, ...] = ()) -> None:
         """Store `images` (goal images) as the first frames, place the agent at `start`, observe, map."""
         self.sim, self.config = sim, config
+        self.follower = ShortestPathFollower(sim)
         self.map = OccupancyMap(start.position, sim.config, MapConfig(cell=config.map_cell))
         self.poses: list[AgentState] = []
         self.actions: list[int] = []
@@ -144,7 +176,7 @@ class Explorer:
         self.frames.append(frame)
         return len(self.frames) - 1
 
-    def _observe(self, obs) -> None:
+    def _observe(self, obs: Observation) -> None:
         self.poses.append(obs.state)
         self.actions.append(-1)
         self.step_frames.append(self.add_image(obs.rgb.copy()))
@@ -184,30 +216,27 @@ class Explorer:
         labels, n = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))
         if n == 0:
             return []
-        grid = self.sim.navgrid
-        island = grid.island_of(self.state.position)
+        sim, y = self.sim, self.state.position[1]  # frontiers lie on the agent's own floor
+        island = sim.island_of(self.state.position)
         points: list[Vec3] = []
         for k, sl in enumerate(ndimage.find_objects(labels), start=1):
             rows, cols = np.nonzero(labels[sl] == k)
             rows, cols = rows + sl[0].start, cols + sl[1].start
             i = int(np.argmin((rows - rows.mean()) ** 2 + (cols - cols.mean()) ** 2))
             x, z = self.map.cell_to_world(int(rows[i]), int(cols[i]))
-            p = grid.snap((x, grid.floor_y, z), max_distance=FRONTIER_SNAP)
-            if p is not None and grid.island_of(p) == island and not any(
+            p = sim.snap((x, y, z), FRONTIER_SNAP)
+            if p is not None and sim.island_of(p) == island and not any(
                     math.hypot(p[0] - q[0], p[2] - q[2]) < self.config.subgoal_radius for q in self.refused):
                 points.append(p)
         return points
 
-    def frontier_decision(self, goal: GoalSpec, rng: np.random.Generator) -> Decision | None:
+    def frontier_decision(self, goal: GoalSpec, rng: np.random.Generator) -> SubgoalDecision | None:
         """Choose a frontier (rule 3): least-cost with probability p_best, else another uniformly."""
         points = self.frontier_points()
         if not points:
             return None
-        grid = self.sim.navgrid
-        xs = np.array([p[0] for p in points])
-        zs = np.array([p[2] for p in points])
-        to_agent = grid.distances([self.state.position], xs, zs)
-        to_target = grid.distances(list(goal.points), xs, zs)
+        to_agent = self.sim.geodesic_distances(points, self.state.position)
+        to_target = self.sim.geodesic_distances(points, list(goal.points))
         keep = np.isfinite(to_agent) & np.isfinite(to_target) & (to_agent >= self.config.min_frontier_distance)
         if not keep.any():
             return None
@@ -222,35 +251,33 @@ class Explorer:
             others = [j for j in range(len(idx)) if j != best]
             chosen = others[int(rng.integers(len(others)))]
         kept = [points[j] for j in idx]
-        return Decision(
+        return SubgoalDecision(
             step=self.t, kind="frontier", point=kept[chosen],
             frontiers=[world_to_map(p) for p in kept],
             agent_costs=[float(c) for c in agent_costs], target_costs=[float(c) for c in target_costs],
             chosen=chosen, best=best, drew_best=drew_best,
         )
 
-    def target_decision(self, goal: GoalSpec, since: int = 0) -> Decision | None:
+    def target_decision(self, goal: GoalSpec, since: int = 0) -> SubgoalDecision | None:
         """The target as sub-goal if one was seen at a step >= since: the nearest seen one (geodesic)."""
         seen = self.last_seen(goal.object_ids, since)
         if not seen:
             return None
-        grid = self.sim.navgrid
         ids = sorted(seen)
         pts = [goal.point_of(i) for i in ids]
-        d = grid.distances([self.state.position], np.array([p[0] for p in pts]), np.array([p[2] for p in pts]))
+        d = self.sim.geodesic_distances(pts, self.state.position)
         k = int(np.argmin(d))
-        return Decision(step=self.t, kind="target", point=pts[k], target_id=ids[k], seen_step=seen[ids[k]])
+        return SubgoalDecision(step=self.t, kind="target", point=pts[k], target_id=ids[k], seen_step=seen[ids[k]])
 
     def walk(self, point: Vec3, radius: float, limit: int, watch: tuple[int, ...] = ()) -> str:
         """Follow towards `point` for at most `limit` steps: 'reached', 'stopped', 'sighted' or 'limit'.
 
         'sighted': one of the `watch` instances came into view for the first time.
         """
-        follower = self.sim.follower
         for _ in range(limit):
-            action = follower.next_action(self.state, point, radius)
+            action = self.follower.next_action(self.state, point, radius)
             if action == Action.STOP:
-                d = self.sim.navgrid.geodesic_distance(self.state.position, point)
+                d = self.sim.geodesic_distance(self.state.position, point)
                 return "reached" if d <= radius else "stopped"
             before = {i for i in watch if i in self.sightings}
             self.act(action)
@@ -259,14 +286,13 @@ class Explorer:
         return "limit"
 
 
-def sample_start(sim, goal: GoalSpec, rng: np.random.Generator, config: FrontierConfig) -> AgentState | str:
+def sample_start(sim: Simulator, goal: GoalSpec, rng: np.random.Generator, config: FrontierConfig) -> AgentState | str:
     """A start pose on the largest island, in distance range of the goal, with no target in view.
 
     "In view" covers every heading of the opening spin when there is one.
     """
-    grid = sim.navgrid
-    p = grid.sample_navigable(rng, grid.largest_island)
-    d = grid.geodesic_distance(p, list(goal.points))
+    p = sim.sample_navigable(rng, island=0)  # island 0: the largest
+    d = sim.geodesic_distance(p, list(goal.points))
     if not (config.min_distance <= d <= config.max_distance):
         return "start out of range"
     state = AgentState(p, float(rng.uniform(-math.pi, math.pi)))
@@ -281,21 +307,21 @@ def sample_start(sim, goal: GoalSpec, rng: np.random.Generator, config: Frontier
     return state
 
 
-def check_simulator(sim, size: int) -> None:
+def check_simulator(sim: Simulator, size: int) -> None:
     """NavmemError unless the simulator renders `size` x `size` frames."""
     if sim.config.width != size or sim.config.height != size:
         raise NavmemError(f"the simulator renders {sim.config.width}x{sim.config.height} frames but the config "
                           f"asks for size={size}: build it with SimConfig(width={size}, height={size})")
 
 
-def run_episode(explorer: Explorer, goal: GoalSpec, rng: np.random.Generator, config: FrontierConfig,
-                step_limit: int, always_frontier: bool = False) -> tuple[list[Decision], str]:
+def explore_episode(explorer: Explorer, goal: GoalSpec, rng: np.random.Generator, config: FrontierConfig,
+                    step_limit: int, always_frontier: bool = False) -> tuple[list[SubgoalDecision], str]:
     """Explore towards `goal` until it is reached or `step_limit` steps; the decisions and how it ended.
 
     With `always_frontier`, a target decision also carries the frontier choice it overrides
-    (`Decision.fallback`), for samples whose memory window no longer shows the target.
+    (`SubgoalDecision.fallback`), for samples whose memory window no longer shows the target.
     """
-    decisions: list[Decision] = []
+    decisions: list[SubgoalDecision] = []
     idle = 0
     while explorer.t < step_limit:
         decision = explorer.target_decision(goal)
@@ -326,7 +352,7 @@ def run_episode(explorer: Explorer, goal: GoalSpec, rng: np.random.Generator, co
     return decisions, "step limit"
 
 
-def sample_row(episode_id: str, index: int, pipeline: str, goal: GoalSpec, decision: Decision,
+def sample_row(episode_id: str, index: int, pipeline: str, goal: GoalSpec, decision: SubgoalDecision,
                memory: list[int], target_action: int, goal_image_frame: int, extra: dict) -> dict:
     """One `samples` row for a decision (see `navmem.data.shard`)."""
     x, y = world_to_map(decision.point)
@@ -358,17 +384,12 @@ def step_rows(episode_id: str, explorer: Explorer) -> list[dict]:
     ]
 
 
-def generate_shard(house_seed: int, config: FrontierConfig, sim) -> Shard:
-    """Frontier-subgoal episodes and samples for one house (module doc); deterministic in its arguments."""
+def generate_shard(scene_id: str, config: FrontierConfig, sim: Simulator) -> Shard:
+    """Frontier-subgoal episodes and samples for one scene (module doc); deterministic in its arguments."""
     check_simulator(sim, config.size)
-    if not 0.0 <= config.p_best <= 1.0:
-        raise NavmemError(f"p_best must lie in [0, 1], got {config.p_best}")
-    if not config.goal_kinds or any(k not in GOAL_KINDS for k in config.goal_kinds):
-        raise NavmemError(f"goal_kinds {config.goal_kinds!r} must be a non-empty subset of {GOAL_KINDS}")
-    rng = np.random.default_rng([int(config.seed), int(house_seed)])
-    scene_id = scene_id_for_seed(int(house_seed))
+    rng = np.random.default_rng([int(config.seed), scene_seed(scene_id)])
     sim.load_scene(scene_id)
-    shard = Shard(house_seed=int(house_seed))
+    shard = Shard(scene_id=scene_id)
     candidates = goal_candidates(sim)
     used: set[int] = set()
     settings = {"name": "frontier", **asdict(config)}
@@ -383,7 +404,7 @@ def generate_shard(house_seed: int, config: FrontierConfig, sim) -> Shard:
         image_frame = -1 if goal.image is None else 0
         if config.initial_spin:
             explorer.spin()
-        decisions, outcome = run_episode(explorer, goal, rng, config, config.max_steps)
+        decisions, outcome = explore_episode(explorer, goal, rng, config, config.max_steps)
         if not decisions:
             shard.rejected[f"no decision ({outcome})"] += 1
             continue
@@ -399,14 +420,14 @@ def generate_shard(house_seed: int, config: FrontierConfig, sim) -> Shard:
                 "goal_image_frame": image_frame, "decisions": len(decisions),
                 "kinds": dict(Counter(d.kind for d in decisions)), "config": settings}
         shard.episodes.append({
-            "episode_id": episode_id, "house_seed": int(house_seed), "scene_id": scene_id,
-            "split": split_of(int(house_seed)), "pipeline": "frontier", "instruction": goal.instruction,
+            "episode_id": episode_id, "scene_id": scene_id,
+            "split": split_of(scene_id), "pipeline": "frontier", "instruction": goal.instruction,
             "num_steps": len(explorer.poses), "info_json": json.dumps(info, sort_keys=True),
         })
     return shard
 
 
-def _find_episode(sim, kind: str, candidates: dict[int, Vec3], rng: np.random.Generator, used: set[int],
+def _find_episode(sim: Simulator, kind: str, candidates: dict[int, Vec3], rng: np.random.Generator, used: set[int],
                   config: FrontierConfig, rejected: Counter) -> tuple[GoalSpec, AgentState] | None:
     """A goal of `kind` and a valid start for it, within the attempt budget; reasons go to `rejected`."""
     for _ in range(config.attempts_per_episode):

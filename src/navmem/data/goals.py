@@ -29,7 +29,7 @@ import numpy as np
 from navmem.data.moveto import EXCLUDED_CATEGORIES, snap_goal
 from navmem.errors import NavmemError
 from navmem.scene.house import House, SceneObject
-from navmem.sim.base import AgentState
+from navmem.sim.base import AgentState, SceneGraph, Simulator
 
 Vec3 = tuple[float, float, float]
 
@@ -82,16 +82,14 @@ class GoalSpec:
         return info
 
 
-def goal_candidates(sim) -> dict[int, Vec3]:
-    """Eligible goal objects of the simulator's house (module doc): instance id -> snapped point."""
-    grid = sim.navgrid
-    main = grid.largest_island
+def goal_candidates(sim: Simulator) -> dict[int, Vec3]:
+    """Eligible goal objects of the simulator's scene (module doc): instance id -> snapped point."""
     out: dict[int, Vec3] = {}
-    for obj in sim.house.objects:
+    for obj in sim.scene_graph().objects:
         if not obj.category or obj.category in EXCLUDED_CATEGORIES:
             continue
         p = snap_goal(sim, obj)
-        if p is not None and grid.island_of(p) == main:
+        if p is not None and sim.island_of(p) == 0:  # island 0: the largest
             out[obj.instance_id] = p
     return out
 
@@ -106,14 +104,12 @@ def category_instruction(category: str) -> str:
     return f"find {article(category)} {category}"
 
 
-def _room_kind(house: House, room_id: int) -> str | None:
-    for room in house.rooms:
-        if room.room_id == room_id:
-            return room.kind
-    return None
+def _room_kind(house: SceneGraph | House, room_id: int) -> str | None:
+    room = next((r for r in house.rooms if r.room_id == room_id), None)
+    return None if room is None else room.kind
 
 
-def describe_object(house: House, obj: SceneObject) -> tuple[str, dict] | None:
+def describe_object(house: SceneGraph | House, obj: SceneObject) -> tuple[str, dict] | None:
     """A GOAT-style description of `obj` from the scene graph, and its facts; None if not unique."""
     room = _room_kind(house, obj.room_id)
     if room is None:
@@ -149,23 +145,18 @@ def _xz(obj: SceneObject) -> tuple[float, float]:
     return (float(obj.position[0]), float(obj.position[2]))
 
 
-def render_goal_image(sim, obj: SceneObject, rng: np.random.Generator, min_fraction: float) -> GoalImage | None:
+def render_goal_image(sim: Simulator, obj: SceneObject, rng: np.random.Generator,
+                      min_fraction: float) -> GoalImage | None:
     """A frame of `obj` from a navigable pose in its room facing it (module doc); None if none sees it."""
-    grid = sim.navgrid
     cx, cz = _xz(obj)
     lo, hi = IMAGE_DISTANCE
-    r0, c0 = grid.world_to_cell((cx - hi, 0.0, cz - hi))
-    r1, c1 = grid.world_to_cell((cx + hi, 0.0, cz + hi))
-    r0, c0 = max(r0, 0), max(c0, 0)
-    r1, c1 = min(r1 + 1, grid.shape[0]), min(c1 + 1, grid.shape[1])
-    if r0 >= r1 or c0 >= c1:
+    pts = sim.navigable_points(within=(cx - hi, cz - hi, cx + hi, cz + hi))
+    if not len(pts):
         return None
-    rows, cols = np.nonzero(grid.navigable[r0:r1, c0:c1])
-    xs = grid.origin[0] + (cols + c0 + 0.5) * grid.cell
-    zs = grid.origin[1] + (rows + r0 + 0.5) * grid.cell
+    xs, ys, zs = pts[:, 0], pts[:, 1], pts[:, 2]
     d = np.hypot(xs - cx, zs - cz)
     ok = (d >= lo) & (d <= hi)
-    room = next((r for r in sim.house.rooms if r.room_id == obj.room_id), None)
+    room = sim.scene_graph().room(obj.room_id)
     if room is not None:
         x0, z0, x1, z1 = room.bounds
         ok &= (xs >= x0) & (xs <= x1) & (zs >= z0) & (zs <= z1)
@@ -177,7 +168,7 @@ def render_goal_image(sim, obj: SceneObject, rng: np.random.Generator, min_fract
     for i in np.sort(picks):  # sorted: the render order (and the tie-break) depends only on the draw
         x, z = float(xs[i]), float(zs[i])
         heading = math.atan2(-(cx - x), -(cz - z))  # forward = (-sin h, -cos h) points at the object
-        pose = AgentState((x, grid.floor_y, z), heading)
+        pose = AgentState((x, float(ys[i]), z), heading)
         obs = sim.set_state(pose)
         frac = float(np.count_nonzero(obs.semantic == obj.instance_id)) / obs.semantic.size
         if frac >= min_fraction and (best is None or frac > best.fraction):
@@ -186,11 +177,11 @@ def render_goal_image(sim, obj: SceneObject, rng: np.random.Generator, min_fract
 
 
 def make_goal(
-    sim, kind: str, target: int | str, candidates: dict[int, Vec3], rng: np.random.Generator,
+    sim: Simulator, kind: str, target: int | str, candidates: dict[int, Vec3], rng: np.random.Generator,
     min_image_fraction: float = 0.02,
 ) -> GoalSpec | str:
     """A goal of `kind` for an instance id (description, image) or a category; a reason string on failure."""
-    house = sim.house
+    house = sim.scene_graph()
     if kind == "category":
         category = str(target)
         ids = tuple(sorted(i for i in candidates if house.object(i).category == category))
@@ -217,13 +208,13 @@ def make_goal(
 
 
 def pick_goal(
-    sim, kind: str, candidates: dict[int, Vec3], rng: np.random.Generator, used: set[int],
+    sim: Simulator, kind: str, candidates: dict[int, Vec3], rng: np.random.Generator, used: set[int],
     min_image_fraction: float = 0.02, tries: int = 6,
 ) -> GoalSpec | str:
     """A random goal of `kind`, preferring instances not in `used`; the last failure's reason if none."""
     if not candidates:
         return "no goal objects"
-    house = sim.house
+    house = sim.scene_graph()
     ids = sorted(candidates)
     fresh = [i for i in ids if i not in used] or ids
     reason = "no goal objects"

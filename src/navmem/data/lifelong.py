@@ -6,7 +6,7 @@ so a target seen during an earlier sub-task is walked to directly (GOAT's memory
 goals cycle through GOAT's kinds (category, language description, goal image; `data/goals.py`),
 prefer objects not yet used in the episode, and lie at least `min_distance` (geodesic) from where
 the previous sub-task ended. Each sub-task is explored exactly as in the frontier pipeline
-(`data/frontier.Explorer`, `run_episode`): frontier sub-goals ranked by geodesic cost to the
+(`data/frontier.Explorer`, `explore_episode`): frontier sub-goals ranked by geodesic cost to the
 target, the target once seen, the follower walking, until the target is reached or
 `max_steps_per_subtask` steps. A goal image is stored as a frame (not a step) when its sub-task
 begins.
@@ -38,13 +38,22 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from navmem.data.frontier import Decision, Explorer, FrontierConfig, check_simulator, run_episode, sample_row, step_rows
+from navmem.data.frontier import (
+    Explorer,
+    FrontierConfig,
+    SubgoalDecision,
+    check_exploration_settings,
+    check_simulator,
+    explore_episode,
+    sample_row,
+    step_rows,
+)
 from navmem.data.goals import GOAL_KINDS, GoalSpec, goal_candidates, pick_goal
 from navmem.data.moveto import split_of
 from navmem.data.shard import Shard
 from navmem.errors import NavmemError
-from navmem.scene.house import scene_id_for_seed
-from navmem.sim.base import Action, AgentState
+from navmem.scene.house import scene_seed
+from navmem.sim.base import Action, AgentState, Simulator
 
 MEMORY_LENGTHS: tuple[int, ...] = (50, 100, 200, 500)
 
@@ -74,6 +83,9 @@ class LifelongConfig:
     attempts_per_subtask: int = 20
     map_cell: float = 0.05
 
+    def __post_init__(self) -> None:
+        _validate(self)
+
     def explorer_config(self) -> FrontierConfig:
         """The frontier settings the explorer of every sub-task runs with."""
         return FrontierConfig(
@@ -93,7 +105,7 @@ class Subtask:
     goal: GoalSpec
     image_frame: int  # frame index of its goal image, -1 without one
     first_step: int
-    decisions: list[Decision]
+    decisions: list[SubgoalDecision]
     outcome: str
     seen_before: bool  # a target was already in the memory when the sub-task began (GOAT's reuse case)
 
@@ -109,9 +121,21 @@ def _validate(config: LifelongConfig) -> None:
         raise NavmemError(f"p_best must lie in [0, 1], got {config.p_best}")
     if not config.goal_kinds or any(k not in GOAL_KINDS for k in config.goal_kinds):
         raise NavmemError(f"goal_kinds {config.goal_kinds!r} must be a non-empty subset of {GOAL_KINDS}")
+    if config.episodes_per_house < 1:
+        raise NavmemError(f"lifelong config: episodes_per_house must be >= 1, got {config.episodes_per_house}")
+    if not math.isfinite(config.min_distance) or config.min_distance < 0:
+        raise NavmemError(f"lifelong config: min_distance must be a finite distance >= 0, got {config.min_distance}")
+    # A window of L steps needs L steps: with every memory length above the whole episode's step
+    # budget, no sample could ever be cut.
+    budget = config.max_subtasks * config.max_steps_per_subtask + (360 if config.initial_spin else 0)
+    if min(int(n) for n in config.memory_lengths) > budget:
+        raise NavmemError(f"lifelong config: the shortest memory length {min(config.memory_lengths)} exceeds the "
+                          f"most steps an episode can have ({budget}): no sample could be made")
+    check_exploration_settings(config.p_best, config.goal_kinds, config.decision_interval,
+                               config.max_steps_per_subtask, config.attempts_per_subtask, config.map_cell, config.size)
 
 
-def _next_goal(sim, explorer: Explorer, kind: str, candidates: dict, rng: np.random.Generator, used: set[int],
+def _next_goal(sim: Simulator, explorer: Explorer, kind: str, candidates: dict, rng: np.random.Generator, used: set[int],
                config: LifelongConfig, rejected: Counter) -> GoalSpec | None:
     """A goal of `kind` at least min_distance away from the agent, within the attempt budget."""
     for _ in range(config.attempts_per_subtask):
@@ -119,7 +143,7 @@ def _next_goal(sim, explorer: Explorer, kind: str, candidates: dict, rng: np.ran
         if isinstance(goal, str):
             rejected[f"subtask goal: {goal}"] += 1
             continue
-        d = sim.navgrid.geodesic_distance(explorer.state.position, list(goal.points))
+        d = sim.geodesic_distance(explorer.state.position, list(goal.points))
         if not (math.isfinite(d) and d >= config.min_distance):
             rejected["subtask goal: too close or unreachable"] += 1
             continue
@@ -127,12 +151,11 @@ def _next_goal(sim, explorer: Explorer, kind: str, candidates: dict, rng: np.ran
     return None
 
 
-def run_lifelong(sim, rng: np.random.Generator, config: LifelongConfig, candidates: dict,
+def run_lifelong(sim: Simulator, rng: np.random.Generator, config: LifelongConfig, candidates: dict,
                  rejected: Counter) -> tuple[Explorer, list[Subtask]]:
     """One lifelong episode: a start, then sub-tasks without reset (module doc)."""
     explorer_config = config.explorer_config()
-    grid = sim.navgrid
-    start = AgentState(grid.sample_navigable(rng, grid.largest_island), float(rng.uniform(-math.pi, math.pi)))
+    start = AgentState(sim.sample_navigable(rng, island=0), float(rng.uniform(-math.pi, math.pi)))
     explorer = Explorer(sim, start, explorer_config)
     if config.initial_spin:
         explorer.spin()
@@ -153,13 +176,14 @@ def run_lifelong(sim, rng: np.random.Generator, config: LifelongConfig, candidat
         image_frame = -1 if goal.image is None else explorer.add_image(goal.image.frame)
         first = explorer.t
         seen_before = bool(explorer.last_seen(goal.object_ids))
-        decisions, outcome = run_episode(explorer, goal, rng, explorer_config,
+        decisions, outcome = explore_episode(explorer, goal, rng, explorer_config,
                                          first + config.max_steps_per_subtask, always_frontier=True)
         subtasks.append(Subtask(goal, image_frame, first, decisions, outcome, seen_before))
     return explorer, subtasks
 
 
-def window_label(explorer: Explorer, goal: GoalSpec, decision: Decision, length: int) -> tuple[Decision | None, str]:
+def window_label(explorer: Explorer, goal: GoalSpec, decision: SubgoalDecision,
+                 length: int) -> tuple[SubgoalDecision | None, str]:
     """The label of `decision` for a memory window of `length` steps, and where it came from."""
     start = decision.step - length + 1
     seen: dict[int, int] = {}
@@ -171,15 +195,15 @@ def window_label(explorer: Explorer, goal: GoalSpec, decision: Decision, length:
         ids = sorted(seen)
         pts = [goal.point_of(i) for i in ids]
         pos = explorer.poses[decision.step].position
-        d = explorer.sim.navgrid.distances([pos], np.array([p[0] for p in pts]), np.array([p[2] for p in pts]))
+        d = explorer.sim.geodesic_distances(pts, pos)
         k = int(np.argmin(d))
-        label = Decision(step=decision.step, kind="target", point=pts[k], target_id=ids[k], seen_step=seen[ids[k]])
+        label = SubgoalDecision(step=decision.step, kind="target", point=pts[k], target_id=ids[k], seen_step=seen[ids[k]])
         return label, "target in window"
     frontier = decision if decision.kind == "frontier" else decision.fallback
     return frontier, "frontier"
 
 
-def _same_subgoal(label: Decision, decision: Decision) -> bool:
+def _same_subgoal(label: SubgoalDecision, decision: SubgoalDecision) -> bool:
     return label.kind == decision.kind and label.point == decision.point
 
 
@@ -222,14 +246,12 @@ def slice_samples(episode_id: str, explorer: Explorer, subtasks: list[Subtask], 
     return rows
 
 
-def generate_shard(house_seed: int, config: LifelongConfig, sim) -> Shard:
-    """Lifelong episodes and their memory-length samples for one house; deterministic in its arguments."""
+def generate_shard(scene_id: str, config: LifelongConfig, sim: Simulator) -> Shard:
+    """Lifelong episodes and their memory-length samples for one scene; deterministic in its arguments."""
     check_simulator(sim, config.size)
-    _validate(config)
-    rng = np.random.default_rng([int(config.seed), int(house_seed)])
-    scene_id = scene_id_for_seed(int(house_seed))
+    rng = np.random.default_rng([int(config.seed), scene_seed(scene_id)])
     sim.load_scene(scene_id)
-    shard = Shard(house_seed=int(house_seed))
+    shard = Shard(scene_id=scene_id)
     candidates = goal_candidates(sim)
     settings = {"name": "lifelong", **asdict(config)}
     for k in range(config.episodes_per_house):
@@ -254,8 +276,8 @@ def generate_shard(house_seed: int, config: LifelongConfig, sim) -> Shard:
             "config": settings,
         }
         shard.episodes.append({
-            "episode_id": episode_id, "house_seed": int(house_seed), "scene_id": scene_id,
-            "split": split_of(int(house_seed)), "pipeline": "lifelong",
+            "episode_id": episode_id, "scene_id": scene_id,
+            "split": split_of(scene_id), "pipeline": "lifelong",
             "instruction": "; ".join(s.goal.instruction for s in subtasks),
             "num_steps": len(explorer.poses), "info_json": json.dumps(info, sort_keys=True),
         })

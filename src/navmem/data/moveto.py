@@ -28,7 +28,9 @@ shared junction point once), geodesic distances summed, the first RGB frame of e
 
 Start poses are balanced over room kinds (round-robin over the kinds present in the largest navigable
 island, a kind skipped after `patience` failed attempts) and drawn from
-`numpy.random.default_rng([seed, house_seed])`, so each house's episodes depend only on the arguments.
+`numpy.random.default_rng([seed, scene_seed(scene_id)])`, so each scene's episodes depend only on the
+arguments. Everything here goes through the `Simulator` protocol (`sim/base.py`), so any backend
+that implements it can be sampled.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from __future__ import annotations
 import io
 import math
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -44,13 +47,13 @@ import numpy as np
 from PIL import Image
 
 from navmem.errors import NavmemError
-from navmem.scene.house import STRUCTURAL_CATEGORIES, House
-from navmem.sim.base import Action, AgentState, SimConfig, heading_to_quaternion
+from navmem.scene.house import STRUCTURAL_CATEGORIES, scene_id_for_seed, scene_seed
+from navmem.sim.base import Action, AgentState, SceneGraph, SimConfig, Simulator, SimulatorFactory, heading_to_quaternion
+from navmem.sim.follower import GOAL_SNAP, ShortestPathFollower
 from navmem.tasks.episode import MOVE_TO_RADIUS, Episode, Goal, save_episodes
 
 if TYPE_CHECKING:
     from navmem.scene.house import SceneObject
-    from navmem.sim.embedded import EmbeddedSimulator
 
 Vec3 = tuple[float, float, float]
 
@@ -61,22 +64,28 @@ EXCLUDED_CATEGORIES: tuple[str, ...] = STRUCTURAL_CATEGORIES + (
 MIN_GOAL_DISTANCE = 3.0
 MAX_GOAL_DISTANCE = 10.0
 FOLLOWER_STEP_CAP = 150
-VAL_UNSEEN_MODULUS = 5  # houses with seed % 5 == 4 are held out: "val_unseen"
+VAL_UNSEEN_MODULUS = 5  # scenes with scene_seed % 5 == 4 are held out: "val_unseen"
 SPLITS = ("train", "val_unseen")
+MAX_PER_HOUSE = 10_000  # episodes asked of one scene: more is a typo (the attempt budget grows with it)
+MAX_SEGMENTS = 100
 
 
-def split_of(house_seed: int) -> str:
-    """The split of a house: every fifth seed (seed % 5 == 4) is val_unseen, the rest train."""
-    if int(house_seed) < 0:
-        raise NavmemError(f"house seed must be >= 0, got {house_seed}")
-    return "val_unseen" if int(house_seed) % VAL_UNSEEN_MODULUS == VAL_UNSEEN_MODULUS - 1 else "train"
+def split_of(scene: str | int) -> str:
+    """The split of a scene id (or a house seed): every fifth `scene_seed` (% 5 == 4) is val_unseen."""
+    if isinstance(scene, str):
+        key = scene_seed(scene)
+    else:
+        key = int(scene)
+        if key < 0:
+            raise NavmemError(f"house seed must be >= 0, got {scene}")
+    return "val_unseen" if key % VAL_UNSEEN_MODULUS == VAL_UNSEEN_MODULUS - 1 else "train"
 
 
-def houses_of_split(house_seeds: range | list[int], split: str) -> list[int]:
-    """The seeds of `split` ("train", "val_unseen" or "all") among `house_seeds`."""
+def houses_of_split(scenes: Sequence[str | int], split: str) -> list:
+    """The scene ids (or seeds) of `split` ("train", "val_unseen" or "all") among `scenes`."""
     if split not in SPLITS + ("all",):
         raise NavmemError(f"unknown split {split!r}; choose one of: train, val_unseen, all")
-    return [s for s in house_seeds if split == "all" or split_of(s) == split]
+    return [s for s in scenes if split == "all" or split_of(s) == split]
 
 
 @dataclass(frozen=True)
@@ -103,6 +112,19 @@ class MoveToConfig:
                               "episodes would start already at the goal")
         if high <= low:
             raise NavmemError(f"maximum goal distance {high:g} m must exceed the minimum {low:g} m")
+        # Settings under which no segment can ever pass: refuse them before any work starts.
+        if not (math.isfinite(self.radius) and self.radius > 0):
+            raise NavmemError(f"move-to config: radius must be a positive number of metres, got {self.radius}")
+        if self.step_cap < 1:
+            raise NavmemError(f"move-to config: step_cap must be >= 1 (the follower needs a step), got {self.step_cap}")
+        if self.attempts_per_episode < 1:
+            raise NavmemError(f"move-to config: attempts_per_episode must be >= 1, got {self.attempts_per_episode}")
+        if self.patience < 1:
+            raise NavmemError(f"move-to config: patience must be >= 1, got {self.patience}")
+        if not (math.isfinite(self.min_target_fraction) and 0.0 <= self.min_target_fraction < 1.0):
+            raise NavmemError(f"move-to config: min_target_fraction must lie in [0, 1), got {self.min_target_fraction}")
+        if not 8 <= self.size <= 4096:
+            raise NavmemError(f"move-to config: size must lie in 8..4096 pixels, got {self.size}")
 
 
 @dataclass
@@ -119,10 +141,10 @@ class Segment:
 
 
 @dataclass
-class HouseReport:
-    """How sampling went in one house."""
+class SceneReport:
+    """How sampling went in one scene."""
 
-    house_seed: int
+    scene_id: str
     split: str
     requested: int
     found: int = 0
@@ -136,26 +158,24 @@ class MoveToResult:
 
     episodes: list[Episode]
     frames: dict[str, list[np.ndarray]]
-    reports: list[HouseReport]
+    reports: list[SceneReport]
 
 
-def _room_kind(house: House, room_id: int) -> str:
-    for room in house.rooms:
-        if room.room_id == room_id:
-            return room.kind
-    return "shared"
+def _room_kind(graph: SceneGraph, room_id: int) -> str:
+    room = graph.room(room_id)
+    return "shared" if room is None else room.kind
 
 
 def sample_segment(
-    sim: EmbeddedSimulator, state: AgentState, rng: np.random.Generator, config: MoveToConfig, used: set[int]
+    sim: Simulator, state: AgentState, rng: np.random.Generator, config: MoveToConfig, used: set[int]
 ) -> Segment | str:
     """One move-to segment from `state` (module doc, rules 1-8); a rejection reason string on failure."""
-    house, grid = sim.house, sim.navgrid
+    graph = sim.scene_graph()
     obs = sim.set_state(state)
     sem = obs.semantic
     ids, counts = np.unique(sem[sem >= 0], return_counts=True)
     pixels = {int(i): int(c) for i, c in zip(ids, counts)}
-    objects = {o.instance_id: o for o in house.objects}
+    objects = {o.instance_id: o for o in graph.objects}
     visible = [objects[i] for i in sorted(pixels) if i in objects]
     informative = [o for o in visible if o.category and o.category not in EXCLUDED_CATEGORIES]
     if not informative:
@@ -168,9 +188,9 @@ def sample_segment(
     reachable = [o for o in unique if snapped[o.instance_id] is not None]
     if not reachable:
         return "snap failed"
-    field_from_start = grid.distance_field([state.position])
+    # One distance field from the start serves every candidate (distances are symmetric).
     pts = np.array([snapped[o.instance_id] for o in reachable])
-    dists = grid.field_at(field_from_start, pts[:, 0], pts[:, 2])
+    dists = sim.geodesic_distances(pts, state.position)
     min_px = max(1, int(math.ceil(config.min_target_fraction * sem.size)))
     in_range = [
         (o, float(d)) for o, d in zip(reachable, dists)
@@ -182,9 +202,9 @@ def sample_segment(
     pool = fresh or in_range
     obj, dist = pool[int(rng.integers(len(pool)))]
     goal_point = snapped[obj.instance_id]
-    actions, states = sim.follower.rollout(state, goal_point, config.radius, config.step_cap)
+    actions, states = ShortestPathFollower(sim).rollout(state, goal_point, config.radius, config.step_cap)
     end = states[-1]
-    final = grid.geodesic_distance(end.position, goal_point)
+    final = sim.geodesic_distance(end.position, goal_point)
     if not (actions and actions[-1] == Action.STOP and final <= config.radius):
         return "follower failed"
     path: list[Vec3] = []
@@ -201,66 +221,57 @@ def sample_segment(
         category=obj.category,
         geodesic_distance=dist,
     )
-    return Segment(goal, path, end, obs.rgb.copy(), sorted(pixels), obj.room_id, _room_kind(house, obj.room_id))
+    return Segment(goal, path, end, obs.rgb.copy(), sorted(pixels), obj.room_id, _room_kind(graph, obj.room_id))
 
 
-def snap_goal(sim: EmbeddedSimulator, obj: SceneObject) -> Vec3 | None:
+def snap_goal(sim: Simulator, obj: SceneObject) -> Vec3 | None:
     """The object's snapped navigable point p*, or None when snapping fails.
 
     A snap that lands outside the object's own room (a painting whose wall is lined with furniture
     snapping through the wall into the next room) also fails: p* must lie on the side the object is
     seen from, or "move to the painting" would send the agent to another room.
     """
-    p = sim.snap(obj.position)
+    p = sim.snap(tuple(obj.position), GOAL_SNAP)  # type: ignore[arg-type]
     if p is None or obj.room_id < 0:
         return p
-    room = sim.house.room_at(p[0], p[2])
+    room = sim.scene_graph().room_at(p[0], p[2])
     return p if room is not None and room.room_id == obj.room_id else None
 
 
 class _StartSampler:
-    """Start poses in the largest navigable island, round-robin over room kinds."""
+    """Start poses in the largest navigable island (island 0), round-robin over room kinds."""
 
-    def __init__(self, sim: EmbeddedSimulator, rng: np.random.Generator) -> None:
-        grid, house = sim.navgrid, sim.house
-        self.grid, self.rng = grid, rng
-        island = grid.largest_island
-        if island is None:
-            raise NavmemError(f"house {house.scene_id}: no navigable floor")
-        main = grid.islands == island
-        xs = grid.origin[0] + (np.arange(grid.shape[1]) + 0.5) * grid.cell
-        zs = grid.origin[1] + (np.arange(grid.shape[0]) + 0.5) * grid.cell
-        self.cells: dict[str, list[np.ndarray]] = {}
-        for room in house.rooms:
-            x0, z0, x1, z1 = room.bounds
-            inside = main & ((zs >= z0) & (zs <= z1))[:, None] & ((xs >= x0) & (xs <= x1))[None, :]
-            flat = np.flatnonzero(inside)
-            if flat.size:
-                self.cells.setdefault(room.kind, []).append(flat)
-        self.kinds = sorted(self.cells)
+    def __init__(self, sim: Simulator, rng: np.random.Generator) -> None:
+        graph = sim.scene_graph()
+        self.sim, self.rng = sim, rng
+        if not sim.islands():
+            raise NavmemError(f"scene {graph.scene_id}: no navigable floor")
+        self.rooms: dict[str, list] = {}
+        for room in graph.rooms:
+            if len(sim.navigable_points(within=room.bounds, island=0)):
+                self.rooms.setdefault(room.kind, []).append(room)
+        self.kinds = sorted(self.rooms)
         if not self.kinds:
-            raise NavmemError(f"house {house.scene_id}: no room overlaps the largest navigable island")
+            raise NavmemError(f"scene {graph.scene_id}: no room overlaps the largest navigable island")
 
     def sample(self, kind: str) -> AgentState:
         """A uniform navigable point of a random room of `kind`, with a uniform heading."""
-        rooms = self.cells[kind]
-        flat = rooms[int(self.rng.integers(len(rooms)))]
-        cell = int(flat[int(self.rng.integers(flat.size))])
-        row, col = divmod(cell, self.grid.shape[1])
-        jx, jz = self.rng.uniform(0.01, 0.99, size=2) * self.grid.cell
-        x = self.grid.origin[0] + col * self.grid.cell + float(jx)
-        z = self.grid.origin[1] + row * self.grid.cell + float(jz)
+        rooms = self.rooms[kind]
+        room = rooms[int(self.rng.integers(len(rooms)))]
+        p = self.sim.sample_navigable(self.rng, island=0, within=room.bounds)
         heading = float(self.rng.uniform(-math.pi, math.pi))
-        return AgentState((x, self.grid.floor_y, z), heading)
+        return AgentState(p, heading)
 
 
 def sample_house(
-    sim: EmbeddedSimulator, house_seed: int, per_house: int, segments: int, seed: int, config: MoveToConfig
-) -> tuple[list[Episode], dict[str, list[np.ndarray]], HouseReport]:
-    """`per_house` chained episodes of `segments` segments in the simulator's house (module doc)."""
-    rng = np.random.default_rng([int(seed), int(house_seed)])
-    house = sim.house
-    report = HouseReport(house_seed, split_of(house_seed), per_house)
+    sim: Simulator, scene_id: str, per_house: int, segments: int, seed: int, config: MoveToConfig
+) -> tuple[list[Episode], dict[str, list[np.ndarray]], SceneReport]:
+    """`per_house` chained episodes of `segments` segments in scene `scene_id` (loaded here; module doc)."""
+    _check_counts(per_house, segments)
+    sim.load_scene(scene_id)
+    rng = np.random.default_rng([int(seed), scene_seed(scene_id)])
+    graph = sim.scene_graph()
+    report = SceneReport(scene_id, split_of(scene_id), per_house)
     starts = _StartSampler(sim, rng)
     used: set[int] = set()
     episodes: list[Episode] = []
@@ -288,8 +299,8 @@ def sample_house(
             if fails_here >= config.patience:
                 kind_index, fails_here = kind_index + 1, 0
             continue
-        episode_id = f"{house.scene_id}_s{segments}_{len(episodes):04d}"
-        episodes.append(_episode(episode_id, house, house_seed, kind, start, chain, seed, segments, config))
+        episode_id = f"{graph.scene_id}_s{segments}_{len(episodes):04d}"
+        episodes.append(_episode(episode_id, graph, kind, start, chain, seed, segments, config))
         frames[episode_id] = [s.frame for s in chain]
         used.update(s.goal.object_id for s in chain if s.goal.object_id is not None)
         kind_index, fails_here = kind_index + 1, 0
@@ -297,16 +308,23 @@ def sample_house(
     return episodes, frames, report
 
 
+def _check_counts(per_house: int, segments: int) -> None:
+    """Episode and segment counts are bounded before anything is allocated for them."""
+    if not 1 <= per_house <= MAX_PER_HOUSE:
+        raise NavmemError(f"episodes per house must lie in 1..{MAX_PER_HOUSE}, got {per_house}")
+    if not 1 <= segments <= MAX_SEGMENTS:
+        raise NavmemError(f"segments per episode must lie in 1..{MAX_SEGMENTS}, got {segments}")
+
+
 def _episode(
-    episode_id: str, house: House, house_seed: int, start_kind: str, start: AgentState,
+    episode_id: str, graph: SceneGraph, start_kind: str, start: AgentState,
     chain: list[Segment], seed: int, segments: int, config: MoveToConfig,
 ) -> Episode:
     path: list[Vec3] = []
     for seg in chain:
         path.extend(seg.path if not path else seg.path[1:])  # the junction point once
     info = {
-        "house_seed": int(house_seed),
-        "split": split_of(house_seed),
+        "split": split_of(graph.scene_id),
         "segments": segments,
         "start_room": start_kind,
         "object_ids": [int(s.goal.object_id) for s in chain],  # type: ignore[arg-type]
@@ -318,11 +336,11 @@ def _episode(
         "frames": [f"frames/{episode_id}_{k}.png" for k in range(len(chain))],
         "sampler": {"name": "moveto", "seed": int(seed), **asdict(config)},
         # Scene ids name a seed, not a house: the generator version says which house the seed built.
-        "house_generator_version": house.generator.get("version"),
+        "house_generator_version": graph.info.get("generator_version"),
     }
     return Episode(
         episode_id=episode_id,
-        scene_id=house.scene_id,
+        scene_id=graph.scene_id,
         start_position=tuple(float(v) for v in start.position),  # type: ignore[arg-type]
         start_rotation=heading_to_quaternion(start.heading),
         goals=tuple(s.goal for s in chain),
@@ -333,38 +351,53 @@ def _episode(
     )
 
 
+def as_scene_ids(scenes: Sequence[str | int]) -> list[str]:
+    """Scene ids; an int stands for the navmem house of that seed (`scene_id_for_seed`)."""
+    out = []
+    for s in scenes:
+        if isinstance(s, str):
+            out.append(s)
+        elif int(s) < 0:
+            raise NavmemError(f"house seed must be >= 0, got {s}")
+        else:
+            out.append(scene_id_for_seed(int(s)))
+    return out
+
+
 def sample_moveto(
-    house_seeds: list[int] | range,
+    scenes: Sequence[str | int],
     per_house: int,
     segments: int,
     seed: int,
     config: MoveToConfig = MoveToConfig(),
     frames_dir: str | Path | None = None,
+    sim_factory: SimulatorFactory | None = None,
 ) -> MoveToResult:
-    """Episodes for every house in `house_seeds` (each sampled independently, see the module doc).
+    """Episodes for every scene in `scenes` (each sampled independently, see the module doc).
 
-    With `frames_dir`, each house's frames are written there as soon as the house is done (PNG,
-    atomically) instead of being kept in `result.frames`, so memory stays flat on long runs.
+    `sim_factory` builds the simulator (default: the embedded one at `config.size`). With
+    `frames_dir`, each scene's frames are written there as soon as it is done (PNG, atomically)
+    instead of being kept in `result.frames`, so memory stays flat on long runs.
     """
-    from navmem.scene.generate import generate_house
-    from navmem.sim.embedded import EmbeddedSimulator
+    _check_counts(per_house, segments)
+    scene_ids = as_scene_ids(scenes)
+    if sim_factory is None:
+        from navmem.sim.embedded import embedded_factory
 
-    if per_house < 1 or segments < 1:
-        raise NavmemError(f"per_house and segments must be >= 1, got {per_house} and {segments}")
+        sim_factory = embedded_factory(SimConfig(width=config.size, height=config.size))
     result = MoveToResult([], {}, [])
-    for house_seed in house_seeds:
-        house = generate_house(int(house_seed))
-        sim = EmbeddedSimulator(SimConfig(width=config.size, height=config.size), house=house)
-        try:
-            episodes, frames, report = sample_house(sim, int(house_seed), per_house, segments, seed, config)
-        finally:
-            sim.close()
-        result.episodes.extend(episodes)
-        result.reports.append(report)
-        if frames_dir is None:
-            result.frames.update(frames)
-        else:
-            write_frames(frames_dir, frames)
+    sim = sim_factory()
+    try:
+        for scene_id in scene_ids:
+            episodes, frames, report = sample_house(sim, scene_id, per_house, segments, seed, config)
+            result.episodes.extend(episodes)
+            result.reports.append(report)
+            if frames_dir is None:
+                result.frames.update(frames)
+            else:
+                write_frames(frames_dir, frames)
+    finally:
+        sim.close()
     return result
 
 
@@ -380,10 +413,10 @@ def write_frames(frames_dir: str | Path, frames: dict[str, list[np.ndarray]]) ->
 
 
 def sample_moveto_episodes(
-    house_seeds: list[int] | range, per_house: int, segments: int, seed: int, size: int = 128
+    scenes: Sequence[str | int], per_house: int, segments: int, seed: int, size: int = 128
 ) -> list[Episode]:
     """Just the episodes of `sample_moveto` (no frames written)."""
-    return sample_moveto(house_seeds, per_house, segments, seed, MoveToConfig(size=size)).episodes
+    return sample_moveto(scenes, per_house, segments, seed, MoveToConfig(size=size)).episodes
 
 
 def _write_png(path: Path, rgb: np.ndarray) -> None:

@@ -1,6 +1,6 @@
 """One house's worth of generated training data: the unit every pipeline produces and the store writes.
 
-Generation is sharded by house. A pipeline's ``generate_shard(house_seed, config, sim) -> Shard``
+Generation is sharded by house. A pipeline's ``generate_shard(scene_id, config, sim) -> Shard``
 returns one of these; :mod:`navmem.data.store` writes it atomically into a dataset directory.
 
 Column values are plain Python scalars, lists and strings so that they map one-to-one onto
@@ -8,7 +8,7 @@ parquet columns; nested structures go into the ``info_json`` / ``extra_json`` st
 
 Row shapes (the column names are part of the on-disk format; keep them exactly):
 
-- ``episodes``: episode_id (str, unique in the dataset), house_seed (int), scene_id (str),
+- ``episodes``: episode_id (str, unique in the dataset), scene_id (str),
   split (str), pipeline ("vlmb" | "frontier" | "lifelong"), instruction (str), num_steps (int),
   info_json (str).
 - ``steps``: episode_id (str), step_index (int), x, y, z, heading (float), action (int, -1 if none),
@@ -32,7 +32,6 @@ import numpy as np
 
 EPISODE_COLUMNS: tuple[str, ...] = (
     "episode_id",
-    "house_seed",
     "scene_id",
     "split",
     "pipeline",
@@ -72,7 +71,7 @@ SAMPLE_COLUMNS: tuple[str, ...] = (
 class Shard:
     """Everything one pipeline generated for one house (see the module docstring for row shapes)."""
 
-    house_seed: int
+    scene_id: str
     episodes: list[dict] = field(default_factory=list)
     steps: list[dict] = field(default_factory=list)
     samples: list[dict] = field(default_factory=list)

@@ -71,7 +71,7 @@ FRAMES_PER_ROW_GROUP = 32  # a random frame read costs at most this many PNGs of
 PNG_COMPRESS_LEVEL = 6
 
 EPISODE_SCHEMA = pa.schema([
-    ("episode_id", pa.string()), ("house_seed", pa.int64()), ("scene_id", pa.string()),
+    ("episode_id", pa.string()), ("scene_id", pa.string()),
     ("split", pa.string()), ("pipeline", pa.string()), ("instruction", pa.string()),
     ("num_steps", pa.int64()), ("info_json", pa.string()),
 ])

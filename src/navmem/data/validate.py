@@ -44,6 +44,7 @@ from navmem.data.enrich import (
 )
 from navmem.errors import NavmemError
 from navmem.scene.categories import COLORS, ROOM_KINDS
+from navmem.scene.house import House
 from navmem.sim.base import SimConfig
 from navmem.sim.render_numpy import NumpyRenderer
 
@@ -120,10 +121,22 @@ class ValidationSummary:
         return "\n".join(lines + [f"{'total':<{width}}  {self.total:>7}"])
 
 
+def _target_alone(view: View) -> House:
+    """A house holding only the view's target, its extent covering the target and the camera."""
+    target, (px, py, pz) = view.target, view.state.position
+    xs, zs, tops = [px], [pz], [py]
+    for box in target.parts:
+        r = math.hypot(box.half_extents[0], box.half_extents[2])
+        xs += [box.center[0] - r, box.center[0] + r]
+        zs += [box.center[2] - r, box.center[2] + r]
+        tops.append(box.center[1] + box.half_extents[1])
+    return House(seed=0, rooms=(), doors=(), objects=(target,), wall_height=max(tops) - min(0.0, py) + 1.0,
+                 bounds=(min(xs), min(zs), max(xs), max(zs)))
+
+
 def silhouette(view: View, sim_config: SimConfig) -> np.ndarray:
-    """The target's pixels with nothing else in the house: (H, W) bool, from the view's pose."""
-    house = view.house
-    alone = replace(house, objects=(view.target,))
+    """The target's pixels with nothing else in the scene: (H, W) bool, from the view's pose."""
+    alone = _target_alone(view)
     renderer = NumpyRenderer(alone, replace(sim_config, renderer="numpy"))
     try:
         _, _, semantic = renderer.render(view.state)
@@ -160,7 +173,7 @@ def sentence_mismatch(view: View, sentence: str) -> bool:
         materials = [m for m, word in MATERIAL_WORDS.items() if re.search(rf"\b({re.escape(m)}|{re.escape(word)})\b", head)]
         if any(m != target.material_name for m in materials):
             return True
-    room = next((r.kind for r in view.house.rooms if r.room_id == target.room_id), None)
+    room = next((r.kind for r in view.scene.rooms if r.room_id == target.room_id), None)
     for kind in ROOM_KINDS:
         if re.search(rf"\bin the {re.escape(kind)}\b", low) and kind != room:
             return True
@@ -188,7 +201,7 @@ class Validator:
             return REASONS["too_small"]
         if "occluded" in on and visible_fraction(view, self.sim_config) < cfg.min_visible_fraction:
             return REASONS["occluded"]
-        house = view.house
+        house = view.scene
         if "not_unique" in on:
             cat = view.target.category
             if any(i != view.target_id and house.object(i).category == cat for i in counts):

@@ -1,9 +1,9 @@
 """The vlmb pipeline: VLMB Stages 1-3 for one house, as a `Shard` of episodes, steps, frames and samples.
 
-`generate_shard(house_seed, config, sim)`:
+`generate_shard(scene_id, config, sim)` (any `Simulator`):
 
 1. **Stage 1** — `data.moveto.sample_house` samples `episodes_per_house` chains of `segments`
-   move-to segments (its own generator is `default_rng([config.seed, house_seed])`, the contract's);
+   move-to segments (its own generator is `default_rng([config.seed, scene_seed(scene_id)])`, the contract's);
    its failed attempts are counted in `Shard.rejected` as "stage1: <reason>".
 2. **Replay** — each segment is followed again with the shortest-path follower from where the last
    one stopped, rendering every step: the pose, the follower's action and the frame of every step
@@ -13,7 +13,7 @@
    refusal is counted as "enrich: <reason>".
 4. **Cross-validation** — `data.validate.Validator` (the configured filters, plus the chat-model
    filter when `chat_filter` is set): "validate: <reason>". An episode is kept only when all its
-   segments pass. Enrichment choices draw from `default_rng([config.seed, house_seed, index + 1])`
+   segments pass. Enrichment choices draw from `default_rng([config.seed, scene_seed(scene_id), index + 1])`
    for the index-th sampled episode, so one episode's sentence does not depend on the others'.
 5. **Stage 3** — chains of more than one segment are composed ("move to the couch, then move to
    the tan couch") and marked evaluation-only unless `eval_only_multistep` is False.
@@ -41,8 +41,9 @@ from navmem.data.moveto import FOLLOWER_STEP_CAP, MoveToConfig, sample_house, sp
 from navmem.data.shard import Shard
 from navmem.data.validate import FILTERS, ValidationConfig, ValidationSummary, Validator
 from navmem.errors import NavmemError
-from navmem.scene.house import scene_id_for_seed
-from navmem.sim.base import Action, AgentState, SimConfig, quaternion_to_heading
+from navmem.scene.house import scene_seed
+from navmem.sim.base import Action, AgentState, SceneGraph, SimConfig, Simulator, quaternion_to_heading
+from navmem.sim.follower import ShortestPathFollower
 from navmem.tasks.episode import Episode
 
 PIPELINE = "vlmb"
@@ -78,9 +79,21 @@ class VlmbConfig:
                 f"must be >= 1 and frame_size ({self.frame_size}) >= 8"
             )
         ValidationConfig(filters=tuple(self.filters))  # raises on unknown filter names
+        # Settings under which no episode can ever be kept: refuse them before any work starts.
+        if self.step_cap < 1:
+            raise NavmemError(f"vlmb config: step_cap must be >= 1 (the follower needs a step), got {self.step_cap}")
+        if self.attempts_per_episode < 1:
+            raise NavmemError(f"vlmb config: attempts_per_episode must be >= 1, got {self.attempts_per_episode}")
+        if self.min_target_pixels > self.frame_size * self.frame_size:
+            raise NavmemError(f"vlmb config: min_target_pixels {self.min_target_pixels} exceeds the "
+                              f"{self.frame_size}x{self.frame_size} frame")
+        if not (0.0 <= self.min_target_fraction <= 1.0 and 0.0 <= self.min_visible_fraction <= 1.0):
+            raise NavmemError(f"vlmb config: min_target_fraction ({self.min_target_fraction}) and "
+                              f"min_visible_fraction ({self.min_visible_fraction}) must lie in [0, 1]")
+        self.moveto_config()  # the Stage-1 settings must hold too
 
     def sim_config(self) -> SimConfig:
-        """The simulator settings this config needs (pass `EmbeddedSimulator(config.sim_config())`)."""
+        """The simulator settings this config needs (a simulator factory is built from them)."""
         return SimConfig(width=self.frame_size, height=self.frame_size)
 
     def moveto_config(self) -> MoveToConfig:
@@ -121,13 +134,14 @@ class _Segment:
     semantic: np.ndarray  # of the first frame
 
 
-def replay(sim, episode: Episode, step_cap: int) -> list[_Segment] | str:
+def replay(sim: Simulator, episode: Episode, step_cap: int) -> list[_Segment] | str:
     """Follow every segment again, rendering each step; a reason string if it does not retrace the path."""
     state = AgentState(episode.start_position, quaternion_to_heading(episode.start_rotation))
     segments: list[_Segment] = []
     path: list[Vec3] = []
+    follower = ShortestPathFollower(sim)
     for goal in episode.goals:
-        actions, states = sim.follower.rollout(state, goal.position, goal.radius, step_cap)
+        actions, states = follower.rollout(state, goal.position, goal.radius, step_cap)
         if not actions or actions[-1] != Action.STOP:
             return "replay: follower did not stop"
         for s in states:
@@ -136,7 +150,7 @@ def replay(sim, episode: Episode, step_cap: int) -> list[_Segment] | str:
                 path.append(p)  # type: ignore[arg-type]
         frames, semantic = [], None
         for s in states[: len(actions)]:
-            obs = sim.set_state(s, check=False)
+            obs = sim.set_state(s)
             frames.append(obs.rgb.copy())
             if semantic is None:
                 semantic = obs.semantic.copy()
@@ -160,18 +174,17 @@ def _enrichment_record(e: Enrichment) -> dict[str, Any]:
     return {"sentence": e.sentence, "style": e.style, "source": e.source, "claims": [asdict(c) for c in e.claims]}
 
 
-def generate_shard(house_seed: int, config: VlmbConfig, sim, enricher: Enricher | None = None,
+def generate_shard(scene_id: str, config: VlmbConfig, sim: Simulator, enricher: Enricher | None = None,
                    validator_chat: ChatClient | None = None) -> Shard:
     """One house's vlmb data (module docstring). `enricher` / `validator_chat` override the config's (tests)."""
     if (sim.config.width, sim.config.height) != (config.frame_size, config.frame_size):
         raise NavmemError(
             f"vlmb: the simulator renders {sim.config.width}x{sim.config.height} but frame_size is "
-            f"{config.frame_size}; build it with EmbeddedSimulator(config.sim_config())"
+            f"{config.frame_size}; build it with config.sim_config()"
         )
-    house_seed = int(house_seed)
-    house = sim.load_scene(scene_id_for_seed(house_seed))
-    shard = Shard(house_seed)
-    episodes, _, report = sample_house(sim, house_seed, config.episodes_per_house, config.segments,
+    key = scene_seed(scene_id)
+    shard = Shard(scene_id)
+    episodes, _, report = sample_house(sim, scene_id, config.episodes_per_house, config.segments,
                                        config.seed, config.moveto_config())
     for reason, n in sorted(report.rejected.items()):
         shard.rejected[f"stage1: {reason}"] += n
@@ -180,14 +193,15 @@ def generate_shard(house_seed: int, config: VlmbConfig, sim, enricher: Enricher 
     own_chat = validator_chat is None and config.chat_filter
     chat = validator_chat if validator_chat is not None else (ChatClient(config.chat) if config.chat_filter else None)
     validator = Validator(config.validation_config(), sim.config, chat)
+    graph = sim.scene_graph()
     try:
         for index, episode in enumerate(episodes):
-            rng = np.random.default_rng([int(config.seed), house_seed, index + 1])
-            reason, kept = _one_episode(sim, house, episode, config, enricher, validator, rng)
+            rng = np.random.default_rng([int(config.seed), key, index + 1])
+            reason, kept = _one_episode(sim, graph, episode, config, enricher, validator, rng)
             if reason is not None:
                 shard.rejected[reason] += 1
             else:
-                _add_rows(shard, house_seed, *kept)
+                _add_rows(shard, *kept)
     finally:
         if own_enricher and isinstance(enricher, ChatEnricher):
             enricher.close()
@@ -196,14 +210,14 @@ def generate_shard(house_seed: int, config: VlmbConfig, sim, enricher: Enricher 
     return shard
 
 
-def _one_episode(sim, house, episode: Episode, config: VlmbConfig, enricher: Enricher, validator: Validator,
+def _one_episode(sim: Simulator, graph: SceneGraph, episode: Episode, config: VlmbConfig, enricher: Enricher, validator: Validator,
                  rng: np.random.Generator) -> tuple[str | None, tuple]:
     segments = replay(sim, episode, config.step_cap)
     if isinstance(segments, str):
         return segments, ()
     enrichments: list[Enrichment] = []
     for k, (goal, seg) in enumerate(zip(episode.goals, segments)):
-        view = View(episode.episode_id, k, goal.instruction, int(goal.object_id), house,  # type: ignore[arg-type]
+        view = View(episode.episode_id, k, goal.instruction, int(goal.object_id), graph,  # type: ignore[arg-type]
                     seg.states[0], seg.frames[0], seg.semantic)
         result = enricher.enrich(view, rng)
         if isinstance(result, Rejection):
@@ -216,7 +230,7 @@ def _one_episode(sim, house, episode: Episode, config: VlmbConfig, enricher: Enr
     return None, (episode, composed, enrichments, segments)
 
 
-def _add_rows(shard: Shard, house_seed: int, episode: Episode, composed: Episode,
+def _add_rows(shard: Shard, episode: Episode, composed: Episode,
               enrichments: list[Enrichment], segments: list[_Segment]) -> None:
     eid = composed.episode_id
     eval_only = bool(composed.info.get("eval_only", False))
@@ -232,7 +246,7 @@ def _add_rows(shard: Shard, house_seed: int, episode: Episode, composed: Episode
     }
     num_steps = int(starts[-1])
     shard.episodes.append({
-        "episode_id": eid, "house_seed": house_seed, "scene_id": composed.scene_id, "split": split_of(house_seed),
+        "episode_id": eid, "scene_id": composed.scene_id, "split": split_of(composed.scene_id),
         "pipeline": PIPELINE, "instruction": composed.instruction, "num_steps": num_steps,
         "info_json": json.dumps(info, sort_keys=True),
     })

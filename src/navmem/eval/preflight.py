@@ -1,8 +1,11 @@
-"""Check that every episode can be played before an evaluation writes anything.
+"""Check that every episode can be played, and that its goals belong to its scene, before a run writes anything.
 
 A run that stops at episode 150 because its start lies off the map, or its goal on another
-island, leaves a half-finished run directory behind. These checks need only the house and its
-navigation grid (no renderer), so they cost a fraction of a second per house.
+island, leaves a half-finished run directory behind; a goal that names an object of another scene
+would be scored against the wrong thing. The checks go through the `Simulator` protocol (the
+default builds embedded simulators without a renderer, so they cost a fraction of a second per
+scene): every number finite, every radius positive, a goal's object present in the scene with the
+category the goal claims, the start navigable and every goal reachable in order.
 """
 
 from __future__ import annotations
@@ -12,50 +15,99 @@ from collections.abc import Sequence
 from itertools import groupby
 
 from navmem.errors import NavmemError
-from navmem.sim.base import SimConfig
+from navmem.sim.base import SceneGraph, SimConfig, Simulator, SimulatorFactory
 from navmem.tasks.episode import Episode
 
 
-def check_episodes_playable(episodes: Sequence[Episode], config: SimConfig) -> None:
-    """NavmemError naming the first episode that was sampled on another house generator version,
-    whose start is off the map, or whose goal is unreachable.
+def check_episodes_playable(
+    episodes: Sequence[Episode], config: SimConfig, sim_factory: SimulatorFactory | None = None
+) -> None:
+    """NavmemError naming the first episode that cannot be played or whose goals do not fit its scene.
 
     Goals are checked in order from where the previous segment could end (the previous goal),
-    as a chained episode is played; a goal counts as reachable if it lies on the start's island.
+    as a chained episode is played; a goal counts as reachable when its geodesic distance is finite.
+    `sim_factory` defaults to embedded simulators without a renderer.
     """
-    from navmem.scene.generate import generate_house
-    from navmem.scene.house import seed_from_scene_id
-    from navmem.sim.navgrid import NavGrid
+    for episode in episodes:  # cheap checks first: nothing is loaded for a malformed file
+        _check_numbers(episode)
+    if sim_factory is None:
+        from navmem.sim.embedded import navigation_factory
 
-    ordered = sorted(episodes, key=lambda e: e.scene_id)
-    for scene_id, group in groupby(ordered, key=lambda e: e.scene_id):
-        house = generate_house(seed_from_scene_id(scene_id))
-        grid = NavGrid.from_house(house, cell=config.grid_cell, agent_radius=config.agent_radius)
-        version = house.generator.get("version")
-        for episode in group:
-            _check_generator_version(episode, version)
-            _check_episode(episode, grid)
+        sim_factory = navigation_factory(config)
+    sim = sim_factory()
+    try:
+        ordered = sorted(episodes, key=lambda e: e.scene_id)
+        for scene_id, group in groupby(ordered, key=lambda e: e.scene_id):
+            try:
+                sim.load_scene(scene_id)
+            except NavmemError as exc:
+                first = next(iter(group))
+                raise NavmemError(f"episode {first.episode_id}: scene {scene_id!r} cannot be loaded ({exc})") from None
+            graph = sim.scene_graph()
+            for episode in group:
+                _check_generator_version(episode, graph.info.get("generator_version"))
+                _check_goals_in_scene(episode, graph)
+                _check_episode(episode, sim)
+    finally:
+        sim.close()
+
+
+def _finite(values: Sequence[float]) -> bool:
+    try:
+        return all(math.isfinite(float(v)) for v in values)
+    except (TypeError, ValueError):
+        return False
+
+
+def _check_numbers(episode: Episode) -> None:
+    """Every coordinate finite, every radius a positive finite number."""
+    eid = episode.episode_id
+    if len(episode.start_position) != 3 or not _finite(episode.start_position):
+        raise NavmemError(f"episode {eid}: start_position {tuple(episode.start_position)} must be 3 finite numbers")
+    if not _finite(episode.start_rotation):
+        raise NavmemError(f"episode {eid}: start_rotation {tuple(episode.start_rotation)} must be finite numbers")
+    if not episode.goals:
+        raise NavmemError(f"episode {eid}: no goals")
+    for k, goal in enumerate(episode.goals):
+        if len(goal.position) != 3 or not _finite(goal.position):
+            raise NavmemError(f"episode {eid}: goal {k} position {tuple(goal.position)} must be 3 finite numbers")
+        if not _finite([goal.radius]) or float(goal.radius) <= 0.0:
+            raise NavmemError(f"episode {eid}: goal {k} radius {goal.radius} must be a positive number of metres")
+
+
+def _check_goals_in_scene(episode: Episode, graph: SceneGraph) -> None:
+    """A goal that names an object must name one of this scene's, with the category it claims."""
+    for k, goal in enumerate(episode.goals):
+        if goal.object_id is None:
+            continue
+        if not graph.has_object(int(goal.object_id)):
+            raise NavmemError(f"episode {episode.episode_id}: goal {k} names object {goal.object_id}, "
+                              f"which scene {graph.scene_id} does not have")
+        actual = graph.object(int(goal.object_id)).category
+        if goal.category is not None and goal.category != actual:
+            raise NavmemError(f"episode {episode.episode_id}: goal {k} says object {goal.object_id} is a "
+                              f"{goal.category!r}, but in scene {graph.scene_id} it is a {actual!r}")
 
 
 def _check_generator_version(episode: Episode, version: object) -> None:
     """Episodes sampled on another generator version name houses that no longer exist."""
     sampled = episode.info.get("house_generator_version")
-    if sampled is not None and sampled != version:
+    if sampled is not None and version is not None and sampled != version:
         raise NavmemError(
             f"episode {episode.episode_id}: sampled on house generator version {sampled}, but this navmem "
             f"builds version {version} of {episode.scene_id}; resample the episodes with `navmem episodes`"
         )
 
 
-def _check_episode(episode: Episode, grid) -> None:  # noqa: ANN001 (NavGrid, imported lazily)
+def _check_episode(episode: Episode, sim: Simulator) -> None:
     start = tuple(float(v) for v in episode.start_position)
-    if not grid.is_navigable(start):
+    if not sim.is_navigable(start):  # type: ignore[arg-type]
         raise NavmemError(
             f"episode {episode.episode_id}: start position {start} is off the navigable map of {episode.scene_id}"
         )
     here = start
     for k, goal in enumerate(episode.goals):
-        if not math.isfinite(grid.geodesic_distance(here, goal.position)):
+        if not math.isfinite(sim.geodesic_distance(here, tuple(goal.position))):  # type: ignore[arg-type]
             raise NavmemError(
                 f"episode {episode.episode_id}: goal {k} at {tuple(goal.position)} is unreachable "
                 f"from {'the start' if k == 0 else f'goal {k - 1}'} in {episode.scene_id}"

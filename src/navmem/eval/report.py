@@ -5,7 +5,7 @@ start an orange circle, goals magenta squares, where the agent stopped for each 
 circle: green when that sub-goal succeeded, red otherwise) and a strip of
 first-person frames re-rendered at poses along the agent's trajectory. Samples are chosen
 deterministically from the episode ids (evenly spread, chains included when present). Images
-are written atomically; a simulator without a house (a test double) gets a text-only report.
+are written atomically; a simulator whose `render_topdown` gives no picture gets a text-only report.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 
 from navmem.eval.backend import Backend
 from navmem.eval.runfiles import atomic_write_bytes, atomic_write_text
-from navmem.sim.base import AgentState
+from navmem.sim.base import AgentState, Simulator
 from navmem.tasks.episode import Episode
 from navmem.tasks.metrics import EpisodeResult, navigation_error, spl, success
 
@@ -68,10 +68,8 @@ def _safe_name(episode_id: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]", "_", episode_id)
 
 
-def topdown_image(house: Any, episode: Episode, result: EpisodeResult, px_per_m: int = 40) -> np.ndarray:
-    """The map of one episode: reference path, agent path, start and goals."""
-    from navmem.scene.topdown import render_topdown
-
+def topdown_image(sim: Simulator, episode: Episode, result: EpisodeResult, px_per_m: int = 40) -> np.ndarray | None:
+    """The map of one episode (reference path, agent path, start and goals) in the loaded scene; None without one."""
     paths = []
     if len(episode.reference_path) >= 2:
         paths.append((list(episode.reference_path), GREEN, 4))
@@ -90,10 +88,10 @@ def topdown_image(house: Any, episode: Episode, result: EpisodeResult, px_per_m:
     for sub in result.subgoals:
         if sub.attempted:
             mark(sub.stop_position, GREEN if sub.success else RED, 4, "circle")
-    return render_topdown(house, paths=paths, markers=markers, px_per_m=px_per_m)
+    return sim.render_topdown(paths=paths, markers=markers, px_per_m=px_per_m)
 
 
-def frame_strip(sim: Any, result: EpisodeResult, n: int = FRAMES_PER_STRIP, gap: int = 4) -> np.ndarray:
+def frame_strip(sim: Simulator, result: EpisodeResult, n: int = FRAMES_PER_STRIP, gap: int = 4) -> np.ndarray:
     """First-person RGB frames at `n` poses evenly spaced along the trajectory, side by side."""
     count = len(result.trajectory)
     idx = sorted({int(round(i)) for i in np.linspace(0, count - 1, min(n, count))})
@@ -205,7 +203,7 @@ def write_report(
     return path
 
 
-def _sample_section(run_dir: Path, sim: Any, episode: Episode, result: EpisodeResult) -> list[str]:
+def _sample_section(run_dir: Path, sim: Simulator, episode: Episode, result: EpisodeResult) -> list[str]:
     """Markdown (and images) for one sampled episode."""
     mark = "success" if success(result) else "failure"
     subs = " ".join("✓" if s.success else "✗" for s in result.subgoals)
@@ -219,12 +217,12 @@ def _sample_section(run_dir: Path, sim: Any, episode: Episode, result: EpisodeRe
         f"{result.steps} steps, {result.collisions} collisions, sub-goals {subs}",
         "",
     ]
-    sim.reset(episode)  # loads the episode's house for drawing and re-rendering
-    house = getattr(sim, "house", None)
-    if house is None:
-        return lines + ["(no pictures: the simulator has no house)", ""]
+    sim.reset(episode)  # loads the episode's scene for drawing and re-rendering
+    picture = topdown_image(sim, episode, result)
+    if picture is None:
+        return lines + ["(no pictures: the simulator draws no top-down map)", ""]
     stem = _safe_name(episode.episode_id)
-    atomic_write_bytes(run_dir / IMAGES_DIR / f"{stem}_map.png", _png_bytes(topdown_image(house, episode, result)))
+    atomic_write_bytes(run_dir / IMAGES_DIR / f"{stem}_map.png", _png_bytes(picture))
     atomic_write_bytes(run_dir / IMAGES_DIR / f"{stem}_frames.png", _png_bytes(frame_strip(sim, result)))
     return lines + [
         f"![top-down map of {episode.episode_id}]({IMAGES_DIR}/{stem}_map.png)",

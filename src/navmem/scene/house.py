@@ -14,6 +14,7 @@ same double, and tuples are restored from lists on load.
 from __future__ import annotations
 
 import json
+import zlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -155,6 +156,21 @@ class House:
 def scene_id_for_seed(seed: int) -> str:
     """Scene ids encode the generator seed, so any worker can rebuild the house from the id."""
     return f"house_{seed:05d}"
+
+
+def scene_seed(scene_id: str) -> int:
+    """The integer that seeds a scene's sampling: a navmem house's seed, else a stable hash of the id.
+
+    Samplers draw from `default_rng([seed, scene_seed(scene_id)])`, so a house's episodes stay what
+    they were when houses were named by seed, and any other backend's scenes get a fixed key too.
+    """
+    if not isinstance(scene_id, str) or not scene_id:
+        raise NavmemError(f"scene id must be a non-empty string, got {scene_id!r}")
+    prefix = "house_"
+    rest = scene_id[len(prefix):]
+    if scene_id.startswith(prefix) and rest.isdigit() and rest.isascii():
+        return int(rest)
+    return zlib.crc32(scene_id.encode("utf-8"))
 
 
 def seed_from_scene_id(scene_id: str) -> int:

@@ -19,9 +19,11 @@ import numpy as np
 from navmem.errors import NavmemError
 
 if TYPE_CHECKING:
+    from navmem.scene.house import Door, Room, SceneObject
     from navmem.tasks.episode import Episode
 
 Vec3 = tuple[float, float, float]
+Rect = tuple[float, float, float, float]  # (x0, z0, x1, z1) on the floor plane, bounds included
 
 
 class Action(IntEnum):
@@ -101,15 +103,63 @@ class Island:
     point: Vec3
 
 
+@dataclass(frozen=True)
+class SceneGraph:
+    """What the loaded scene contains: its objects, rooms and doorways, and the backend's notes.
+
+    Objects, rooms and doors are the plain records of `navmem.scene.house` (an object's footprint
+    centre `position` lies on its floor, `size` and `yaw` give its oriented bounding box, `parts`
+    its geometry as oriented boxes, at least one); a backend that knows no rooms gives none.
+    `info` carries what identifies the scene's build (the embedded backend: `generator_version`).
+    """
+
+    scene_id: str
+    objects: tuple[SceneObject, ...]
+    rooms: tuple[Room, ...] = ()
+    doors: tuple[Door, ...] = ()
+    info: dict = field(default_factory=dict)
+
+    def object(self, instance_id: int) -> SceneObject:
+        """The object with this instance id; NavmemError naming the scene if there is none."""
+        for obj in self.objects:
+            if obj.instance_id == instance_id:
+                return obj
+        raise NavmemError(f"scene {self.scene_id}: no object with instance id {instance_id}")
+
+    def has_object(self, instance_id: int) -> bool:
+        """Whether an object with this instance id exists."""
+        return any(o.instance_id == instance_id for o in self.objects)
+
+    def room(self, room_id: int) -> Room | None:
+        """The room with this id, None if there is none (room_id -1: shared elements)."""
+        return next((r for r in self.rooms if r.room_id == room_id), None)
+
+    def room_at(self, x: float, z: float) -> Room | None:
+        """The room containing floor point (x, z), or None outside every room."""
+        return next((r for r in self.rooms if r.contains(x, z)), None)
+
+    def categories(self) -> dict[int, str]:
+        """Instance id -> category (what a perfect object detector reports)."""
+        return {o.instance_id: o.category for o in self.objects}
+
+
 class Navigable(Protocol):
     """The walkable space of the loaded scene: what samplers, planners, metrics and preflight use.
 
     Points are world positions (metres, y up) of the agent's base on the floor. Nothing here assumes
     one floor at height 0: a backend reports the floors it has and the floor each point stands on.
+    Islands are numbered by `islands()`, largest first: island 0 is the main one.
     """
 
     def geodesic_distance(self, a: Vec3, b: Vec3 | Sequence[Vec3]) -> float:
-        """Shortest walkable distance from a to b (or the nearest of several b); inf if unreachable."""
+        """Shortest walkable distance from a to b (or the nearest of several b); inf if unreachable.
+
+        End points that are not navigable (an object's centre) are snapped within 1.5 m first.
+        """
+        ...
+
+    def geodesic_distances(self, points: Sequence[Vec3] | np.ndarray, b: Vec3 | Sequence[Vec3]) -> np.ndarray:
+        """Distances (N,) from each of `points` (navigable ones; inf for others) to b or the nearest of several."""
         ...
 
     def snap(self, p: Vec3, max_distance: float) -> Vec3 | None:
@@ -120,8 +170,16 @@ class Navigable(Protocol):
         """Whether the agent can stand at p."""
         ...
 
-    def sample_navigable(self, rng: np.random.Generator) -> Vec3:
-        """A navigable point drawn from the loaded scene (uniform over its navigable area)."""
+    def sample_navigable(self, rng: np.random.Generator, island: int | None = None,
+                         within: Rect | None = None) -> Vec3:
+        """A navigable point, uniform over the navigable area (of one island, inside a floor rectangle).
+
+        NavmemError when there is none (check with `navigable_points` first).
+        """
+        ...
+
+    def navigable_points(self, within: Rect | None = None, island: int | None = None) -> np.ndarray:
+        """(N, 3) navigable points on the backend's lattice (its resolution), in a fixed order."""
         ...
 
     def shortest_path(self, a: Vec3, b: Vec3) -> list[Vec3]:
@@ -129,7 +187,7 @@ class Navigable(Protocol):
         ...
 
     def islands(self) -> list[Island]:
-        """The connected navigable regions, largest first."""
+        """The connected navigable regions, largest first (island 0 is the largest)."""
         ...
 
     def island_of(self, p: Vec3) -> int | None:
@@ -149,7 +207,24 @@ class Navigable(Protocol):
         ...
 
 
-class Simulator(Navigable, Protocol):
+class SceneSemantics(Protocol):
+    """What the loaded scene means: its objects and rooms, and a picture of it from above."""
+
+    def scene_graph(self) -> SceneGraph:
+        """The loaded scene's objects, rooms and doorways (NavmemError before any scene is loaded)."""
+        ...
+
+    def render_topdown(self, paths: Sequence = (), markers: Sequence = (), px_per_m: float = 40.0,
+                       show_navigable: bool = False, labels: bool = False) -> np.ndarray | None:
+        """An (H, W, 3) uint8 map of the loaded scene with paths and markers drawn, None if it has no picture.
+
+        paths: (points, rgb, width_px); markers: (point, rgb, radius_px, shape) as `scene.topdown`.
+        show_navigable tints the navigable space; labels names the rooms.
+        """
+        ...
+
+
+class Simulator(Navigable, SceneSemantics, Protocol):
     """What agents, samplers and the evaluation harness need from a simulator."""
 
     config: SimConfig
@@ -167,11 +242,19 @@ class Simulator(Navigable, Protocol):
         ...
 
     def set_state(self, state: AgentState) -> Observation:
-        """Teleport the agent (samplers use this) and observe."""
+        """Teleport the agent (samplers use this) and observe; NavmemError for a position off the map."""
         ...
 
     def state(self) -> AgentState:
         """The current agent state."""
+        ...
+
+    def preview_forward(self, position: Vec3, headings: Sequence[float] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where one MOVE_FORWARD from `position` at each heading would end ((N, 3)) and whether it collides ((N,)).
+
+        The simulator's own motion model, without moving the agent or rendering: planners such as
+        the shortest-path follower look ahead with it.
+        """
         ...
 
     def close(self) -> None:
@@ -182,6 +265,11 @@ class Simulator(Navigable, Protocol):
 # Builds a simulator with no scene loaded; generation and evaluation workers each call it once.
 # It must pickle (a module-level function or a functools.partial of one) to reach spawned workers.
 SimulatorFactory = Callable[[], Simulator]
+
+
+def wrap_heading(heading: float) -> float:
+    """The same heading in [-pi, pi]."""
+    return math.remainder(heading, 2.0 * math.pi)
 
 
 def heading_to_quaternion(heading: float) -> tuple[float, float, float, float]:

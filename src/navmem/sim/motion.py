@@ -16,15 +16,10 @@ import math
 
 import numpy as np
 
-from navmem.sim.base import Action, AgentState
+from navmem.sim.base import Action, AgentState, wrap_heading
 from navmem.sim.navgrid import NavGrid
 
 _COLLISION_TOL = 1e-4  # metres: an end point this close to the intended one is not a collision
-
-
-def wrap_heading(heading: float) -> float:
-    """The same heading in [-pi, pi]."""
-    return math.remainder(heading, 2.0 * math.pi)
 
 
 class MotionModel:

@@ -203,6 +203,39 @@ class NavGrid:
         x = self.origin[0] + col * self.cell + float(jx)
         return (x, self.floor_y, self.origin[1] + row * self.cell + float(jz))
 
+    def island_order(self) -> list[int]:
+        """Island ids (1..num_islands) largest first; ties in id order, so the first is `largest_island`."""
+        sizes = self._island_sizes[1:]
+        return [int(i) + 1 for i in sorted(range(self.num_islands), key=lambda i: (-int(sizes[i]), i))]
+
+    def cells_within(self, within: Sequence[float] | None = None, island: int | None = None) -> np.ndarray:
+        """Flat (row-major) indices of the navigable cells (of one island) whose centres lie in a floor rectangle."""
+        mask = self.navigable if island is None else (self.islands == island)
+        if within is not None:
+            x0, z0, x1, z1 = (float(v) for v in within)
+            xs = self.origin[0] + (np.arange(self.shape[1]) + 0.5) * self.cell
+            zs = self.origin[1] + (np.arange(self.shape[0]) + 0.5) * self.cell
+            mask = mask & ((zs >= z0) & (zs <= z1))[:, None] & ((xs >= x0) & (xs <= x1))[None, :]
+        return np.flatnonzero(mask)
+
+    def cell_centres(self, flat: np.ndarray) -> np.ndarray:
+        """(N, 3) world centres (on the floor) of cells given by flat indices."""
+        rows, cols = np.divmod(np.asarray(flat, dtype=np.int64), self.shape[1])
+        out = np.empty((rows.size, 3))
+        out[:, 0] = self.origin[0] + (cols + 0.5) * self.cell
+        out[:, 1] = self.floor_y
+        out[:, 2] = self.origin[1] + (rows + 0.5) * self.cell
+        return out
+
+    def sample_within(self, rng: np.random.Generator, within: Sequence[float], island: int | None = None) -> Vec3:
+        """A uniform navigable point of the cells `cells_within` selects; NavmemError when there is none."""
+        cells = self.cells_within(within, island)
+        if cells.size == 0:
+            raise NavmemError(f"no navigable cell to sample in {tuple(within)} (island={island})")
+        row, col = divmod(int(cells[int(rng.integers(cells.size))]), self.shape[1])
+        jx, jz = rng.uniform(0.01, 0.99, size=2) * self.cell
+        return (self.origin[0] + col * self.cell + float(jx), self.floor_y, self.origin[1] + row * self.cell + float(jz))
+
     # ----------------------------------------------------------------- geodesic distance
     def distance_field(self, sources: Sequence[float] | Sequence[Sequence[float]]) -> np.ndarray:
         """Geodesic distance (m) from the nearest source to every cell centre; inf where unreachable.
