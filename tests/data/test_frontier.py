@@ -271,3 +271,21 @@ def test_bad_configs_are_rejected(sim) -> None:
         generate_shard(scene_id_for_seed(4), FrontierConfig(size=SIZE, p_best=1.5), sim)
     with pytest.raises(NavmemError, match="goal_kinds"):
         generate_shard(scene_id_for_seed(4), FrontierConfig(size=SIZE, goal_kinds=("smell",)), sim)
+
+
+@pytest.mark.parametrize("field, value, expected", [
+    ("max_steps", 0, "the step cap must be >= 1"),
+    ("decision_interval", 0, "decision_interval must be >= 1"),
+    ("attempts_per_episode", 0, "the attempt budget must be >= 1"),
+    ("episodes_per_house", 0, "episodes_per_house must be >= 1"),
+    ("p_best", float("nan"), "p_best must lie in [0, 1]"),
+    ("map_cell", 0.0, "map_cell must lie in (0, 1]"),
+    ("min_distance", float("inf"), "need 0 <= min_distance <= max_distance"),
+    ("goal_kinds", (), "goal_kinds () must be a non-empty subset"),
+], ids=["step-cap-0", "interval-0", "no-attempts", "no-episodes", "nan-p-best", "zero-cell", "inf-distance",
+        "no-goal-kinds"])
+def test_frontier_configs_that_cannot_yield_a_sample_are_refused(field: str, value, expected: str) -> None:
+    """Refused at construction, before any house is loaded, naming the setting."""
+    with pytest.raises(NavmemError) as info:
+        FrontierConfig(**{field: value})
+    assert expected in str(info.value) and "\n" not in str(info.value)

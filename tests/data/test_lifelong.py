@@ -143,3 +143,16 @@ def test_same_config_same_shard(sim) -> None:
 def test_bad_configs_are_rejected(sim, bad: dict, match: str) -> None:
     with pytest.raises(NavmemError, match=match):  # refused at construction, or by the simulator check
         generate_shard(scene_id_for_seed(HOUSE), LifelongConfig(**{"size": SIZE, **bad}), sim)
+
+
+@pytest.mark.parametrize("changes, expected", [
+    ({"max_steps_per_subtask": 0}, "the step cap must be >= 1"),
+    ({"episodes_per_house": 0}, "episodes_per_house must be >= 1"),
+    ({"memory_lengths": (5000,), "max_subtasks": 2, "min_subtasks": 1, "max_steps_per_subtask": 100},
+     "the shortest memory length 5000 exceeds the most steps an episode can have"),
+    ({"min_distance": float("nan")}, "min_distance must be a finite distance"),
+], ids=["step-cap-0", "no-episodes", "memory-longer-than-any-episode", "nan-distance"])
+def test_lifelong_configs_that_cannot_yield_a_sample_are_refused(changes: dict, expected: str) -> None:
+    with pytest.raises(NavmemError) as info:
+        LifelongConfig(**changes)
+    assert expected in str(info.value) and "\n" not in str(info.value)

@@ -198,3 +198,41 @@ def test_bad_distance_band_is_a_one_line_error(tmp_path: Path, capsys, low: str,
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("flags, expected", [
+    (["--houses=-3:2"], "--houses '-3:2': house seeds must lie in 0..2147483647"),
+    (["--houses", "0:99999999999999"], "house seeds must lie in 0..2147483647"),
+    (["--houses", "0:999999999"], "--houses '0:999999999': 999999999 houses is more than the 100000 one run may sample"),
+    (["--houses", "3:1"], "empty range"),
+    (["--houses", "0:1:2"], "expected A:B"),
+    (["--houses", "0:2", "--per-house", "1000000000"], "--per-house must lie in 1..10000, got 1000000000"),
+    (["--houses", "0:2", "--per-house", "0"], "--per-house must lie in 1..10000, got 0"),
+    (["--houses", "0:2", "--segments", "100000"], "--segments must lie in 1..100, got 100000"),
+    (["--houses", "0:2", "--seed", "-5"], "--seed must lie in 0..9223372036854775807, got -5"),
+    (["--houses", "0:2", "--min-distance", "nan"], "--min-distance must be a finite number of metres, got nan"),
+    (["--houses", "0:2", "--max-distance", "inf"], "--max-distance must be a finite number of metres, got inf"),
+], ids=["negative-seed", "huge-seed", "unbounded-range", "reversed-range", "three-parts", "huge-per-house",
+        "zero-per-house", "huge-segments", "negative-sampling-seed", "nan-distance", "inf-distance"])
+def test_episodes_verb_bounds_every_number_before_any_work(tmp_path: Path, capsys, flags: list[str],
+                                                          expected: str) -> None:
+    """Refused in one line with exit code 2 before a house is built (so at once), nothing written."""
+    out = tmp_path / "out"
+    assert main(["episodes", *flags, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("navmem episodes: error: ") and expected in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("field, value, expected", [
+    ("step_cap", 0, "step_cap must be >= 1"),
+    ("attempts_per_episode", 0, "attempts_per_episode must be >= 1"),
+    ("patience", 0, "patience must be >= 1"),
+    ("radius", float("nan"), "radius must be a positive number of metres"),
+    ("min_target_fraction", 1.0, "min_target_fraction must lie in [0, 1)"),
+    ("size", 0, "size must lie in 8..4096"),
+], ids=["step-cap-0", "no-attempts", "no-patience", "nan-radius", "whole-frame-target", "zero-size"])
+def test_moveto_configs_that_cannot_yield_a_sample_are_refused(field: str, value, expected: str) -> None:
+    with pytest.raises(NavmemError) as info:
+        MoveToConfig(**{field: value})
+    assert expected in str(info.value) and "\n" not in str(info.value)

@@ -172,3 +172,15 @@ def test_config_round_trip_and_errors() -> None:
         VlmbConfig(filters=("nope",))
     with pytest.raises(NavmemError, match="episodes_per_house"):
         VlmbConfig(episodes_per_house=0)
+
+
+@pytest.mark.parametrize("changes, expected", [
+    ({"step_cap": 0}, "vlmb config: step_cap must be >= 1"),
+    ({"attempts_per_episode": 0}, "vlmb config: attempts_per_episode must be >= 1"),
+    ({"frame_size": 16, "min_target_pixels": 1000}, "min_target_pixels 1000 exceeds the 16x16 frame"),
+    ({"min_visible_fraction": 1.5}, "must lie in [0, 1]"),
+], ids=["step-cap-0", "no-attempts", "target-bigger-than-frame", "visible-fraction-over-1"])
+def test_vlmb_configs_that_cannot_yield_a_sample_are_refused(changes: dict, expected: str) -> None:
+    with pytest.raises(NavmemError) as info:
+        VlmbConfig(**changes)
+    assert expected in str(info.value) and "\n" not in str(info.value)

@@ -37,3 +37,21 @@ def test_house_verb_with_views(tmp_path: Path) -> None:
         view = np.asarray(Image.open(out / f"view_{k}.png"))
         assert view.shape == (48, 48, 3)
         assert view.std() > 5  # a picture, not a blank
+
+
+@pytest.mark.parametrize("flags, expected", [
+    (["--seed", "-1"], "--seed must lie in 0..2147483647, got -1"),
+    (["--seed", "99999999999999999999"], "--seed must lie in 0..2147483647, got 99999999999999999999"),
+    (["--seed", "0", "--views", "1000000"], "--views must lie in 0..64, got 1000000"),
+    (["--seed", "0", "--views", "-2"], "--views must lie in 0..64, got -2"),
+    (["--seed", "0", "--size", "100000"], "--size must lie in 8..2048, got 100000"),
+    (["--seed", "0", "--px-per-m", "nan"], "--px-per-m must lie in (0, 400], got nan"),
+    (["--seed", "0", "--px-per-m", "1e9"], "--px-per-m must lie in (0, 400], got 1000000000.0"),
+], ids=["negative-seed", "huge-seed", "huge-views", "negative-views", "huge-size", "nan-scale", "huge-scale"])
+def test_house_verb_bounds_every_number_before_writing(tmp_path: Path, capsys, flags: list[str], expected: str) -> None:
+    """One line naming the flag, exit code 2, and not even the output directory made."""
+    out = tmp_path / "h"
+    assert main(["house", *flags, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.splitlines() == [f"navmem house: error: {expected}"]
+    assert not out.exists()

@@ -141,3 +141,61 @@ def test_other_scene_is_generated(house: House, make_sim) -> None:
     start = NavGrid.from_house(other).sample_navigable(np.random.default_rng(0))
     obs = sim.reset(Episode("g", other.scene_id, start, (0.0, 0.0, 0.0, 1.0), (Goal(start),), ""))
     assert sim.house.scene_id == other.scene_id and obs.state.position == start
+
+
+def test_navigable_protocol_answers_agree_with_the_grid(house: House, make_sim) -> None:
+    """Islands, floors, bounds, sampling and lattice points: checked against the grid's own arrays."""
+    sim = make_sim(house)
+    sim.reset(_episode(house))
+    grid = sim.navgrid
+    islands = sim.islands()
+    assert [i.index for i in islands] == list(range(grid.num_islands))
+    assert islands[0].area_m2 == pytest.approx(grid.island_area(grid.largest_island))
+    assert [i.area_m2 for i in islands] == sorted((i.area_m2 for i in islands), reverse=True)
+    pts = sim.navigable_points()
+    assert len(pts) == int(grid.navigable.sum()) and all(sim.is_navigable(tuple(p)) for p in pts[::50])
+    lo, hi = sim.bounds()
+    assert (pts[:, 0] >= lo[0]).all() and (pts[:, 0] <= hi[0]).all() and (pts[:, 2] <= hi[2]).all()
+    assert sim.floor_heights() == [0.0] and sim.floor_of((1.0, 0.3, 1.0)) == 0
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        p = sim.sample_navigable(rng, island=0)
+        assert sim.island_of(p) == 0
+        q = sim.sample_navigable(rng, island=0, within=house.rooms[0].bounds)
+        assert house.rooms[0].contains(q[0], q[2]) or min(  # the cell's centre is inside, the jitter may not be
+            abs(q[0] - b) for b in house.rooms[0].bounds[::2]) < grid.cell
+    assert sim.island_of((-50.0, 0.0, -50.0)) is None
+    with pytest.raises(NavmemError, match="island 99 out of range"):
+        sim.sample_navigable(rng, island=99)
+
+
+def test_scene_semantics_and_preview_forward(house: House, make_sim) -> None:
+    sim = make_sim(house)
+    sim.reset(_episode(house))
+    graph = sim.scene_graph()
+    assert graph.scene_id == house.scene_id and graph.objects == house.objects and graph.rooms == house.rooms
+    obj = house.objects[0]
+    assert graph.object(obj.instance_id) == obj and graph.categories()[obj.instance_id] == obj.category
+    with pytest.raises(NavmemError, match="no object with instance id 123456"):
+        graph.object(123456)
+    state = sim.state()
+    headings = state.heading + np.radians(np.arange(0, 360, 15))
+    ends, collided = sim.preview_forward(state.position, headings)
+    for h, end, hit in zip(headings, ends, collided):  # the preview is exactly what a step does
+        sim.set_state(AgentState(state.position, float(h)))
+        obs = sim.step(Action.MOVE_FORWARD)
+        assert obs.state.position == pytest.approx(tuple(end)) and obs.collided == bool(hit)
+    d = sim.geodesic_distances(ends, (1.0, 0.0, 3.0))
+    assert d == pytest.approx([sim.geodesic_distance(tuple(e), (1.0, 0.0, 3.0)) for e in ends])
+
+
+def test_embedded_factory_pickles_and_builds_an_empty_simulator() -> None:
+    import pickle
+
+    from navmem.sim.embedded import embedded_factory
+
+    factory = pickle.loads(pickle.dumps(embedded_factory(SimConfig(width=8, height=8, renderer="numpy"))))
+    sim = factory()
+    with pytest.raises(NavmemError, match="no scene loaded"):
+        sim.scene_graph()
+    sim.close()
