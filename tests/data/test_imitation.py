@@ -73,7 +73,7 @@ def _steps(shard, eid):
 
 def _replayed_labels(sim, states, goal: Goal) -> list[Action]:
     """A fresh follower asked at each state in order (as a rollout asks it): the independent labels."""
-    follower = ShortestPathFollower(sim.navgrid, sim.config.forward_step, sim.config.turn_deg)
+    follower = ShortestPathFollower(sim)
     return [follower.next_action(s, goal.position, goal.radius) for s in states]
 
 
@@ -165,7 +165,7 @@ def test_beta_one_is_pure_behaviour_cloning(sim, episodes) -> None:
     assert mixed.executed == mixed.labels == bc.labels
     assert mixed.states == bc.states and all(np.array_equal(a, b) for a, b in zip(mixed.frames, bc.frames))
     # and it is the follower's own motion-model plan, computed without the simulator
-    follower = ShortestPathFollower(sim.navgrid, sim.config.forward_step, sim.config.turn_deg)
+    follower = ShortestPathFollower(sim)
     start = bc.states[0]
     actions, states = follower.rollout(start, episode.goals[0].position, episode.goals[0].radius)
     assert bc.labels == actions and bc.states == states[: len(actions)]

@@ -80,9 +80,7 @@ def make_expert(sim: Any) -> ShortestPathFollower:
     Fresh per rollout: the follower remembers the heading it is turning to at a spot, so sharing
     one across rollouts would let one episode's decision leak into the next.
     """
-    # The follower of today reads the embedded backend's grid; once the follower sits on the
-    # Navigable protocol (sim/ refactor), this is the one line to change.
-    return ShortestPathFollower(sim.navgrid, sim.config.forward_step, sim.config.turn_deg)
+    return ShortestPathFollower(sim)  # on the Simulator protocol: any backend
 
 
 # ----------------------------------------------------------------------------- rollouts
