@@ -43,7 +43,7 @@ import numpy as np
 from scipy import ndimage
 
 from navmem.agents.mapping import MapConfig, OccupancyMap
-from navmem.data.goals import GOAL_KINDS, GoalSpec, goal_candidates, pick_goal
+from navmem.data.goals import GOAL_KINDS, ExplorationGoal, goal_candidates, pick_goal
 from navmem.data.moveto import split_of
 from navmem.data.shard import Shard
 from navmem.errors import NavmemError
@@ -230,7 +230,7 @@ class Explorer:
                 points.append(p)
         return points
 
-    def frontier_decision(self, goal: GoalSpec, rng: np.random.Generator) -> SubgoalDecision | None:
+    def frontier_decision(self, goal: ExplorationGoal, rng: np.random.Generator) -> SubgoalDecision | None:
         """Choose a frontier (rule 3): least-cost with probability p_best, else another uniformly."""
         points = self.frontier_points()
         if not points:
@@ -258,7 +258,7 @@ class Explorer:
             chosen=chosen, best=best, drew_best=drew_best,
         )
 
-    def target_decision(self, goal: GoalSpec, since: int = 0) -> SubgoalDecision | None:
+    def target_decision(self, goal: ExplorationGoal, since: int = 0) -> SubgoalDecision | None:
         """The target as sub-goal if one was seen at a step >= since: the nearest seen one (geodesic)."""
         seen = self.last_seen(goal.object_ids, since)
         if not seen:
@@ -286,7 +286,7 @@ class Explorer:
         return "limit"
 
 
-def sample_start(sim: Simulator, goal: GoalSpec, rng: np.random.Generator, config: FrontierConfig) -> AgentState | str:
+def sample_start(sim: Simulator, goal: ExplorationGoal, rng: np.random.Generator, config: FrontierConfig) -> AgentState | str:
     """A start pose on the largest island, in distance range of the goal, with no target in view.
 
     "In view" covers every heading of the opening spin when there is one.
@@ -314,7 +314,7 @@ def check_simulator(sim: Simulator, size: int) -> None:
                           f"asks for size={size}: build it with SimConfig(width={size}, height={size})")
 
 
-def explore_episode(explorer: Explorer, goal: GoalSpec, rng: np.random.Generator, config: FrontierConfig,
+def explore_episode(explorer: Explorer, goal: ExplorationGoal, rng: np.random.Generator, config: FrontierConfig,
                     step_limit: int, always_frontier: bool = False) -> tuple[list[SubgoalDecision], str]:
     """Explore towards `goal` until it is reached or `step_limit` steps; the decisions and how it ended.
 
@@ -352,7 +352,7 @@ def explore_episode(explorer: Explorer, goal: GoalSpec, rng: np.random.Generator
     return decisions, "step limit"
 
 
-def sample_row(episode_id: str, index: int, pipeline: str, goal: GoalSpec, decision: SubgoalDecision,
+def sample_row(episode_id: str, index: int, pipeline: str, goal: ExplorationGoal, decision: SubgoalDecision,
                memory: list[int], target_action: int, goal_image_frame: int, extra: dict) -> dict:
     """One `samples` row for a decision (see `navmem.data.shard`)."""
     x, y = world_to_map(decision.point)
@@ -428,7 +428,7 @@ def generate_shard(scene_id: str, config: FrontierConfig, sim: Simulator) -> Sha
 
 
 def _find_episode(sim: Simulator, kind: str, candidates: dict[int, Vec3], rng: np.random.Generator, used: set[int],
-                  config: FrontierConfig, rejected: Counter) -> tuple[GoalSpec, AgentState] | None:
+                  config: FrontierConfig, rejected: Counter) -> tuple[ExplorationGoal, AgentState] | None:
     """A goal of `kind` and a valid start for it, within the attempt budget; reasons go to `rejected`."""
     for _ in range(config.attempts_per_episode):
         goal = pick_goal(sim, kind, candidates, rng, used, config.min_image_fraction)

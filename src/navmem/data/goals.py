@@ -1,6 +1,6 @@
 """Goal specifications for the exploration pipelines: OVON categories and GOAT's three goal kinds.
 
-A `GoalSpec` says what the agent is asked to find and which instances count as found:
+An `ExplorationGoal` (not to be confused with `agents.base.GoalSpec`, what an agent is told) says what the agent is asked to find and which instances count as found:
 
 * **category** (OVON's "find a …", GOAT's object goal): every reachable instance of the category is
   a target; the instruction is "find a <category>".
@@ -50,7 +50,7 @@ class GoalImage:
 
 
 @dataclass(frozen=True, eq=False)
-class GoalSpec:
+class ExplorationGoal:
     """What to find: kind, category, instruction, the target instances and their snapped points."""
 
     kind: str
@@ -179,7 +179,7 @@ def render_goal_image(sim: Simulator, obj: SceneObject, rng: np.random.Generator
 def make_goal(
     sim: Simulator, kind: str, target: int | str, candidates: dict[int, Vec3], rng: np.random.Generator,
     min_image_fraction: float = 0.02,
-) -> GoalSpec | str:
+) -> ExplorationGoal | str:
     """A goal of `kind` for an instance id (description, image) or a category; a reason string on failure."""
     house = sim.scene_graph()
     if kind == "category":
@@ -187,7 +187,7 @@ def make_goal(
         ids = tuple(sorted(i for i in candidates if house.object(i).category == category))
         if not ids:
             return "no reachable instance"
-        return GoalSpec("category", category, category_instruction(category), ids,
+        return ExplorationGoal("category", category, category_instruction(category), ids,
                         tuple(candidates[i] for i in ids))
     if kind not in GOAL_KINDS:
         raise NavmemError(f"unknown goal kind {kind!r}; choose from {', '.join(GOAL_KINDS)}")
@@ -200,17 +200,17 @@ def make_goal(
         if described is None:
             return "description not unique"
         text, facts = described
-        return GoalSpec("description", obj.category, text, (obj.instance_id,), (point,), facts)
+        return ExplorationGoal("description", obj.category, text, (obj.instance_id,), (point,), facts)
     image = render_goal_image(sim, obj, rng, min_image_fraction)
     if image is None:
         return "no goal image view"
-    return GoalSpec("image", obj.category, IMAGE_INSTRUCTION, (obj.instance_id,), (point,), image=image)
+    return ExplorationGoal("image", obj.category, IMAGE_INSTRUCTION, (obj.instance_id,), (point,), image=image)
 
 
 def pick_goal(
     sim: Simulator, kind: str, candidates: dict[int, Vec3], rng: np.random.Generator, used: set[int],
     min_image_fraction: float = 0.02, tries: int = 6,
-) -> GoalSpec | str:
+) -> ExplorationGoal | str:
     """A random goal of `kind`, preferring instances not in `used`; the last failure's reason if none."""
     if not candidates:
         return "no goal objects"
@@ -222,7 +222,7 @@ def pick_goal(
         pick = fresh[int(rng.integers(len(fresh)))]
         target: int | str = house.object(pick).category if kind == "category" else pick
         goal = make_goal(sim, kind, target, candidates, rng, min_image_fraction)
-        if isinstance(goal, GoalSpec):
+        if isinstance(goal, ExplorationGoal):
             return goal
         reason = goal
     return reason

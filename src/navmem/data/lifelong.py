@@ -48,7 +48,7 @@ from navmem.data.frontier import (
     sample_row,
     step_rows,
 )
-from navmem.data.goals import GOAL_KINDS, GoalSpec, goal_candidates, pick_goal
+from navmem.data.goals import GOAL_KINDS, ExplorationGoal, goal_candidates, pick_goal
 from navmem.data.moveto import split_of
 from navmem.data.shard import Shard
 from navmem.errors import NavmemError
@@ -102,7 +102,7 @@ class LifelongConfig:
 class Subtask:
     """One sub-task of a lifelong episode and what happened in it."""
 
-    goal: GoalSpec
+    goal: ExplorationGoal
     image_frame: int  # frame index of its goal image, -1 without one
     first_step: int
     decisions: list[SubgoalDecision]
@@ -136,7 +136,7 @@ def _validate(config: LifelongConfig) -> None:
 
 
 def _next_goal(sim: Simulator, explorer: Explorer, kind: str, candidates: dict, rng: np.random.Generator, used: set[int],
-               config: LifelongConfig, rejected: Counter) -> GoalSpec | None:
+               config: LifelongConfig, rejected: Counter) -> ExplorationGoal | None:
     """A goal of `kind` at least min_distance away from the agent, within the attempt budget."""
     for _ in range(config.attempts_per_subtask):
         goal = pick_goal(sim, kind, candidates, rng, used, config.min_image_fraction)
@@ -182,7 +182,7 @@ def run_lifelong(sim: Simulator, rng: np.random.Generator, config: LifelongConfi
     return explorer, subtasks
 
 
-def window_label(explorer: Explorer, goal: GoalSpec, decision: SubgoalDecision,
+def window_label(explorer: Explorer, goal: ExplorationGoal, decision: SubgoalDecision,
                  length: int) -> tuple[SubgoalDecision | None, str]:
     """The label of `decision` for a memory window of `length` steps, and where it came from."""
     start = decision.step - length + 1

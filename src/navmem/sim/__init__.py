@@ -1,5 +1,19 @@
-"""The simulator: protocol and types, navigation grid, follower, renderers, the embedded simulator."""
+"""The simulator: protocols and types, navigation grid, follower, renderers, the embedded simulator."""
 
-from navmem.sim.base import Action, AgentState, Observation, SimConfig, Simulator
+from navmem.sim.base import (
+    Action,
+    AgentState,
+    Island,
+    Navigable,
+    Observation,
+    SceneGraph,
+    SceneSemantics,
+    SimConfig,
+    Simulator,
+    SimulatorFactory,
+)
 
-__all__ = ["Action", "AgentState", "Observation", "SimConfig", "Simulator"]
+__all__ = [
+    "Action", "AgentState", "Island", "Navigable", "Observation", "SceneGraph", "SceneSemantics", "SimConfig",
+    "Simulator", "SimulatorFactory",
+]
