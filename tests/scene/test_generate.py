@@ -314,3 +314,27 @@ def test_walls_close_every_room_edge_but_the_doorways(seed: int) -> None:
                         in_door |= np.abs(along - c) < d.width / 2 - 1e-6
                 assert in_wall[~in_door].all(), (room.room_id, axis, fixed, along[~in_door & ~in_wall][:3])
                 assert not in_wall[in_door].any()
+
+
+@pytest.mark.parametrize("text, expected", [
+    ("[" * 100000 + "]" * 100000, "nested too deeply"),
+    ('{"format_version": 1, "seed": NaN}', "NaN is not a number a house may hold"),
+    ('{"format_version": 1, "wall_height": -Infinity}', "-Infinity is not a number a house may hold"),
+], ids=["deeply-nested", "nan", "minus-infinity"])
+def test_house_json_refuses_what_json_cannot_hold(text: str, expected: str) -> None:
+    with pytest.raises(NavmemError) as info:
+        House.from_json(text, source="h.json")
+    assert str(info.value).startswith("h.json: ") and expected in str(info.value) and "\n" not in str(info.value)
+
+
+def test_scene_seed_keeps_house_seeds_and_hashes_other_ids() -> None:
+    import zlib
+
+    from navmem.data.moveto import split_of
+    from navmem.scene.house import scene_id_for_seed, scene_seed
+
+    assert [scene_seed(scene_id_for_seed(s)) for s in (0, 7, 123456)] == [0, 7, 123456]
+    assert scene_seed("mesh_kitchen") == zlib.crc32(b"mesh_kitchen")  # any backend's id gets a fixed key
+    assert split_of("house_00004") == split_of(4) == "val_unseen" and split_of("house_00003") == "train"
+    with pytest.raises(NavmemError, match="scene id must be a non-empty string"):
+        scene_seed("")

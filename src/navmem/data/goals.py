@@ -1,6 +1,7 @@
 """Goal specifications for the exploration pipelines: OVON categories and GOAT's three goal kinds.
 
-An `ExplorationGoal` (not to be confused with `agents.base.GoalSpec`, what an agent is told) says what the agent is asked to find and which instances count as found:
+An `ExplorationGoal` (not `agents.base.GoalSpec`, which is what an agent is told) says what the
+agent is asked to find and which instances count as found:
 
 * **category** (OVON's "find a …", GOAT's object goal): every reachable instance of the category is
   a target; the instruction is "find a <category>".

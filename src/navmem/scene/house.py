@@ -124,9 +124,13 @@ class House:
     def from_json(text: str, source: str = "<string>") -> House:
         """Parse a house written by `to_json`; NavmemError naming `source` if it is not one."""
         try:
-            data = json.loads(text)
+            data = json.loads(text, parse_constant=_refuse_constant)
         except json.JSONDecodeError as exc:
             raise NavmemError(f"{source}: not valid house JSON ({exc})") from None
+        except ValueError as exc:  # NaN or an infinity: valid to Python's reader, not to JSON or a house
+            raise NavmemError(f"{source}: {exc}") from None
+        except RecursionError:
+            raise NavmemError(f"{source}: not a house (JSON nested too deeply)") from None
         if not isinstance(data, dict) or data.get("format_version") != HOUSE_FORMAT_VERSION:
             raise NavmemError(
                 f"{source}: expected a house with format_version {HOUSE_FORMAT_VERSION}, "
@@ -151,6 +155,10 @@ class House:
         if not path.is_file():
             raise NavmemError(f"{path}: house file not found")
         return House.from_json(path.read_text(), source=str(path))
+
+
+def _refuse_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a number a house may hold")
 
 
 def scene_id_for_seed(seed: int) -> str:
