@@ -123,3 +123,22 @@ def test_frontier_data_on_the_grid_sim() -> None:
         assert (parsed.x, parsed.y) == pytest.approx((sample["answer_x"], sample["answer_y"]), abs=0.01)
         # every sub-goal is a navigable point of the scene (map y is world z)
         assert sim.is_navigable((sample["answer_x"], FLOOR_Y, sample["answer_y"]))
+
+
+@pytest.mark.parametrize("agent", ["oracle", "frontier"])
+def test_evaluation_runs_on_the_grid_sim(tmp_path, moveto_episodes, agent: str) -> None:
+    """The whole harness (preflight, rollouts, metrics, report with its maps) over the protocol-only simulator."""
+    from navmem.eval.backend import Backend, baseline_agent
+    from navmem.eval.runner import EvalConfig, evaluate
+    from navmem.tasks.episode import save_episodes
+
+    path = tmp_path / "episodes.json.gz"
+    save_episodes(path, moveto_episodes)
+    check = functools.partial(check_episodes_playable, sim_factory=functools.partial(GridSim, CONFIG))
+    backend = Backend(grid_sim_factory, baseline_agent, ("oracle", "frontier"), check)
+    metrics = evaluate(path, tmp_path / "run", EvalConfig(agent=agent, max_steps=300, sim=CONFIG), backend=backend,
+                       report_samples=2)
+    assert metrics is not None and metrics["num_episodes"] == len(moveto_episodes)
+    if agent == "oracle":
+        assert metrics["aggregate"]["success"]["mean"] == 1.0
+    assert list((tmp_path / "run" / "report").glob("*_map.png"))  # the grid sim draws its own top-down map
