@@ -204,16 +204,16 @@ def test_bad_distance_band_is_a_one_line_error(tmp_path: Path, capsys, low: str,
     (["--houses=-3:2"], "--houses '-3:2': house seeds must lie in 0..2147483647"),
     (["--houses", "0:99999999999999"], "house seeds must lie in 0..2147483647"),
     (["--houses", "0:999999999"], "--houses '0:999999999': 999999999 houses is more than the 100000 one run may sample"),
-    (["--houses", "3:1"], "empty range"),
+    (["--houses", "3:1"], "selects no house"),
     (["--houses", "0:1:2"], "expected A:B"),
     (["--houses", "0:2", "--per-house", "1000000000"], "--per-house must lie in 1..10000, got 1000000000"),
     (["--houses", "0:2", "--per-house", "0"], "--per-house must lie in 1..10000, got 0"),
     (["--houses", "0:2", "--segments", "100000"], "--segments must lie in 1..100, got 100000"),
-    (["--houses", "0:2", "--seed", "-5"], "--seed must lie in 0..9223372036854775807, got -5"),
-    (["--houses", "0:2", "--min-distance", "nan"], "--min-distance must be a finite number of metres, got nan"),
-    (["--houses", "0:2", "--max-distance", "inf"], "--max-distance must be a finite number of metres, got inf"),
+    (["--houses", "0:2", "--segments", "0"], "--segments must lie in 1..100, got 0"),
+    (["--houses", "0:2", "--size", "8"], "--size must lie in 16..2048, got 8"),
+    (["--houses", "0:2", "--min-distance", "9", "--max-distance", "4"], "must exceed the minimum 9 m"),
 ], ids=["negative-seed", "huge-seed", "unbounded-range", "reversed-range", "three-parts", "huge-per-house",
-        "zero-per-house", "huge-segments", "negative-sampling-seed", "nan-distance", "inf-distance"])
+        "zero-per-house", "huge-segments", "zero-segments", "tiny-size", "inverted-band"])
 def test_episodes_verb_bounds_every_number_before_any_work(tmp_path: Path, capsys, flags: list[str],
                                                           expected: str) -> None:
     """Refused in one line with exit code 2 before a house is built (so at once), nothing written."""

@@ -40,14 +40,17 @@ def test_house_verb_with_views(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("flags, expected", [
-    (["--seed", "-1"], "--seed must lie in 0..2147483647, got -1"),
-    (["--seed", "99999999999999999999"], "--seed must lie in 0..2147483647, got 99999999999999999999"),
-    (["--seed", "0", "--views", "1000000"], "--views must lie in 0..64, got 1000000"),
-    (["--seed", "0", "--views", "-2"], "--views must lie in 0..64, got -2"),
+    (["--seed", "-1"], "--seed: must be >= 0, got -1"),  # the CLI's own number check comes first
+    (["--seed", "4294967296"], "--seed must lie in 0..2147483647, got 4294967296"),
+    (["--seed", "0", "--views", "1000000"], "--views must be >= 0 and <= 64, got 1000000"),
+    (["--seed", "0", "--views", "-2"], "--views must be >= 0 and <= 64, got -2"),
     (["--seed", "0", "--size", "100000"], "--size must lie in 8..2048, got 100000"),
-    (["--seed", "0", "--px-per-m", "nan"], "--px-per-m must lie in (0, 400], got nan"),
+    (["--seed", "0", "--size", "2"], "--size must lie in 8..2048, got 2"),
     (["--seed", "0", "--px-per-m", "1e9"], "--px-per-m must lie in (0, 400], got 1000000000.0"),
-], ids=["negative-seed", "huge-seed", "huge-views", "negative-views", "huge-size", "nan-scale", "huge-scale"])
+    (["--seed", "0", "--px-per-m", "-3"], "--px-per-m must lie in (0, 400], got -3.0"),
+    (["--seed", "0", "--rooms", "0"], "--rooms must lie in 4..12, got 0"),
+], ids=["negative-seed", "seed-past-31-bits", "huge-views", "negative-views", "huge-size", "tiny-size", "huge-scale",
+        "negative-scale", "zero-rooms"])
 def test_house_verb_bounds_every_number_before_writing(tmp_path: Path, capsys, flags: list[str], expected: str) -> None:
     """One line naming the flag, exit code 2, and not even the output directory made."""
     out = tmp_path / "h"

@@ -112,16 +112,16 @@ def _oracle(sim: Simulator, seed: int, checkpoint: str | None, options: Mapping[
 
 
 def _frontier_fields() -> dict[str, Any]:
-    from navmem.agents.baselines import FrontierConfig
+    from navmem.agents.baselines import FrontierAgentConfig
 
-    return settable_fields(FrontierConfig)
+    return settable_fields(FrontierAgentConfig)
 
 
 def _frontier(sim: Simulator, seed: int, checkpoint: str | None, options: Mapping[str, str]) -> Agent:
-    from navmem.agents.baselines import FrontierAgent, FrontierConfig
+    from navmem.agents.baselines import FrontierAgent, FrontierAgentConfig
 
     _no_checkpoint("frontier", checkpoint)
-    config = FrontierConfig(**parse_options("frontier", options, _frontier_fields()))
+    config = FrontierAgentConfig(**parse_options("frontier", options, _frontier_fields()))
     return FrontierAgent(sim, seed=seed, config=config)
 
 

@@ -34,7 +34,7 @@ def parse_house_range(text: str) -> range:
     if a < 0 or b < 0 or a > MAX_SEED or b > MAX_SEED + 1:
         raise NavmemError(f"--houses {text!r}: house seeds must lie in 0..{MAX_SEED}")
     if b <= a:
-        raise NavmemError(f"--houses {text!r}: empty range, no house to sample (B must exceed A; B is excluded)")
+        raise NavmemError(f"--houses {text!r} selects no house (B must be greater than A; B is excluded)")
     if b - a > MAX_HOUSES:
         raise NavmemError(f"--houses {text!r}: {b - a} houses is more than the {MAX_HOUSES} one run may sample")
     return range(a, b)

@@ -83,7 +83,7 @@ def check_arguments(args: argparse.Namespace) -> None:
     if not 0 <= args.seed <= MAX_SEED:
         raise NavmemError(f"--seed must lie in 0..{MAX_SEED}, got {args.seed}")
     if not 0 <= args.views <= MAX_VIEWS:
-        raise NavmemError(f"--views must lie in 0..{MAX_VIEWS}, got {args.views}")
+        raise NavmemError(f"--views must be >= 0 and <= {MAX_VIEWS}, got {args.views}")
     if not 8 <= args.size <= MAX_SIZE:
         raise NavmemError(f"--size must lie in 8..{MAX_SIZE}, got {args.size}")
     if not (math.isfinite(args.px_per_m) and 0 < args.px_per_m <= MAX_PX_PER_M):
