@@ -274,9 +274,9 @@ def test_bad_configs_are_rejected(sim) -> None:
 
 
 @pytest.mark.parametrize("field, value, expected", [
-    ("max_steps", 0, "the step cap must be >= 1"),
+    ("max_steps", 0, "FrontierConfig: max_steps must be >= 1"),
     ("decision_interval", 0, "decision_interval must be >= 1"),
-    ("attempts_per_episode", 0, "the attempt budget must be >= 1"),
+    ("attempts_per_episode", 0, "FrontierConfig: attempts_per_episode must be >= 1"),
     ("episodes_per_house", 0, "episodes_per_house must be >= 1"),
     ("p_best", float("nan"), "p_best must lie in [0, 1]"),
     ("map_cell", 0.0, "map_cell must lie in (0, 1]"),

@@ -146,7 +146,7 @@ def test_bad_configs_are_rejected(sim, bad: dict, match: str) -> None:
 
 
 @pytest.mark.parametrize("changes, expected", [
-    ({"max_steps_per_subtask": 0}, "the step cap must be >= 1"),
+    ({"max_steps_per_subtask": 0}, "LifelongConfig: max_steps_per_subtask must be >= 1"),
     ({"episodes_per_house": 0}, "episodes_per_house must be >= 1"),
     ({"memory_lengths": (5000,), "max_subtasks": 2, "min_subtasks": 1, "max_steps_per_subtask": 100},
      "the shortest memory length 5000 exceeds the most steps an episode can have"),

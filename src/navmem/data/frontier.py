@@ -79,8 +79,7 @@ class FrontierConfig:
     map_cell: float = 0.05
 
     def __post_init__(self) -> None:
-        check_exploration_settings(self.p_best, self.goal_kinds, self.decision_interval, self.max_steps,
-                                   self.attempts_per_episode, self.map_cell, self.size)
+        check_exploration_settings(self, steps="max_steps", attempts="attempts_per_episode")
         if self.episodes_per_house < 1:
             raise NavmemError(f"frontier config: episodes_per_house must be >= 1, got {self.episodes_per_house}")
         if not (math.isfinite(self.min_distance) and math.isfinite(self.max_distance)
@@ -89,23 +88,30 @@ class FrontierConfig:
                               f"{self.min_distance}, {self.max_distance}")
 
 
-def check_exploration_settings(p_best: float, goal_kinds: tuple[str, ...], decision_interval: int, max_steps: int,
-                               attempts: int, map_cell: float, size: int) -> None:
-    """NavmemError naming the first exploration setting under which no sample could ever be made."""
+def check_exploration_settings(config: object, steps: str, attempts: str) -> None:
+    """NavmemError naming the first exploration setting of `config` under which no sample could be made.
+
+    `steps` and `attempts` name the config's step-cap and attempt-budget fields (they differ between
+    the frontier and lifelong configs); the other fields are shared.
+    """
+    name = type(config).__name__
+    p_best, kinds = getattr(config, "p_best"), tuple(getattr(config, "goal_kinds"))
     if not (math.isfinite(p_best) and 0.0 <= p_best <= 1.0):
-        raise NavmemError(f"p_best must lie in [0, 1], got {p_best}")
-    if not goal_kinds or any(k not in GOAL_KINDS for k in goal_kinds):
-        raise NavmemError(f"goal_kinds {goal_kinds!r} must be a non-empty subset of {GOAL_KINDS}")
-    if decision_interval < 1:
-        raise NavmemError(f"decision_interval must be >= 1 step, got {decision_interval}")
-    if max_steps < 1:
-        raise NavmemError(f"the step cap must be >= 1 (no step, no decision), got {max_steps}")
-    if attempts < 1:
-        raise NavmemError(f"the attempt budget must be >= 1, got {attempts}")
-    if not (math.isfinite(map_cell) and 0.0 < map_cell <= 1.0):
-        raise NavmemError(f"map_cell must lie in (0, 1] metres, got {map_cell}")
+        raise NavmemError(f"{name}: p_best must lie in [0, 1], got {p_best}")
+    if not kinds or any(k not in GOAL_KINDS for k in kinds):
+        raise NavmemError(f"{name}: goal_kinds {kinds!r} must be a non-empty subset of {GOAL_KINDS}")
+    budgets = (("decision_interval", "steps between decisions"), (steps, "the step cap: no step, no decision"),
+               (attempts, "the attempt budget"))
+    for field_name, what in budgets:
+        value = getattr(config, field_name)
+        if value < 1:
+            raise NavmemError(f"{name}: {field_name} must be >= 1 ({what}), got {value}")
+    cell = getattr(config, "map_cell")
+    if not (math.isfinite(cell) and 0.0 < cell <= 1.0):
+        raise NavmemError(f"{name}: map_cell must lie in (0, 1] metres, got {cell}")
+    size = getattr(config, "size")
     if not 8 <= size <= 4096:
-        raise NavmemError(f"size must lie in 8..4096 pixels, got {size}")
+        raise NavmemError(f"{name}: size must lie in 8..4096 pixels, got {size}")
 
 
 @dataclass

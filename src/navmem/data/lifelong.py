@@ -131,8 +131,7 @@ def _validate(config: LifelongConfig) -> None:
     if min(int(n) for n in config.memory_lengths) > budget:
         raise NavmemError(f"lifelong config: the shortest memory length {min(config.memory_lengths)} exceeds the "
                           f"most steps an episode can have ({budget}): no sample could be made")
-    check_exploration_settings(config.p_best, config.goal_kinds, config.decision_interval,
-                               config.max_steps_per_subtask, config.attempts_per_subtask, config.map_cell, config.size)
+    check_exploration_settings(config, steps="max_steps_per_subtask", attempts="attempts_per_subtask")
 
 
 def _next_goal(sim: Simulator, explorer: Explorer, kind: str, candidates: dict, rng: np.random.Generator, used: set[int],
