@@ -19,7 +19,7 @@ from navmem.data.moveto import MoveToConfig, sample_moveto
 from navmem.errors import NavmemError
 from navmem.eval.preflight import check_episodes_playable
 from navmem.eval.rollout import run_episode
-from navmem.models.prompt import parse_coordinate
+from navmem.policies.coordinates import parse_coordinate
 from navmem.sim import base
 from navmem.sim.base import AgentState, SimConfig
 from navmem.sim.follower import ShortestPathFollower
