@@ -292,7 +292,8 @@ class Explorer:
         return "limit"
 
 
-def sample_start(sim: Simulator, goal: ExplorationGoal, rng: np.random.Generator, config: FrontierConfig) -> AgentState | str:
+def sample_start(sim: Simulator, goal: ExplorationGoal, rng: np.random.Generator,
+                 config: FrontierConfig) -> AgentState | str:
     """A start pose on the largest island, in distance range of the goal, with no target in view.
 
     "In view" covers every heading of the opening spin when there is one.

@@ -134,8 +134,8 @@ def _validate(config: LifelongConfig) -> None:
     check_exploration_settings(config, steps="max_steps_per_subtask", attempts="attempts_per_subtask")
 
 
-def _next_goal(sim: Simulator, explorer: Explorer, kind: str, candidates: dict, rng: np.random.Generator, used: set[int],
-               config: LifelongConfig, rejected: Counter) -> ExplorationGoal | None:
+def _next_goal(sim: Simulator, explorer: Explorer, kind: str, candidates: dict, rng: np.random.Generator,
+               used: set[int], config: LifelongConfig, rejected: Counter) -> ExplorationGoal | None:
     """A goal of `kind` at least min_distance away from the agent, within the attempt budget."""
     for _ in range(config.attempts_per_subtask):
         goal = pick_goal(sim, kind, candidates, rng, used, config.min_image_fraction)
@@ -196,7 +196,8 @@ def window_label(explorer: Explorer, goal: ExplorationGoal, decision: SubgoalDec
         pos = explorer.poses[decision.step].position
         d = explorer.sim.geodesic_distances(pts, pos)
         k = int(np.argmin(d))
-        label = SubgoalDecision(step=decision.step, kind="target", point=pts[k], target_id=ids[k], seen_step=seen[ids[k]])
+        label = SubgoalDecision(step=decision.step, kind="target", point=pts[k], target_id=ids[k],
+                                seen_step=seen[ids[k]])
         return label, "target in window"
     frontier = decision if decision.kind == "frontier" else decision.fallback
     return frontier, "frontier"

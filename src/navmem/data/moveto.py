@@ -48,7 +48,15 @@ from PIL import Image
 
 from navmem.errors import NavmemError
 from navmem.scene.house import STRUCTURAL_CATEGORIES, scene_id_for_seed, scene_seed
-from navmem.sim.base import Action, AgentState, SceneGraph, SimConfig, Simulator, SimulatorFactory, heading_to_quaternion
+from navmem.sim.base import (
+    Action,
+    AgentState,
+    SceneGraph,
+    SimConfig,
+    Simulator,
+    SimulatorFactory,
+    heading_to_quaternion,
+)
 from navmem.sim.follower import GOAL_SNAP, ShortestPathFollower
 from navmem.tasks.episode import MOVE_TO_RADIUS, Episode, Goal, save_episodes
 

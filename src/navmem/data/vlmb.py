@@ -210,8 +210,8 @@ def generate_shard(scene_id: str, config: VlmbConfig, sim: Simulator, enricher: 
     return shard
 
 
-def _one_episode(sim: Simulator, graph: SceneGraph, episode: Episode, config: VlmbConfig, enricher: Enricher, validator: Validator,
-                 rng: np.random.Generator) -> tuple[str | None, tuple]:
+def _one_episode(sim: Simulator, graph: SceneGraph, episode: Episode, config: VlmbConfig, enricher: Enricher,
+                 validator: Validator, rng: np.random.Generator) -> tuple[str | None, tuple]:
     segments = replay(sim, episode, config.step_cap)
     if isinstance(segments, str):
         return segments, ()
