@@ -122,7 +122,6 @@ class GridSim:
     def _build_graph(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Edges (from, to, metres) between neighbouring navigable cells, both directions."""
         rows, cols = self._nav.shape
-        n = rows * cols
         src, dst, w = [], [], []
         for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
             a = np.zeros_like(self._nav)
