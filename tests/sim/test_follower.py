@@ -53,6 +53,7 @@ def _run(follower: ShortestPathFollower, start: AgentState, goal: tuple, radius:
 
 
 def test_follower_reaches_tight_goals_on_near_geodesic_paths(sim) -> None:
+    grid = sim.navgrid
     follower = ShortestPathFollower(sim)
     rng = np.random.default_rng(3)
     radius = 0.3
@@ -68,6 +69,7 @@ def test_follower_reaches_tight_goals_on_near_geodesic_paths(sim) -> None:
 
 def test_move_to_oracle_spl(sim) -> None:
     """The move-to setting (3 m radius, goals 3-10 m away, 150-step cap): success 1 and SPL >= 0.98."""
+    grid = sim.navgrid
     follower = ShortestPathFollower(sim)
     rng = np.random.default_rng(4)
     spl = []
@@ -79,6 +81,7 @@ def test_move_to_oracle_spl(sim) -> None:
 
 
 def test_chain_of_subgoals_without_reset(sim) -> None:
+    grid = sim.navgrid
     follower = ShortestPathFollower(sim)
     goals = [(8.5, 0.0, 1.0), (1.0, 0.0, 7.0), (1.0, 0.0, 1.0)]
     state = AgentState((4.0, 0.0, 3.0), 0.0)
@@ -115,6 +118,7 @@ def test_unreachable_goal_stops_at_once(sim) -> None:
 
 def test_object_goal_is_snapped(sim) -> None:
     """A goal at an object's centre (the table, not navigable) is approached like its snapped point."""
+    grid = sim.navgrid
     follower = ShortestPathFollower(sim)
     actions, states, _, _ = _run(follower, AgentState((1.0, 0.0, 3.5), 0.0), (2.5, 0.0, 2.0), 0.5, 150)
     assert actions[-1] == Action.STOP and grid.geodesic_distance(states[-1].position, (2.5, 0.0, 2.0)) < 0.5
@@ -128,6 +132,7 @@ def generated_house() -> House:
 
 def test_follower_on_generated_house(generated_house: House) -> None:
     sim = _sim_for(generated_house)
+    grid = sim.navgrid
     follower = ShortestPathFollower(sim)
     rng = np.random.default_rng(8)
     for a, b, d in _pairs(grid, rng, 20, 3.0, 10.0):
