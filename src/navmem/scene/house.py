@@ -142,11 +142,10 @@ class House:
             raise NavmemError(f"{source}: malformed house field ({exc!r})") from None
 
     def save(self, path: str | Path) -> None:
-        """Write the JSON atomically (temporary name, then rename)."""
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(self.to_json())
-        tmp.replace(path)
+        """Write the JSON atomically (unique temporary name, fsync, rename)."""
+        from navmem.files import atomic_write_text
+
+        atomic_write_text(path, self.to_json())
 
     @staticmethod
     def load(path: str | Path) -> House:
