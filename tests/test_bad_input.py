@@ -12,6 +12,7 @@ import gzip
 import json
 import os
 import signal
+import stat
 import subprocess
 import sys
 import time
@@ -279,6 +280,8 @@ def test_disk_full_leaves_no_temporary_file_or_torn_line(tmp_path, capsys, monke
     real_fsync, calls = os.fsync, []
 
     def fsync(fd: int) -> None:  # the disk fills up at the `fail_at`-th durable write
+        if stat.S_ISDIR(os.fstat(fd).st_mode):  # a directory fsync (after a rename) writes no data
+            return real_fsync(fd)
         calls.append(fd)
         if len(calls) >= fail_at:
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))

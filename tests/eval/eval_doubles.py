@@ -30,6 +30,8 @@ class PlaneSim:
         self._state = AgentState((0.0, 0.0, 0.0), 0.0)
         self.closed = False
         self.resets: list[str] = []
+        self.loads: list[str] = []
+        self.scene_id: str | None = None
 
     def _obs(self, collided: bool = False) -> Observation:
         x, _, z = self._state.position
@@ -42,7 +44,12 @@ class PlaneSim:
             collided=collided,
         )
 
+    def load_scene(self, scene_id: str) -> None:
+        self.scene_id = scene_id
+        self.loads.append(scene_id)
+
     def reset(self, episode: Episode) -> Observation:
+        self.load_scene(episode.scene_id)
         self.resets.append(episode.scene_id)
         self._state = AgentState(tuple(episode.start_position), quaternion_to_heading(episode.start_rotation))
         return self._obs()
@@ -76,8 +83,10 @@ class PlaneSim:
         targets = [b] if isinstance(b[0], (int, float)) else list(b)
         return min(math.hypot(a[0] - t[0], a[2] - t[2]) for t in targets)
 
-    def snap(self, p: Sequence[float]) -> tuple[float, float, float]:
-        return (float(p[0]), 0.0, float(p[2]))
+    def snap(self, p: Sequence[float], max_distance: float = 1.5) -> tuple[float, float, float] | None:
+        if abs(p[0]) > HALF + max_distance or abs(p[2]) > HALF + max_distance:
+            return None
+        return (float(np.clip(p[0], -HALF, HALF)), 0.0, float(np.clip(p[2], -HALF, HALF)))
 
     def render_topdown(self, paths=(), markers=(), px_per_m: float = 40.0, show_navigable: bool = False,
                        labels: bool = False) -> None:  # noqa: ANN001

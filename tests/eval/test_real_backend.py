@@ -49,9 +49,8 @@ def test_random_agent_one_vs_two_workers(real_episodes_file, tmp_path):
     evaluate(real_episodes_file, tmp_path / "w1", config, workers=1, report_samples=0)
     evaluate(real_episodes_file, tmp_path / "w2", config, workers=2, report_samples=0)
     assert (tmp_path / "w1" / "metrics.json").read_bytes() == (tmp_path / "w2" / "metrics.json").read_bytes()
-    one = {r["episode_id"]: r for r in lines_of(tmp_path / "w1")}
-    two = {r["episode_id"]: r for r in lines_of(tmp_path / "w2")}
-    assert one == two
+    # Results are written in one canonical order whatever finishes first: the same bytes.
+    assert (tmp_path / "w1" / "results.jsonl").read_bytes() == (tmp_path / "w2" / "results.jsonl").read_bytes()
 
 
 def _eval_cmd(episodes: Path, out: Path) -> list[str]:
@@ -87,6 +86,8 @@ def test_kill_minus_nine_then_resume(real_episodes_file, tmp_path):
     ids = [r["episode_id"] for r in lines_of(out)]
     assert len(ids) == len(set(ids)) == 12
     assert json.loads((out / "metrics.json").read_text()) == ref
+    for name in ("results.jsonl", "metrics.json"):
+        assert (out / name).read_bytes() == (tmp_path / "ref" / name).read_bytes()
 
 
 def test_cli_errors_are_one_line(real_episodes_file, tmp_path):

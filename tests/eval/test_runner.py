@@ -10,9 +10,10 @@ import pytest
 from eval_doubles import BACKEND, episode_set
 
 from navmem.errors import NavmemError
-from navmem.eval.runner import EvalConfig, evaluate, group_by_house
+from navmem.eval.runner import EvalConfig, evaluate
 from navmem.sim.base import SimConfig
 from navmem.tasks.episode import save_episodes
+from navmem.workers import TaskFailedError
 
 CONFIG = EvalConfig(agent="walker", seed=5, max_steps=200, sim=SimConfig(width=8, height=8))
 
@@ -85,7 +86,7 @@ def test_torn_last_line_is_ignored_and_cut(episodes_file, reference, tmp_path):
     results.write_bytes(b"".join(lines[:2]) + lines[2][: len(lines[2]) // 2])
     metrics = evaluate(episodes_file, out, CONFIG, workers=1, backend=BACKEND)
     assert metrics == ref_metrics
-    assert sorted(ids_in(out)) == sorted(e.episode_id for e in episode_set())
+    assert (out / "results.jsonl").read_bytes() == (reference[0] / "results.jsonl").read_bytes()
 
 
 def test_two_workers_give_identical_metrics(episodes_file, reference, tmp_path):
@@ -93,7 +94,7 @@ def test_two_workers_give_identical_metrics(episodes_file, reference, tmp_path):
     out = tmp_path / "run2"
     evaluate(episodes_file, out, CONFIG, workers=2, backend=BACKEND)
     assert (out / "metrics.json").read_bytes() == (ref_out / "metrics.json").read_bytes()
-    assert by_id(out) == by_id(ref_out)
+    assert (out / "results.jsonl").read_bytes() == (ref_out / "results.jsonl").read_bytes()
 
 
 def test_parallel_stop_and_resume(episodes_file, reference, tmp_path):
@@ -104,6 +105,8 @@ def test_parallel_stop_and_resume(episodes_file, reference, tmp_path):
     assert (out / "metrics.json").read_bytes() == (ref_out / "metrics.json").read_bytes()
     ids = ids_in(out)
     assert len(ids) == len(set(ids)) == 11
+    # Written in one canonical order, so a stopped and resumed run has the uninterrupted bytes.
+    assert (out / "results.jsonl").read_bytes() == (ref_out / "results.jsonl").read_bytes()
 
 
 def test_refuses_to_mix_runs(episodes_file, tmp_path):
@@ -161,22 +164,13 @@ def test_truncated_gzip_file(episodes_file, tmp_path):
     assert not (tmp_path / "run").exists()
 
 
-def test_group_by_house_splits_only_when_needed():
-    eps = episode_set()
-    groups = group_by_house(eps, workers=2)
-    assert len(groups) == 3 and all(len({e.scene_id for e in g}) == 1 for g in groups)
-    one_house = [e for e in eps if e.scene_id == "house_00000"]
-    split = group_by_house(one_house, workers=2)
-    assert len(split) == 2 and sorted(e.episode_id for g in split for e in g) == sorted(e.episode_id for e in one_house)
-
-
 @pytest.mark.parametrize("workers", [1, 2])
 def test_agent_errors_surface(episodes_file, tmp_path, workers):
     sim = CONFIG.sim
     with pytest.raises(NavmemError, match="agent returned unknown action 'jump'"):
         evaluate(episodes_file, tmp_path / "j", EvalConfig("jumper", sim=sim), workers=workers, backend=BACKEND)
-    # A bug is not bad input: it keeps its traceback (the worker's, for parallel runs).
-    with pytest.raises((RuntimeError, ZeroDivisionError), match="agent bug"):
+    # A bug is not bad input: it is retried once, then reported by episode with its traceback.
+    with pytest.raises(TaskFailedError, match=r"(?s)task '[cs]\d{3}' failed 2 times.*ZeroDivisionError: agent bug"):
         evaluate(episodes_file, tmp_path / "c", EvalConfig("crasher", sim=sim), workers=workers, backend=BACKEND)
     assert not (tmp_path / "c" / "metrics.json").exists()
 
@@ -190,3 +184,56 @@ def test_concurrent_writer_is_refused(episodes_file, tmp_path):
         with pytest.raises(NavmemError, match="another navmem eval is writing"):
             evaluate(episodes_file, out, CONFIG, workers=1, backend=BACKEND)
     assert len(ids_in(out)) == 1
+
+
+def test_result_lines_are_strict_json_and_read_back_infinite_distances(reference, tmp_path):
+    from navmem.eval.runfiles import append_record, read_results
+    from navmem.tasks.metrics import EpisodeResult
+
+    record = next(iter(by_id(reference[0]).values()))
+    record["subgoals"][0]["distance_to_goal"] = float("inf")  # an end that cannot reach the goal
+    record["navigation_error"] = float("inf")
+    path = tmp_path / "results.jsonl"
+    with open(path, "ab", buffering=0) as fh:
+        append_record(fh, record)
+
+    def refuse(token):
+        raise ValueError(f"non-standard JSON token {token}")
+
+    line = json.loads(path.read_text(), parse_constant=refuse)
+    assert line["navigation_error"] == "Infinity"
+    back = read_results(path, known_ids={record["episode_id"]}, repair=False)[record["episode_id"]]
+    result = EpisodeResult.from_record(back)
+    assert result.subgoals[0].distance_to_goal == float("inf")
+
+
+_FULL_DISK = """
+import resource, signal, sys
+sys.path.insert(0, {here!r})
+from eval_doubles import BACKEND
+from navmem.eval.runner import EvalConfig, evaluate
+from navmem.sim.base import SimConfig
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # writes past the limit fail with EFBIG, as on a full disk
+resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[3]), int(sys.argv[3])))
+try:
+    evaluate(sys.argv[1], sys.argv[2], EvalConfig("walker", seed=5, max_steps=200, sim=SimConfig(width=8, height=8)),
+             backend=BACKEND)
+except OSError as exc:  # the CLI reports it in one line
+    print(exc.filename, exc.strerror)
+"""
+
+
+def test_a_full_disk_leaves_whole_result_lines_and_the_rerun_finishes(episodes_file, reference, tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    limit = len((reference[0] / "results.jsonl").read_bytes()) // 2  # room for about half the lines
+    proc = subprocess.run([sys.executable, "-c", _FULL_DISK.format(here=str(Path(__file__).parent)),
+                           str(episodes_file), str(out), str(limit)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().endswith("File too large")
+    data = (out / "results.jsonl").read_bytes()
+    assert data.endswith(b"\n") and 0 < data.count(b"\n") < 11  # whole lines only
+    assert evaluate(episodes_file, out, CONFIG, workers=1, backend=BACKEND) == reference[1]
+    assert (out / "results.jsonl").read_bytes() == (reference[0] / "results.jsonl").read_bytes()

@@ -21,7 +21,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="an agent option, repeatable (e.g. --set decide_every=4); a wrong key lists the valid ones")
     parser.add_argument("--episodes", required=True, help="episodes file (.json.gz or .json)")
     parser.add_argument("--out", required=True, help="run directory; rerunning the same command resumes it")
-    parser.add_argument("--workers", type=int_in(1, 256), default=1, help="parallel worker processes (default 1)")
+    parser.add_argument("--workers", type=int_in(1, 256), default=1,
+                        help="parallel workers, one simulator each (default 1)")
+    parser.add_argument("--ray", default=None, metavar="auto|ADDRESS",
+                        help="run the workers on Ray: 'auto' starts a local instance, ADDRESS joins a cluster")
     parser.add_argument("--seed", type=int_in(0, 2**63 - 1), default=0,
                         help="run seed; each episode's agent seed derives from it")
     parser.add_argument("--max-steps", type=int_in(1, 100_000), default=500,
@@ -57,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
         args.out,
         config,
         workers=args.workers,
+        ray=args.ray,
         report_samples=args.report_samples,
         log=lambda msg: print(f"navmem eval: {msg}", file=sys.stderr, flush=True),
     )

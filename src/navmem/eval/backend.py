@@ -2,8 +2,9 @@
 
 The runner never imports a simulator or agent module by name in its own code paths: it calls the
 factories of a `Backend`. The default one builds the embedded simulator and the baseline agents;
-tests pass a backend of small doubles. Factories must be module-level callables because spawned
-workers receive the backend by pickling.
+tests pass a backend of small doubles. Factories must be module-level callables because workers
+(spawned processes or Ray actors) receive the backend by pickling; the runner turns
+`sim_factory` and the run's SimConfig into the `SimulatorFactory` each worker calls once.
 """
 
 from __future__ import annotations
@@ -13,14 +14,14 @@ from dataclasses import dataclass
 from typing import Any
 
 from navmem.agents.base import AgentSpec
-from navmem.sim.base import SimConfig
+from navmem.sim.base import SimConfig, Simulator
 
 
-def embedded_simulator(config: SimConfig) -> Any:
-    """The embedded CPU simulator; it loads each episode's house on reset."""
-    from navmem.sim.embedded import EmbeddedSimulator
+def embedded_simulator(config: SimConfig) -> Simulator:
+    """The embedded CPU simulator with no scene loaded; it loads each episode's house on reset."""
+    from navmem.sim.embedded import embedded_factory
 
-    return EmbeddedSimulator(config)
+    return embedded_factory(config)()
 
 
 def baseline_agent(spec: AgentSpec, sim: Any, seed: int) -> Any:
@@ -41,7 +42,9 @@ def check_agent_spec(spec: AgentSpec) -> None:
 class Backend:
     """Factories for simulators and agents, and the agent names they accept."""
 
-    sim_factory: Callable[[SimConfig], Any]
+    # SimConfig -> a simulator with no scene loaded (functools.partial(sim_factory, config) is
+    # the picklable SimulatorFactory of the run's workers).
+    sim_factory: Callable[[SimConfig], Simulator]
     agent_factory: Callable[[AgentSpec, Any, int], Any]
     agent_names: tuple[str, ...]
     # Raises NavmemError for an episode that cannot be played (start off the map, goal unreachable).

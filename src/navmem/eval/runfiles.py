@@ -9,8 +9,8 @@ continues on a clean line.
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
+import math
 import os
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,30 +18,11 @@ from typing import IO, Any
 
 from navmem.errors import NavmemError
 from navmem.eval.config import COMPARED_FIELDS, RUN_KEY_FIELD, describe_differences
+from navmem.files import atomic_write_bytes, atomic_write_text, file_lock  # noqa: F401 - writers re-exported for eval/report.py
 
 RESULTS_NAME = "results.jsonl"
 RUN_CONFIG_NAME = "run.json"
 LOCK_NAME = "run.lock"
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write `text` to `path` through a temporary file and a rename."""
-    atomic_write_bytes(path, text.encode("utf-8"))
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write `data` to `path` through a temporary file and a rename; no temporary file survives a failure."""
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        tmp.replace(path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
 
 
 @contextlib.contextmanager
@@ -50,26 +31,34 @@ def run_lock(run_dir: Path) -> Iterator[None]:
 
     The kernel drops the lock when its holder dies, so a killed run never leaves it stale.
     """
-    fh = open(run_dir / LOCK_NAME, "a+")
-    try:
-        try:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise NavmemError(f"{run_dir}: another navmem eval is writing this run directory") from None
+    with file_lock(run_dir / LOCK_NAME, f"{run_dir}: another navmem eval is writing this run directory"):
         yield
-    finally:
-        fh.close()
 
 
-def append_record(fh: IO[str], record: dict[str, Any]) -> None:
-    """Append one JSON line and make it durable before returning.
+def _strict(value: Any) -> Any:
+    """Non-finite floats as the strings float() reads back ("Infinity"), so every line is strict JSON.
 
-    The line goes to the file descriptor directly (no buffer that could flush a line's tail
-    later); if writing fails (a full disk), the file is cut back to its previous end, so no torn
-    line is left for the next run to find.
+    An unreachable end has an infinite distance to the goal; `EpisodeResult.from_record` parses
+    the fields with float(), which accepts these strings as it accepted JSON's non-standard tokens.
     """
-    data = (json.dumps(record) + "\n").encode("utf-8")
-    fh.flush()
+    if isinstance(value, float) and not math.isfinite(value):
+        return "NaN" if math.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(v) for v in value]
+    return value
+
+
+def append_record(fh: IO[bytes], record: dict[str, Any]) -> None:
+    """Append one strict JSON line to an unbuffered binary file and make it durable before returning.
+
+    The line goes to the file descriptor in one loop of writes (no buffer that could flush a
+    line's tail later). When writing fails (a full disk), the file is cut back to its previous
+    length, so no torn line is left for the next run, and the OSError is raised for the CLI's
+    one-line report.
+    """
+    data = (json.dumps(_strict(record), allow_nan=False) + "\n").encode("utf-8")
     fd = fh.fileno()
     start = os.fstat(fd).st_size
     try:
