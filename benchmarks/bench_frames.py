@@ -177,9 +177,9 @@ def bench(houses: int, episodes: int, size: int, steps: int) -> dict:
         by_house: dict[int, Shard] = {}
         for eid, frames in walks.items():
             house = int(eid[1:eid.index("-")])
-            shard = by_house.setdefault(house, Shard(house_seed=house, rejected=Counter()))
+            shard = by_house.setdefault(house, Shard(scene_id=scene_id_for_seed(house), rejected=Counter()))
             shard.frames[eid] = frames
-            shard.episodes.append(dict(episode_id=eid, house_seed=house, scene_id=scene_id_for_seed(house),
+            shard.episodes.append(dict(episode_id=eid, scene_id=scene_id_for_seed(house),
                                        split="train", pipeline="bench", instruction="", num_steps=len(frames),
                                        info_json="{}"))
         state: dict = {}
@@ -188,7 +188,8 @@ def bench(houses: int, episodes: int, size: int, steps: int) -> dict:
             if not state:  # the store writes whole houses: do it once, timed with the first call
                 for shard in by_house.values():
                     write_shard(store_root, shard)
-                finalise_dataset(store_root, sorted(by_house), {"pipeline": "bench", "house_seeds": sorted(by_house)})
+                scenes = sorted(s.scene_id for s in by_house.values())
+                finalise_dataset(store_root, scenes, {"pipeline": "bench", "scene_ids": scenes})
                 state["ds"] = open_dataset(store_root)
             return 0
 

@@ -25,9 +25,15 @@ from navmem.data.generation import GenerationSummary, PipelineSpec, generate_dat
 from navmem.data.shard import Shard
 from navmem.data.store import open_dataset, shard_dir
 from navmem.errors import NavmemError
+from navmem.scene.house import scene_id_for_seed, seed_from_scene_id
 from navmem.sim.base import AgentState
 
 HERE = Path(__file__).resolve().parent
+
+
+def scenes(*seeds: int) -> list[str]:
+    """Scene ids of house seeds."""
+    return [scene_id_for_seed(s) for s in seeds]
 REPO = HERE.parent.parent
 
 
@@ -42,13 +48,14 @@ class WalkConfig:
     min_distance: float = 1.0
 
 
-def generate_shard(house_seed: int, config: WalkConfig, sim) -> Shard:
+def generate_shard(scene_id: str, config: WalkConfig, sim) -> Shard:
     """Walk the follower towards random points; one sample per step (memory = frames so far)."""
     if config.episodes < 1:
         raise NavmemError(f"episodes must be >= 1, got {config.episodes}")
+    house_seed = seed_from_scene_id(scene_id)
     rng = np.random.default_rng([config.seed, house_seed])
     grid = sim.navgrid
-    shard = Shard(house_seed=house_seed, rejected=Counter())
+    shard = Shard(scene_id=scene_id, rejected=Counter())
     for k in range(config.episodes):
         start, goal = grid.sample_navigable(rng), grid.sample_navigable(rng)
         heading = float(rng.uniform(-math.pi, math.pi))
@@ -65,7 +72,7 @@ def generate_shard(house_seed: int, config: WalkConfig, sim) -> Shard:
         shard.frames[eid] = frames
         instruction = f"walk to {goal[0]:.2f}, {goal[2]:.2f}"
         shard.episodes.append(dict(
-            episode_id=eid, house_seed=house_seed, scene_id=sim.house.scene_id, split="train",
+            episode_id=eid, scene_id=scene_id, split="train",
             pipeline="vlmb", instruction=instruction, num_steps=len(actions),
             info_json=json.dumps({"geodesic": d}),
         ))
@@ -116,19 +123,19 @@ def dataset_fingerprint(root: Path) -> dict:
 
 
 def test_generate_in_process_writes_a_readable_dataset(tmp_path: Path) -> None:
-    summary = generate_dataset(WALK, [0, 1], WalkConfig(), tmp_path / "ds", workers=1, progress=False)
+    summary = generate_dataset(WALK, scenes(0, 1), WalkConfig(), tmp_path / "ds", workers=1, progress=False)
     assert isinstance(summary, GenerationSummary)
     ds = open_dataset(tmp_path / "ds")
     assert summary.samples == ds.samples.num_rows == ds.info["counts"]["samples"] > 0
-    assert summary.samples_generated == summary.samples and summary.houses_generated == 2
+    assert summary.samples_generated == summary.samples and summary.scenes_generated == 2
     assert summary.episodes + sum(summary.rejected.values()) == 2 * WalkConfig().episodes
     assert summary.samples_per_minute > 0 and summary.dataset_bytes > 0
     assert "samples/min" in summary.format()
     # Frames are the simulator's renders, pixel for pixel (PNG is lossless): re-render one step.
     from navmem.sim.base import SimConfig
-    from navmem.sim.embedded import EmbeddedSimulator
+    from navmem.sim.embedded import embedded_factory
 
-    sim = EmbeddedSimulator(SimConfig(width=32, height=32))
+    sim = embedded_factory(SimConfig(width=32, height=32))()
     sim.load_scene("house_00001")
     steps = [r for r in ds.steps.to_pylist() if r["episode_id"].startswith("walk-00001")]
     row = steps[-1]
@@ -137,50 +144,50 @@ def test_generate_in_process_writes_a_readable_dataset(tmp_path: Path) -> None:
     sim.close()
     # A second run over a complete dataset generates nothing and leaves it unchanged.
     before = dataset_fingerprint(tmp_path / "ds")
-    again = generate_dataset(WALK, [0, 1], WalkConfig(), tmp_path / "ds", workers=1, progress=False)
-    assert again.houses_generated == 0 and again.houses_resumed == 2 and again.samples == summary.samples
+    again = generate_dataset(WALK, scenes(0, 1), WalkConfig(), tmp_path / "ds", workers=1, progress=False)
+    assert again.scenes_generated == 0 and again.scenes_resumed == 2 and again.samples == summary.samples
     assert dataset_fingerprint(tmp_path / "ds") == before
 
 
 def test_workers_match_in_process_and_half_written_shards_are_redone(tmp_path: Path) -> None:
-    generate_dataset(WALK, [2, 3, 4], WalkConfig(), tmp_path / "one", workers=1, progress=False)
+    generate_dataset(WALK, scenes(2, 3, 4), WalkConfig(), tmp_path / "one", workers=1, progress=False)
     # A killed run's leftovers: a half-written temporary shard and a missing shard (house 3).
-    generate_dataset(WALK, [2, 3, 4], WalkConfig(), tmp_path / "two", workers=1, progress=False)
+    generate_dataset(WALK, scenes(2, 3, 4), WalkConfig(), tmp_path / "two", workers=1, progress=False)
     two = tmp_path / "two"
     (two / "meta" / "info.json").unlink()
     import shutil
 
-    shutil.move(shard_dir(two, 3), two / "data" / ".tmp-shard-00003.999")
-    (two / "data" / ".tmp-shard-00003.999" / "samples.parquet").write_bytes(b"half")
+    shutil.move(shard_dir(two, "house_00003"), two / "data" / ".tmp-shard-house_00003.999")
+    (two / "data" / ".tmp-shard-house_00003.999" / "samples.parquet").write_bytes(b"half")
     with pytest.raises(NavmemError, match="info.json"):
         open_dataset(two)
-    summary = generate_dataset(WALK, [2, 3, 4], WalkConfig(), two, workers=2, progress=False)
-    assert summary.houses_generated == 1 and summary.houses_resumed == 2
+    summary = generate_dataset(WALK, scenes(2, 3, 4), WalkConfig(), two, workers=2, progress=False)
+    assert summary.scenes_generated == 1 and summary.scenes_resumed == 2
     assert not list((two / "data").glob(".tmp-*"))
     assert dataset_fingerprint(two) == dataset_fingerprint(tmp_path / "one")
 
 
 def test_a_different_job_in_the_same_directory_is_refused(tmp_path: Path) -> None:
-    generate_dataset(WALK, [0], WalkConfig(), tmp_path, workers=1, progress=False)
+    generate_dataset(WALK, scenes(0), WalkConfig(), tmp_path, workers=1, progress=False)
     with pytest.raises(NavmemError, match="generation.json.*differs in config"):
-        generate_dataset(WALK, [0], WalkConfig(seed=1), tmp_path, workers=1, progress=False)
-    with pytest.raises(NavmemError, match="house_seeds"):
-        generate_dataset(WALK, [0, 1], WalkConfig(), tmp_path, workers=1, progress=False)
+        generate_dataset(WALK, scenes(0), WalkConfig(seed=1), tmp_path, workers=1, progress=False)
+    with pytest.raises(NavmemError, match="scene_ids"):
+        generate_dataset(WALK, scenes(0, 1), WalkConfig(), tmp_path, workers=1, progress=False)
     # A job that failed before finishing any shard (a bad option) may be replaced by a corrected one.
     fresh = tmp_path / "fresh"
-    with pytest.raises(NavmemError, match="pipeline walk, house 0: episodes must be >= 1"):
-        generate_dataset(WALK, [0], WalkConfig(episodes=0), fresh, workers=1, progress=False)
+    with pytest.raises(NavmemError, match="pipeline walk, scene house_00000: episodes must be >= 1"):
+        generate_dataset(WALK, scenes(0), WalkConfig(episodes=0), fresh, workers=1, progress=False)
     assert not list((fresh / "data").glob("*"))
-    assert generate_dataset(WALK, [0], WalkConfig(), fresh, workers=1, progress=False).houses_generated == 1
+    assert generate_dataset(WALK, scenes(0), WalkConfig(), fresh, workers=1, progress=False).scenes_generated == 1
 
 
 def test_bad_arguments() -> None:
     with pytest.raises(NavmemError, match="unknown pipeline 'nope'"):
         resolve_pipeline("nope")
     with pytest.raises(NavmemError, match="WalkConfig"):
-        generate_dataset(WALK, [0], object(), "/tmp/never", progress=False)
+        generate_dataset(WALK, scenes(0), object(), "/tmp/never", progress=False)
     with pytest.raises(NavmemError, match="distinct"):
-        generate_dataset(WALK, [1, 1], WalkConfig(), "/tmp/never", progress=False)
+        generate_dataset(WALK, scenes(1, 1), WalkConfig(), "/tmp/never", progress=False)
 
 
 _DRIVER = """
@@ -188,7 +195,8 @@ import sys
 sys.path.insert(0, {here!r})
 from test_generation import WALK, WalkConfig
 from navmem.data.generation import generate_dataset
-generate_dataset(WALK, range(5, 9), WalkConfig(episodes=3, max_steps=10), sys.argv[1], workers=2, progress=False)
+generate_dataset(WALK, ["house_%05d" % s for s in range(5, 9)], WalkConfig(episodes=3, max_steps=10), sys.argv[1],
+                 workers=2, progress=False)
 """
 
 
@@ -231,7 +239,9 @@ def test_cli_generate_parses_houses_and_options() -> None:
     cli.add_arguments(parser)
     with pytest.raises(NavmemError, match="--houses"):
         cli.parse_houses("3:x")
-    assert list(cli.parse_houses("2:5")) == [2, 3, 4]
+    assert cli.parse_houses("2:5") == ["house_00002", "house_00003", "house_00004"]
+    with pytest.raises(NavmemError, match="at most"):
+        cli.parse_houses("0:999999999")
     spec_options = cli.config_options(WalkConfig)
     assert {"episodes", "max_steps", "size", "min_distance"} <= {o.dest for o in spec_options}
     config = cli.build_config(WalkConfig, {"episodes": 5, "min_distance": 2.5}, seed=7)
@@ -290,7 +300,7 @@ def test_cli_kill_9_then_same_command_equals_an_uninterrupted_run(tmp_path: Path
     spec = resolve_pipeline(name)
     given = vars(args)
     overrides = {o.dest: given[o.dest] for o in cli.config_options(spec.config_class) if o.dest in given}
-    generate_dataset(spec, range(4), cli.build_config(spec.config_class, overrides, None), tmp_path / "whole",
+    generate_dataset(spec, scenes(0, 1, 2, 3), cli.build_config(spec.config_class, overrides, None), tmp_path / "whole",
                      workers=1, progress=False)
     killed = tmp_path / "killed"
     proc = subprocess.Popen(_cli(killed, "0:4", 1, options, name), cwd=REPO, stdout=subprocess.PIPE,
@@ -307,6 +317,86 @@ def test_cli_kill_9_then_same_command_equals_an_uninterrupted_run(tmp_path: Path
     assert again.returncode == 0, again.stderr
     assert "samples/min" in again.stdout and "rejected:" in again.stdout
     summary = json.loads(again.stdout.strip().splitlines()[-1])
-    assert summary["pipeline"] == name and summary["houses_resumed"] >= 1
+    assert summary["pipeline"] == name and summary["scenes_resumed"] >= 1
     assert summary["samples"] == open_dataset(killed).samples.num_rows
     assert dataset_fingerprint(killed) == dataset_fingerprint(tmp_path / "whole")
+
+
+@pytest.fixture(scope="module")
+def finished_walk(tmp_path_factory) -> tuple[Path, dict]:
+    """A finished two-scene walk dataset and its fingerprint."""
+    root = tmp_path_factory.mktemp("walk") / "ds"
+    generate_dataset(WALK, scenes(0, 1), WalkConfig(), root, workers=1, progress=False)
+    return root, dataset_fingerprint(root)
+
+
+@pytest.mark.parametrize("damage", ["deleted", "emptied", "altered", "record-deleted"])
+def test_a_damaged_shard_is_rebuilt_not_resumed(finished_walk, tmp_path: Path, damage: str) -> None:
+    import shutil
+
+    import pyarrow.parquet as pq
+
+    source, fingerprint = finished_walk
+    root = tmp_path / "ds"
+    shutil.copytree(source, root)
+    folder = shard_dir(root, "house_00001")
+    target = folder / "samples.parquet"
+    if damage == "deleted":
+        target.unlink()
+    elif damage == "emptied":
+        target.write_bytes(b"")
+    elif damage == "altered":
+        pq.write_table(pq.read_table(target).slice(0, 2), target)  # valid parquet, rows lost
+    else:
+        (folder / "shard.json").unlink()
+    messages: list[str] = []
+    summary = generate_dataset(WALK, scenes(0, 1), WalkConfig(), root, workers=1, progress=False,
+                               log=messages.append)
+    assert summary.scenes_resumed == 1 and summary.scenes_generated == 1
+    assert summary.scenes_rebuilt == 1 and "1 of them rebuilt after damage" in summary.format()
+    named = "shard.json" if damage == "record-deleted" else "samples.parquet"
+    assert len(messages) == 1 and "house_00001" in messages[0] and named in messages[0]
+    assert dataset_fingerprint(root) == fingerprint
+
+
+def test_a_config_with_nan_is_refused_before_any_file_exists(tmp_path: Path) -> None:
+    with pytest.raises(NavmemError, match=r"the generation job.config.min_distance: nan is not a finite number"):
+        generate_dataset(WALK, scenes(0), WalkConfig(min_distance=float("nan")), tmp_path / "ds", progress=False)
+    assert not (tmp_path / "ds").exists()
+
+
+@pytest.mark.parametrize("bad, message", [
+    (["house_00001", "house_00001"], "must be distinct"),
+    ([], "no scenes"),
+    (["../escape"], "cannot name a shard"),
+], ids=["repeat", "none", "path"])
+def test_bad_scene_lists_are_refused_before_any_file_exists(tmp_path: Path, bad: list[str], message: str) -> None:
+    with pytest.raises(NavmemError, match=message):
+        generate_dataset(WALK, bad, WalkConfig(), tmp_path / "ds", progress=False)
+    assert not (tmp_path / "ds").exists()
+
+
+_FULL_DISK_DRIVER = """
+import resource, signal, sys
+sys.path.insert(0, {here!r})
+from test_generation import WALK, WalkConfig
+from navmem.data.generation import generate_dataset
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # writes past the limit fail with EFBIG, as on a full disk
+resource.setrlimit(resource.RLIMIT_FSIZE, (6000, 6000))
+try:
+    generate_dataset(WALK, ["house_00000"], WalkConfig(), sys.argv[1], progress=False)
+except OSError as exc:  # the CLI reports it in one line
+    print(exc.strerror)
+"""
+
+
+def test_a_full_disk_leaves_no_half_shard_and_a_rerun_finishes(tmp_path: Path) -> None:
+    out = tmp_path / "ds"
+    proc = subprocess.run([sys.executable, "-c", _FULL_DISK_DRIVER.format(here=str(HERE)), str(out)], cwd=REPO,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "File too large"
+    leftovers = [p.name for p in (out / "data").iterdir()] if (out / "data").exists() else []
+    assert leftovers == [] and not (out / "meta" / "info.json").exists()
+    summary = generate_dataset(WALK, scenes(0), WalkConfig(), out, progress=False)
+    assert summary.scenes_generated == 1 and open_dataset(out).samples.num_rows == summary.samples

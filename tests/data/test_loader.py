@@ -33,11 +33,11 @@ NAV_SIZE = (64, 96)  # the navigator's frame size (the loader resizes)
 def make_shard(house_seed: int = 3, n_frames: int = 12) -> Shard:
     """Two episodes; frame t of episode k is a random image; poses walk along -z and turn."""
     rng = np.random.default_rng(house_seed)
-    shard = Shard(house_seed=house_seed, rejected=Counter())
+    shard = Shard(scene_id=f"house_{house_seed:05d}", rejected=Counter())
     for k, (pipeline, split) in enumerate((("frontier", "train"), ("lifelong", "val_unseen"))):
         eid = f"h{house_seed}-e{k}"
         shard.frames[eid] = rng.integers(0, 256, size=(n_frames, H, W, 3), dtype=np.uint8)
-        shard.episodes.append(dict(episode_id=eid, house_seed=house_seed, scene_id="s", split=split,
+        shard.episodes.append(dict(episode_id=eid, scene_id=shard.scene_id, split=split,
                                    pipeline=pipeline, instruction="find a chair", num_steps=2 * n_frames,
                                    info_json="{}"))
         for t in range(2 * n_frames):  # every other step keeps a frame
@@ -252,7 +252,7 @@ def test_missing_pose_is_a_clear_error(tok):
 def test_reads_through_the_dataset_store(tmp_path, shard, tok):
     store = pytest.importorskip("navmem.data.store")
     store.write_shard(tmp_path, shard)
-    store.finalise_dataset(tmp_path, [shard.house_seed], {"pipeline": "test", "config": {}, "house_seeds": [3]})
+    store.finalise_dataset(tmp_path, [shard.scene_id], {"pipeline": "test", "config": {}, "scene_ids": [shard.scene_id]})
     stored = store.open_dataset(tmp_path)
 
     class Stub:  # navigator_frame_size only asks a navigator for its fixed frame size

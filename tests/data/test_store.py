@@ -14,18 +14,25 @@ from navmem.data import store
 from navmem.data.shard import SAMPLE_COLUMNS, Shard
 from navmem.data.store import finalise_dataset, open_dataset, shard_dir, write_shard
 from navmem.errors import NavmemError
+from navmem.scene.house import scene_id_for_seed
 
-GEN = {"pipeline": "test", "config": {"seed": 0}, "config_class": "t.C", "sim_config": {}, "house_seeds": [4, 7]}
+GEN = {"pipeline": "test", "config": {"seed": 0}, "config_class": "t.C", "sim_config": {},
+       "scene_ids": ["house_00004", "house_00007"]}
+
+
+def S(seed: int) -> str:
+    """The scene id of a house seed."""
+    return scene_id_for_seed(seed)
 
 
 def make_shard(house_seed: int, episodes: int = 2, frames: int = 40, size: int = 16) -> Shard:
     """A shard with random frames (40 > one row group of 32, so frames span row groups)."""
     rng = np.random.default_rng(house_seed)
-    shard = Shard(house_seed=house_seed, rejected=Counter({"too small": house_seed, "not unique": 1}))
+    shard = Shard(scene_id=S(house_seed), rejected=Counter({"too small": house_seed, "not unique": 1}))
     for k in range(episodes):
         eid = f"ep-{house_seed}-{k}"
         shard.frames[eid] = rng.integers(0, 256, size=(frames, size, size, 3), dtype=np.uint8)
-        shard.episodes.append(dict(episode_id=eid, house_seed=house_seed, scene_id=f"house_{house_seed:05d}",
+        shard.episodes.append(dict(episode_id=eid, scene_id=S(house_seed),
                                    split="train" if k == 0 else "val_unseen", pipeline="frontier",
                                    instruction="find a chair", num_steps=frames, info_json="{}"))
         for t in range(frames):
@@ -49,7 +56,7 @@ def dataset(tmp_path: Path) -> tuple[Path, dict[int, Shard]]:
     shards = {s: make_shard(s) for s in (7, 4)}
     for shard in shards.values():
         write_shard(tmp_path, shard)
-    finalise_dataset(tmp_path, [7, 4], GEN)
+    finalise_dataset(tmp_path, [S(7), S(4)], GEN)
     return tmp_path, shards
 
 
@@ -69,7 +76,7 @@ def test_round_trip_tables_frames_and_manifest(dataset: tuple[Path, dict[int, Sh
     assert ds.frames("ep-4-0", []).shape == (0, 16, 16, 3)
     info = ds.info
     assert info["format_version"] == store.FORMAT_VERSION and info["pipeline"] == "test"
-    assert info["counts"] == {"houses": 2, "episodes": 4, "steps": 160, "samples": 10, "frames": 160}
+    assert info["counts"] == {"scenes": 2, "episodes": 4, "steps": 160, "samples": 10, "frames": 160}
     assert info["rejected"] == {"too small": 11, "not unique": 2}
     assert info["splits"] == {"train": 2, "val_unseen": 2}
     assert info["frames"]["encoding"] == "png" and info["frames"]["sizes_hw"] == [[16, 16]]
@@ -80,10 +87,10 @@ def test_frame_bytes_are_deterministic(tmp_path: Path) -> None:
     for name in ("a", "b"):
         write_shard(tmp_path / name, make_shard(3))
     for table in ("frames", "samples", "steps", "episodes"):
-        a = pq.read_table(shard_dir(tmp_path / "a", 3) / f"{table}.parquet")
-        b = pq.read_table(shard_dir(tmp_path / "b", 3) / f"{table}.parquet")
+        a = pq.read_table(shard_dir(tmp_path / "a", S(3)) / f"{table}.parquet")
+        b = pq.read_table(shard_dir(tmp_path / "b", S(3)) / f"{table}.parquet")
         assert a.equals(b)
-    png = pq.read_table(shard_dir(tmp_path / "a", 3) / "frames.parquet").column("png")[0].as_py()
+    png = pq.read_table(shard_dir(tmp_path / "a", S(3)) / "frames.parquet").column("png")[0].as_py()
     assert png.startswith(b"\x89PNG")
 
 
@@ -109,28 +116,28 @@ def test_unknown_format_version_names_the_manifest(dataset: tuple[Path, dict[int
 
 def test_corrupt_parquet_names_the_file(dataset: tuple[Path, dict[int, Shard]]) -> None:
     root, _ = dataset
-    samples = shard_dir(root, 7) / "samples.parquet"
+    samples = shard_dir(root, S(7)) / "samples.parquet"
     samples.write_bytes(samples.read_bytes()[:-40])  # truncated: the footer is gone
-    with pytest.raises(NavmemError, match=r"shard-00007/samples.parquet: corrupt parquet"):
+    with pytest.raises(NavmemError, match=r"shard-house_00007/samples.parquet: corrupt parquet"):
         open_dataset(root).samples
-    frames = shard_dir(root, 4) / "frames.parquet"
+    frames = shard_dir(root, S(4)) / "frames.parquet"
     frames.write_bytes(b"garbage" * 100)
-    with pytest.raises(NavmemError, match=r"shard-00004/frames.parquet: corrupt parquet"):
+    with pytest.raises(NavmemError, match=r"shard-house_00004/frames.parquet: corrupt parquet"):
         open_dataset(root).frame("ep-4-0", 0)
-    (shard_dir(root, 4) / "steps.parquet").unlink()
-    with pytest.raises(NavmemError, match=r"shard-00004/steps.parquet: parquet file missing"):
+    (shard_dir(root, S(4)) / "steps.parquet").unlink()
+    with pytest.raises(NavmemError, match=r"shard-house_00004/steps.parquet: parquet file missing"):
         open_dataset(root).steps
 
 
 def test_missing_frame_names_the_file(dataset: tuple[Path, dict[int, Shard]]) -> None:
     root, _ = dataset
     ds = open_dataset(root)
-    with pytest.raises(NavmemError, match=r"shard-00007/frames.parquet: episode 'ep-7-0' has no frame 40"):
+    with pytest.raises(NavmemError, match=r"shard-house_00007/frames.parquet: episode 'ep-7-0' has no frame 40"):
         ds.frames("ep-7-0", [3, 40])
     with pytest.raises(NavmemError, match="no episode 'ep-9-0'"):
         ds.frame("ep-9-0", 0)
-    (shard_dir(root, 7) / "frames.parquet").unlink()
-    with pytest.raises(NavmemError, match=r"shard-00007/frames.parquet: frames file missing"):
+    (shard_dir(root, S(7)) / "frames.parquet").unlink()
+    with pytest.raises(NavmemError, match=r"shard-house_00007/frames.parquet: frames file missing"):
         open_dataset(root).frame("ep-7-0", 0)
 
 
@@ -148,8 +155,8 @@ def test_shard_contract_is_enforced(tmp_path: Path) -> None:
     with pytest.raises(NavmemError, match="wrongly typed"):
         write_shard(tmp_path, shard)
     assert not list((tmp_path / "data").glob("*"))  # nothing half-written was left behind
-    with pytest.raises(NavmemError, match="shard of house 2 is not finished"):
-        finalise_dataset(tmp_path, [2], GEN)
+    with pytest.raises(NavmemError, match="shard of scene house_00002 is not finished"):
+        finalise_dataset(tmp_path, [S(2)], GEN)
 
 
 def test_duplicate_episode_ids_across_houses_are_refused(tmp_path: Path) -> None:
@@ -164,18 +171,18 @@ def test_duplicate_episode_ids_across_houses_are_refused(tmp_path: Path) -> None
     write_shard(tmp_path, a)
     write_shard(tmp_path, b)
     with pytest.raises(NavmemError, match="episode ids repeat"):
-        finalise_dataset(tmp_path, [1, 2], GEN)
+        finalise_dataset(tmp_path, [S(1), S(2)], GEN)
 
 
 def test_stale_temporaries_are_removed_and_existing_shards_kept(tmp_path: Path) -> None:
     first = write_shard(tmp_path, make_shard(5))
-    stale = tmp_path / "data" / ".tmp-shard-00006.123"
+    stale = tmp_path / "data" / ".tmp-shard-house_00006.123"
     stale.mkdir()
     (stale / "steps.parquet").write_bytes(b"half")
     assert store.remove_stale_temporaries(tmp_path) == [stale] and not stale.exists()
     # A second writer of a finished shard (an orphan) keeps the existing copy.
     assert write_shard(tmp_path, make_shard(5)) == first
-    assert [p.name for p in (tmp_path / "data").iterdir()] == ["shard-00005"]
+    assert [p.name for p in (tmp_path / "data").iterdir()] == ["shard-house_00005"]
 
 
 def test_tables_load_with_hf_datasets(dataset: tuple[Path, dict[int, Shard]], tmp_path_factory, monkeypatch) -> None:
@@ -191,3 +198,39 @@ def test_tables_load_with_hf_datasets(dataset: tuple[Path, dict[int, Shard]], tm
     episodes = datasets.load_dataset("parquet", data_files=str(root / "meta" / "episodes.parquet"),
                                      split="train", cache_dir=cache)
     assert episodes["episode_id"] == ["ep-4-0", "ep-4-1", "ep-7-0", "ep-7-1"]
+
+
+@pytest.mark.parametrize("damage", ["deleted", "emptied", "altered", "record-deleted", "record-garbled"])
+def test_verify_shard_finds_every_kind_of_damage(tmp_path: Path, damage: str) -> None:
+    record = write_shard(tmp_path, make_shard(3))
+    assert store.verify_shard(tmp_path, S(3)) is None
+    assert record["files"]["samples.parquet"]["rows"] == len(make_shard(3).samples)
+    folder = shard_dir(tmp_path, S(3))
+    target = folder / "samples.parquet"
+    if damage == "deleted":
+        target.unlink()
+    elif damage == "emptied":
+        target.write_bytes(b"")
+    elif damage == "altered":
+        # A valid parquet file with the right name but other rows: only the hash tells.
+        pq.write_table(pq.read_table(target).slice(0, 1), target)
+    elif damage == "record-deleted":
+        (folder / "shard.json").unlink()
+    else:
+        (folder / "shard.json").write_text("{not json")
+    problem = store.verify_shard(tmp_path, S(3))
+    assert problem is not None
+    name = "shard.json" if damage.startswith("record") else "samples.parquet"
+    assert name in problem
+    # A fresh write replaces the damaged copy instead of keeping it.
+    write_shard(tmp_path, make_shard(3))
+    assert store.verify_shard(tmp_path, S(3)) is None
+
+
+@pytest.mark.parametrize("scene", ["../up", ".hidden", "a/b", "", "x" * 201], ids=["dotdot", "dot", "slash", "empty", "long"])
+def test_scene_ids_that_cannot_name_a_directory_are_refused(tmp_path: Path, scene: str) -> None:
+    shard = make_shard(1)
+    shard.scene_id = scene
+    with pytest.raises(NavmemError, match="cannot name a shard"):
+        write_shard(tmp_path, shard)
+    assert not (tmp_path / "data").exists() or not list((tmp_path / "data").iterdir())

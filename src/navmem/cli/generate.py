@@ -3,8 +3,10 @@
 Each pipeline's options are built from the fields of its dataclass config (`--field-name VALUE`,
 booleans as `--flag/--no-flag`, tuples as several values, the fields of a nested dataclass config as
 `--field-sub-field`); only options given on the command line override the config's defaults, and
-`--seed` sets its `seed`. Rerunning the same command resumes
-a killed run; the closing summary gives kept and rejected counts and samples per minute.
+`--seed` sets its `seed`. `--houses A:B` names the scenes `house_0000A`..; `--ray auto|ADDRESS`
+runs the workers on Ray (same output bytes). Rerunning the same command resumes a killed run,
+rebuilding any finished shard found damaged; the closing summary gives kept and rejected counts
+and samples per minute.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from typing import Any
 
 from navmem.errors import NavmemError
 
-HELP = "generate a training dataset (vlmb, frontier or lifelong) into DIR, sharded by house, resumable"
+HELP = "generate a training dataset (vlmb, frontier or lifelong) into DIR, sharded by scene, resumable"
 
 _SCALARS = (int, float, str)
 
@@ -96,20 +98,29 @@ def build_config(config_class: type, overrides: dict[str, Any], seed: int | None
         raise NavmemError(f"bad option for {config_class.__name__}: {exc}") from None
 
 
-def parse_houses(text: str) -> range:
-    """'A:B' -> house seeds A..B-1; NavmemError for a malformed or empty range."""
+def parse_houses(text: str) -> list[str]:
+    """'A:B' -> the scene ids of house seeds A..B-1; NavmemError for a malformed, empty or huge range."""
     from navmem.cli.episodes import parse_house_range
+    from navmem.data.generation import MAX_SCENES
+    from navmem.scene.house import scene_id_for_seed
 
     houses = parse_house_range(text)
     if len(houses) == 0:
         raise NavmemError(f"--houses {text!r} selects no house (B must be greater than A)")
-    return houses
+    if houses.start < 0:
+        raise NavmemError(f"--houses {text!r}: house seeds must be >= 0")
+    if len(houses) > MAX_SCENES:  # refused before a list of that size is built
+        raise NavmemError(f"--houses {text!r} selects {len(houses)} houses; at most {MAX_SCENES} per dataset")
+    return [scene_id_for_seed(seed) for seed in houses]
 
 
 def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--houses", required=True, help="house seeds A:B (B excluded), e.g. 0:100")
     parser.add_argument("--out", required=True, help="dataset directory (rerun the same command to resume)")
-    parser.add_argument("--workers", type=int, default=1, help="worker processes, one simulator each (default 1)")
+    parser.add_argument("--workers", type=int, default=1, help="workers, one simulator each (default 1)")
+    parser.add_argument("--ray", default=None, metavar="auto|ADDRESS",
+                        help="run the workers on Ray: 'auto' starts a local instance, ADDRESS joins a cluster "
+                             "(needs pip install 'navmem[ray]'); default: local processes")
     parser.add_argument("--seed", type=int, default=None, help="sampling seed (default: the config's)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--json", action="store_true", help="print the closing summary as one JSON line too")
@@ -147,10 +158,11 @@ def run(args: argparse.Namespace) -> int:
     workers = getattr(args, "workers", 1)
     if workers < 1:
         raise NavmemError(f"--workers must be >= 1, got {workers}")
+    ray = getattr(args, "ray", None)
     given = vars(args)
     overrides = {o.dest: given[o.dest] for o in config_options(spec.config_class) if o.dest in given}
     config = build_config(spec.config_class, overrides, getattr(args, "seed", None))
-    summary = generate_dataset(spec, houses, config, args.out, workers=workers,
+    summary = generate_dataset(spec, houses, config, args.out, workers=workers, ray=ray,
                                progress=not getattr(args, "quiet", False))
     print(summary.format())
     if getattr(args, "json", False):

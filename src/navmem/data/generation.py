@@ -1,60 +1,65 @@
-"""Sharded, resumable, multi-process dataset generation: `generate_dataset`.
+"""Sharded, resumable, parallel dataset generation: `generate_dataset`.
 
-A job is (pipeline, config, house seeds, output directory). Each house is one shard, produced by
-the pipeline's ``generate_shard(house_seed, config, sim) -> Shard`` and written by
-`navmem.data.store.write_shard` (temporary directory, then rename). The driver:
+A job is (pipeline, config, scene ids, simulator factory, output directory). Each scene is one
+shard, produced by the pipeline's ``generate_shard(scene_id, config, sim) -> Shard`` in a worker
+of `navmem.workers` (local processes or Ray, one simulator each, built from the picklable
+`SimulatorFactory`), encoded there (`store.encode_shard`) and written by this process
+(`store.write_encoded_shard`: temporary directory, then rename). The driver:
 
 1. takes an exclusive lock on ``OUT/.lock`` (one writer per dataset; the lock dies with its process);
 2. writes ``meta/generation.json`` on the first run, and on a rerun checks that it describes the
    same job (a different config into the same directory is refused, never mixed);
-3. deletes the half-written shards a killed run left behind, skips every finished shard;
-4. runs the remaining houses over `workers` spawned processes, each holding one EmbeddedSimulator
-   (spawn, not fork: the GL context and torch threads do not survive a fork; a worker that dies
-   raises BrokenProcessPool rather than hanging the driver). Workers ask the
-   kernel to kill them when the driver dies (``PR_SET_PDEATHSIG``), so a ``kill -9`` of the
-   driver leaves no orphan finishing a shard behind the next run's back;
+3. deletes the half-written shards a killed run left behind, and checks every finished shard
+   against its shard.json (`store.verify_shard`: each file's sha256 and row count); a shard that
+   was deleted in part, emptied or altered is rebuilt, never counted as resumed;
+4. runs the remaining scenes on the worker engine (workers die with the driver, so a ``kill -9``
+   leaves no orphan; a worker that dies is replaced and its scene retried);
 5. finalises: ``meta/episodes.parquet`` then ``meta/info.json``, last.
 
-Because every shard depends only on (house seed, config) and the manifest holds no timings, a killed
-and resumed run yields the same dataset as an uninterrupted one. Pipelines are found through the plain
-`PIPELINES` table (name -> module, config class), imported only when used.
+Because every shard depends only on (scene id, config) and the manifest holds no timings, a killed
+and resumed run yields the same dataset as an uninterrupted one, for any worker count and either
+backend. Pipelines are found through the plain `PIPELINES` table (name -> module, config class),
+imported only when used.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib
-import multiprocessing
-import os
+import shutil
 import sys
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from navmem.data import store
-from navmem.data.shard import Shard
+from navmem.data.shard import Shard, check_scene_id
 from navmem.errors import NavmemError
-from navmem.scene.house import scene_id_for_seed
-from navmem.sim.base import SimConfig
+from navmem.files import atomic_write_json, dumps_json, file_lock
+from navmem.sim.base import SimConfig, Simulator, SimulatorFactory
+from navmem.workers import EngineConfig, Task, check_engine, run_tasks
 
-# pipeline name -> (module, config class); each module defines generate_shard(house_seed, config, sim).
+MAX_SCENES = 1_000_000  # a bound checked before anything is allocated per scene
+
+# pipeline name -> (module, config class); each module defines generate_shard(scene_id, config, sim).
 PIPELINES: dict[str, tuple[str, str]] = {
     "vlmb": ("navmem.data.vlmb", "VlmbConfig"),
     "frontier": ("navmem.data.frontier", "FrontierConfig"),
     "lifelong": ("navmem.data.lifelong", "LifelongConfig"),
+    "bc": ("navmem.data.imitation", "BcConfig"),
 }
 
 
 @dataclass(frozen=True)
 class PipelineSpec:
-    """A pipeline: its name, its shard function and its dataclass config type."""
+    """A pipeline: its name, its shard function ``shard(scene_id, config, sim)`` and its config type."""
 
     name: str
-    generate_shard: Callable[[int, Any, Any], Shard]
+    shard: Callable[[str, Any, Simulator], Shard]
     config_class: type
 
 
@@ -117,9 +122,10 @@ class GenerationSummary:
 
     out_dir: str
     pipeline: str
-    houses: int
-    houses_generated: int  # this run
-    houses_resumed: int  # finished by an earlier run, skipped
+    scenes: int
+    scenes_generated: int  # this run (rebuilt ones included)
+    scenes_resumed: int  # finished by an earlier run, verified, skipped
+    scenes_rebuilt: int  # finished by an earlier run but damaged, so generated again
     episodes: int
     samples: int
     frames: int
@@ -146,9 +152,10 @@ class GenerationSummary:
     def format(self) -> str:
         """The closing summary printed by `navmem generate`."""
         why = ", ".join(f"{k}: {v}" for k, v in sorted(self.rejected.items())) or "none"
+        rebuilt = f", {self.scenes_rebuilt} of them rebuilt after damage" if self.scenes_rebuilt else ""
         return "\n".join([
-            f"dataset {self.out_dir} ({self.pipeline}): {self.houses} houses "
-            f"({self.houses_generated} generated now, {self.houses_resumed} resumed)",
+            f"dataset {self.out_dir} ({self.pipeline}): {self.scenes} scenes "
+            f"({self.scenes_generated} generated now{rebuilt}, {self.scenes_resumed} resumed)",
             f"kept: {self.episodes} episodes, {self.samples} samples, {self.frames} frames",
             f"rejected: {sum(self.rejected.values())} ({why})",
             f"throughput: {self.samples_generated} samples in {self.seconds:.1f} s = "
@@ -158,70 +165,26 @@ class GenerationSummary:
 
 
 # ----------------------------------------------------------------------------- worker side
-_WORKER_SIM: Any = None
-
-
-def _die_with_parent() -> None:
-    """Linux: have the kernel SIGKILL this process when the driver dies, so no orphan keeps writing."""
-    if not sys.platform.startswith("linux"):
-        return
-    import ctypes
-    import signal
-
+def _shard_task(spec: PipelineSpec, config: Any, sim: Simulator, scene_id: str) -> store.EncodedShard:
+    """Generate and encode one scene's shard; runs in a worker (the engine has loaded the scene)."""
     try:
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
-    except OSError:
-        return
-
-
-def _init_worker(sim_config: SimConfig, parent_pid: int) -> None:
-    global _WORKER_SIM
-    _die_with_parent()
-    if os.getppid() != parent_pid:  # the driver died before prctl took effect
-        os._exit(1)
-    from navmem.sim.embedded import EmbeddedSimulator
-
-    _WORKER_SIM = EmbeddedSimulator(sim_config)
-
-
-def _shard_task(args: tuple[PipelineSpec, Any, int, str]) -> tuple[int, dict, float]:
-    """Generate and write one house; runs in a worker (or in-process for workers=1)."""
-    spec, config, house_seed, out_dir = args
-    start = time.perf_counter()
-    sim = _WORKER_SIM
-    try:
-        sim.load_scene(scene_id_for_seed(house_seed))
-        shard = spec.generate_shard(house_seed, config, sim)
+        shard = spec.shard(scene_id, config, sim)
     except NavmemError as exc:
-        raise NavmemError(f"pipeline {spec.name}, house {house_seed}: {exc}") from None
-    if not isinstance(shard, Shard) or shard.house_seed != house_seed:
-        raise NavmemError(f"pipeline {spec.name}: generate_shard({house_seed}) must return a Shard of that "
-                          f"house, got {type(shard).__name__}")
-    record = store.write_shard(out_dir, shard)
-    return house_seed, record, time.perf_counter() - start
+        raise NavmemError(f"pipeline {spec.name}, scene {scene_id}: {exc}") from None
+    if not isinstance(shard, Shard) or shard.scene_id != scene_id:
+        raise NavmemError(f"pipeline {spec.name}: generate_shard({scene_id!r}) must return a Shard of that "
+                          f"scene, got {type(shard).__name__} {getattr(shard, 'scene_id', '')!r}")
+    return store.encode_shard(shard)
 
 
 # ----------------------------------------------------------------------------- driver side
-def _lock(out: Path) -> Any:
-    import fcntl
-
-    handle = open(out / ".lock", "a+")  # noqa: SIM115 - held for the whole run
-    try:
-        fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        handle.close()
-        raise NavmemError(f"{out}: another `navmem generate` is writing this dataset (lock {out / '.lock'})") from None
-    return handle
-
-
 def _check_job(out: Path, job: dict) -> None:
     """Write meta/generation.json on the first run; on a rerun insist on the same job."""
     path = out / "meta" / "generation.json"
     finished = list((out / "data").glob("shard-*")) if (out / "data").is_dir() else []
     if not path.is_file() or (not finished and store.read_json(path) != job):
         # Nothing finished yet (e.g. the first try failed on a bad option): the new job may replace it.
-        store.write_json_atomic(path, job)
+        atomic_write_json(path, job)
         return
     previous = store.read_json(path)
     if previous != job:
@@ -234,106 +197,127 @@ def _dir_bytes(root: Path) -> int:
     return sum(p.stat().st_size for p in root.rglob("*") if p.is_file() and not p.name.startswith("."))
 
 
+def _scene_list(scene_ids: Iterable[str]) -> list[str]:
+    """The distinct, valid scene ids, sorted; NavmemError for none, a bad one, a repeat or too many."""
+    if hasattr(scene_ids, "__len__") and len(scene_ids) > MAX_SCENES:  # type: ignore[arg-type]
+        raise NavmemError(f"{len(scene_ids)} scenes is more than {MAX_SCENES} in one dataset; split the job")  # type: ignore[arg-type]
+    scenes: list[str] = []
+    for scene in scene_ids:
+        scenes.append(check_scene_id(scene))
+        if len(scenes) > MAX_SCENES:
+            raise NavmemError(f"more than {MAX_SCENES} scenes in one dataset; split the job")
+    if not scenes:
+        raise NavmemError("no scenes to generate from")
+    if len(set(scenes)) != len(scenes):
+        dup = sorted(k for k, v in Counter(scenes).items() if v > 1)
+        raise NavmemError(f"scene ids must be distinct, {dup[:5]} repeat")
+    return sorted(scenes)
+
+
+def _unfinished(out: Path, scenes: list[str], log: Callable[[str], None]) -> tuple[list[str], int]:
+    """Scenes still to generate, and how many of them had a damaged shard (now deleted)."""
+    todo, rebuilt = [], 0
+    for scene in scenes:
+        if not store.shard_dir(out, scene).exists():
+            todo.append(scene)
+            continue
+        problem = store.verify_shard(out, scene)
+        if problem is not None:
+            log(f"shard of scene {scene} is damaged ({problem}); rebuilding it")
+            shutil.rmtree(store.shard_dir(out, scene))
+            todo.append(scene)
+            rebuilt += 1
+    return todo, rebuilt
+
+
 def generate_dataset(
     pipeline: str | PipelineSpec,
-    house_seeds: Iterable[int],
+    scene_ids: Iterable[str],
     config: Any,
     out_dir: str | Path,
     workers: int = 1,
     progress: bool = True,
+    sim_factory: SimulatorFactory | None = None,
+    ray: str | None = None,
+    log: Callable[[str], None] | None = None,
 ) -> GenerationSummary:
-    """Generate (or resume) the dataset of `pipeline` over `house_seeds` into `out_dir`.
+    """Generate (or resume) the dataset of `pipeline` over `scene_ids` into `out_dir`.
 
-    `workers` processes (spawned) each hold one simulator; workers=1 runs in this process.
-    Returns the closing summary; the dataset is complete (meta/info.json written) when it returns.
+    Each of `workers` workers (local processes, or Ray actors when `ray` is "auto" or an address)
+    builds one simulator with `sim_factory` (default: the embedded simulator with the config's
+    SimConfig); workers=1 runs in this process. Returns the closing summary; the dataset is
+    complete (meta/info.json written) when it returns.
     """
     spec = resolve_pipeline(pipeline) if isinstance(pipeline, str) else pipeline
-    seeds = [int(s) for s in house_seeds]
-    if not seeds:
-        raise NavmemError("no house seeds to generate from")
-    if any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds):
-        raise NavmemError(f"house seeds must be distinct and >= 0, got {seeds[:10]}...")
-    if workers < 1:
-        raise NavmemError(f"workers must be >= 1, got {workers}")
+    engine = EngineConfig(workers=workers, ray=ray)
+    check_engine(engine)
+    scenes = _scene_list(scene_ids)
     if not isinstance(config, spec.config_class):
         raise NavmemError(f"pipeline {spec.name} takes a {spec.config_class.__name__}, got {type(config).__name__}")
-    seeds = sorted(seeds)
     sim_config = sim_config_of(config)
+    if sim_factory is None:
+        from navmem.sim.embedded import embedded_factory
+
+        sim_factory = embedded_factory(sim_config)
     job = {
         "pipeline": spec.name,
         "config_class": f"{spec.config_class.__module__}.{spec.config_class.__qualname__}",
         "config": config_to_json(config),
         "sim_config": config_to_json(sim_config),
-        "house_seeds": seeds,
+        "scene_ids": scenes,
     }
+    dumps_json(job, what="the generation job")  # NaN or inf in the config: refused before any file exists
+    say = log or (lambda message: print(f"navmem generate: {message}", file=sys.stderr, flush=True))
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    lock = _lock(out)
+    if out.exists() and not out.is_dir():
+        raise NavmemError(f"{out}: exists and is not a directory")
     try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise NavmemError(f"{out}: cannot create the dataset directory ({exc.strerror or exc})") from None
+    with file_lock(out / ".lock", f"{out}: another `navmem generate` is writing this dataset (lock {out / '.lock'})"):
         _check_job(out, job)
         store.remove_stale_temporaries(out)
-        todo = [s for s in seeds if store.read_shard_record(out, s) is None]
+        todo, rebuilt = _unfinished(out, scenes, say)
+        if todo:  # the manifest's presence means "complete": withdraw it while shards are missing
+            store.info_path(out).unlink(missing_ok=True)
         start = time.perf_counter()
-        generated = _run_shards(spec, config, sim_config, todo, out, workers, progress)
+        generated = _run_shards(spec, config, sim_factory, todo, out, engine, progress)
         seconds = time.perf_counter() - start
-        info = store.finalise_dataset(out, seeds, job)
-    finally:
-        lock.close()
+        info = store.finalise_dataset(out, scenes, job)
     return GenerationSummary(
-        out_dir=str(out), pipeline=spec.name, houses=len(seeds), houses_generated=len(todo),
-        houses_resumed=len(seeds) - len(todo), episodes=info["counts"]["episodes"],
+        out_dir=str(out), pipeline=spec.name, scenes=len(scenes), scenes_generated=len(todo),
+        scenes_resumed=len(scenes) - len(todo), scenes_rebuilt=rebuilt, episodes=info["counts"]["episodes"],
         samples=info["counts"]["samples"], frames=info["counts"]["frames"],
         samples_generated=sum(r["samples"] for r in generated.values()), rejected=info["rejected"],
         seconds=seconds, dataset_bytes=_dir_bytes(out),
     )
 
 
-def _run_shards(spec: PipelineSpec, config: Any, sim_config: SimConfig, todo: list[int], out: Path,
-                workers: int, progress: bool) -> dict[int, dict]:
-    """Generate the unfinished houses; returns their shard records."""
+def _run_shards(spec: PipelineSpec, config: Any, sim_factory: SimulatorFactory, todo: list[str], out: Path,
+                engine: EngineConfig, progress: bool) -> dict[str, dict]:
+    """Generate the unfinished scenes on the worker engine; returns their shard records."""
     from tqdm import tqdm
 
-    records: dict[int, dict] = {}
+    records: dict[str, dict] = {}
     if not todo:
         return records
-    bar = tqdm(total=len(todo), unit="house", desc=f"generate {spec.name}", disable=not progress,
+    bar = tqdm(total=len(todo), unit="scene", desc=f"generate {spec.name}", disable=not progress,
                file=sys.stderr)
-    tasks = [(spec, config, seed, str(out)) for seed in todo]
     totals: Counter[str] = Counter()
 
-    def done(seed: int, record: dict) -> None:
-        records[seed] = record
+    def done(task: Task, encoded: store.EncodedShard) -> bool:
+        record = store.write_encoded_shard(out, encoded)
+        records[task.scene_id] = record
         totals["samples"] += record["samples"]
         totals["rejected"] += sum(record["rejected"].values())
         bar.update(1)
         bar.set_postfix(samples=totals["samples"], rejected=totals["rejected"])
+        return True
 
     try:
-        if workers == 1:
-            global _WORKER_SIM
-            from navmem.sim.embedded import EmbeddedSimulator
-
-            _WORKER_SIM = EmbeddedSimulator(sim_config)
-            try:
-                for task in tasks:
-                    seed, record, _ = _shard_task(task)
-                    done(seed, record)
-            finally:
-                _WORKER_SIM.close()
-                _WORKER_SIM = None
-        else:
-            # An executor, not multiprocessing.Pool: a worker that dies (OOM-killed) raises
-            # BrokenProcessPool here instead of hanging the driver forever.
-            with ProcessPoolExecutor(min(workers, len(tasks)), mp_context=multiprocessing.get_context("spawn"),
-                                     initializer=_init_worker, initargs=(sim_config, os.getpid())) as pool:
-                futures = [pool.submit(_shard_task, task) for task in tasks]
-                try:
-                    for future in as_completed(futures):
-                        seed, record, _ = future.result()
-                        done(seed, record)
-                except BaseException:
-                    pool.shutdown(wait=True, cancel_futures=True)
-                    raise
+        run_tasks([Task(scene, scene, scene) for scene in todo], functools.partial(_shard_task, spec, config),
+                  sim_factory, engine, done)
     finally:
         bar.close()
     return records

@@ -4,24 +4,29 @@ Layout of a dataset directory ``ROOT`` (format version 1)::
 
     ROOT/
       meta/info.json              the manifest, written LAST: its presence means the dataset is complete
-      meta/episodes.parquet       every episode row, shards concatenated in house-seed order
-      meta/generation.json        what is being generated (pipeline, config, sim config, house seeds);
+      meta/episodes.parquet       every episode row, shards concatenated in scene-id order
+      meta/generation.json        what is being generated (pipeline, config, sim config, scene ids);
                                   written FIRST, so a resumed run can check it continues the same job
-      data/shard-00003/           one directory per house (house seed, 5 digits)
-        episodes.parquet          that house's episode rows
-        steps.parquet             that house's step rows
-        samples.parquet           that house's sample rows
+      data/shard-house_00003/     one directory per scene, named by its scene id
+        episodes.parquet          that scene's episode rows
+        steps.parquet             that scene's step rows
+        samples.parquet           that scene's sample rows
         frames.parquet            PNG frames: episode_id, frame_index, png (bytes); one row group per
                                   episode chunk of at most FRAMES_PER_ROW_GROUP frames
-        shard.json                counts and rejections per reason, written last inside the shard
-      data/.tmp-shard-00003.<pid> a shard being written (deleted by the next run)
+        shard.json                counts, rejections per reason, and each file's row count and
+                                  sha256, written last inside the shard (`verify_shard` checks them)
+      data/.tmp-shard-house_00003.<pid>  a shard being written (deleted by the next run)
 
-Column names and types are the ``*_SCHEMA`` constants below (they follow `navmem.data.shard`);
+Column names and types are the ``*_SCHEMA`` constants of `navmem.data.shard`;
 ``info.json`` repeats them, with the counts, the rejection totals, the frame encoding and the full
 generating config. ``info.json`` holds no timestamps or timings, so a killed-and-resumed run and an
 uninterrupted one produce identical datasets, manifest included.
 
-Why one directory per house rather than ``data/samples/…`` and ``data/steps/…``: a shard becomes
+Shards are encoded (`encode_shard`: parquet and PNG bytes in memory) where they are generated and
+written (`write_encoded_shard`) by the driver, so generation workers, local or on a Ray cluster,
+need no shared filesystem and only one process writes the dataset.
+
+Why one directory per scene rather than ``data/samples/…`` and ``data/steps/…``: a shard becomes
 visible with one atomic ``rename`` of its temporary directory, so a rerun skips every directory that
 exists and redoes a half-written shard from scratch; with the tables spread over several directories
 there is no single step that makes a house complete. HF ``datasets`` reads the tables by glob
@@ -48,62 +53,50 @@ disk use at the PNG size, five files per house, and a random frame at one row-gr
 
 from __future__ import annotations
 
-import io
+import hashlib
 import json
 import os
 import shutil
 from collections import Counter
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-from PIL import Image
 
-from navmem.data.shard import EPISODE_COLUMNS, SAMPLE_COLUMNS, STEP_COLUMNS, Shard
+from navmem.data.shard import (
+    EPISODE_SCHEMA,
+    FRAME_SCHEMA,
+    SAMPLE_SCHEMA,
+    STEP_SCHEMA,
+    TABLE_SCHEMAS,
+    Shard,
+    check_scene_id,
+    check_shard,
+    shard_table,
+)
 from navmem.errors import NavmemError
+from navmem.files import atomic_target, atomic_write_bytes, atomic_write_json, decode_png, encode_png, fsync_dir
 
 FORMAT_NAME = "navmem-dataset"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: shards named and keyed by scene id (no house_seed column), file hashes in shard.json
 FRAMES_PER_ROW_GROUP = 32  # a random frame read costs at most this many PNGs of I/O
-PNG_COMPRESS_LEVEL = 6
+SHARD_TABLES = ("episodes", "steps", "samples", "frames")
 
-EPISODE_SCHEMA = pa.schema([
-    ("episode_id", pa.string()), ("scene_id", pa.string()),
-    ("split", pa.string()), ("pipeline", pa.string()), ("instruction", pa.string()),
-    ("num_steps", pa.int64()), ("info_json", pa.string()),
-])
-STEP_SCHEMA = pa.schema([
-    ("episode_id", pa.string()), ("step_index", pa.int64()), ("x", pa.float64()), ("y", pa.float64()),
-    ("z", pa.float64()), ("heading", pa.float64()), ("action", pa.int64()), ("frame_index", pa.int64()),
-])
-SAMPLE_SCHEMA = pa.schema([
-    ("sample_id", pa.string()), ("episode_id", pa.string()), ("pipeline", pa.string()),
-    ("instruction", pa.string()), ("goal_kind", pa.string()), ("goal_category", pa.string()),
-    ("answer", pa.string()), ("answer_kind", pa.string()), ("answer_x", pa.float64()),
-    ("answer_y", pa.float64()), ("memory_frames", pa.list_(pa.int64())), ("target_action", pa.int64()),
-    ("goal_image_frame", pa.int64()), ("extra_json", pa.string()),
-])
-FRAME_SCHEMA = pa.schema([("episode_id", pa.string()), ("frame_index", pa.int64()), ("png", pa.binary())])
-TABLE_SCHEMAS: dict[str, pa.Schema] = {
-    "episodes": EPISODE_SCHEMA, "steps": STEP_SCHEMA, "samples": SAMPLE_SCHEMA, "frames": FRAME_SCHEMA,
-}
-assert tuple(EPISODE_SCHEMA.names) == EPISODE_COLUMNS
-assert tuple(STEP_SCHEMA.names) == STEP_COLUMNS
-assert tuple(SAMPLE_SCHEMA.names) == SAMPLE_COLUMNS
 
 
 # ----------------------------------------------------------------------------- paths
-def shard_name(house_seed: int) -> str:
-    """The directory name of one house's shard."""
-    return f"shard-{int(house_seed):05d}"
+def shard_name(scene_id: str) -> str:
+    """The directory name of one scene's shard."""
+    return f"shard-{check_scene_id(scene_id)}"
 
 
-def shard_dir(root: str | Path, house_seed: int) -> Path:
-    """Where one house's finished shard lives."""
-    return Path(root) / "data" / shard_name(house_seed)
+def shard_dir(root: str | Path, scene_id: str) -> Path:
+    """Where one scene's finished shard lives."""
+    return Path(root) / "data" / shard_name(scene_id)
 
 
 def info_path(root: str | Path) -> Path:
@@ -112,14 +105,6 @@ def info_path(root: str | Path) -> Path:
 
 
 # ----------------------------------------------------------------------------- small file helpers
-def write_json_atomic(path: Path, payload: dict) -> None:
-    """Write JSON through a temporary name and rename, so readers never see half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(payload, indent=2, sort_keys=True) + "\n")
-    os.replace(tmp, path)
-
-
 def read_json(path: Path) -> dict:
     """A JSON object from `path`; NavmemError naming the file when it is unreadable or not an object."""
     try:
@@ -150,81 +135,20 @@ def read_parquet(path: Path, columns: list[str] | None = None) -> pa.Table:
         return pq.read_table(path, columns=columns)
 
 
-def encode_png(frame: np.ndarray) -> bytes:
-    """Lossless, deterministic PNG bytes of one (H, W, 3) uint8 frame."""
-    buf = io.BytesIO()
-    Image.fromarray(frame, mode="RGB").save(buf, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
-    return buf.getvalue()
-
-
-def decode_png(data: bytes, where: str) -> np.ndarray:
-    """An (H, W, 3) uint8 frame from PNG bytes; NavmemError naming `where` if they do not decode."""
-    try:
-        with Image.open(io.BytesIO(data)) as img:
-            return np.asarray(img.convert("RGB"))
-    except (OSError, ValueError) as exc:
-        raise NavmemError(f"{where}: frame does not decode as PNG ({exc})") from None
-
-
 # ----------------------------------------------------------------------------- writing one shard
-def _table(rows: list[dict], schema: pa.Schema, what: str, house_seed: int) -> pa.Table:
-    """Rows -> a typed table, rejecting rows whose keys differ from the contract's columns."""
-    names = set(schema.names)
-    for i, row in enumerate(rows):
-        keys = set(row)
-        if keys != names:
-            missing, extra = sorted(names - keys), sorted(keys - names)
-            raise NavmemError(f"house {house_seed}: {what} row {i} does not match the shard contract "
-                              f"(missing {missing}, unexpected {extra}; extra fields go in *_json)")
-    try:
-        return pa.Table.from_pylist(rows, schema=schema)
-    except (pa.ArrowException, TypeError, ValueError) as exc:
-        raise NavmemError(f"house {house_seed}: {what} rows have a wrongly typed value ({exc})") from None
+def _parquet_bytes(table: pa.Table) -> bytes:
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink, compression="zstd")
+    return sink.getvalue().to_pybytes()
 
 
-def _check_shard(shard: Shard) -> dict[str, int]:
-    """Cross-table consistency of a shard: every reference points at a real episode and frame."""
-    seed = shard.house_seed
-    ids = [str(e["episode_id"]) for e in shard.episodes]
-    if len(set(ids)) != len(ids):
-        dup = sorted(k for k, v in Counter(ids).items() if v > 1)
-        raise NavmemError(f"house {seed}: duplicate episode ids {dup[:5]}")
-    n_frames = {eid: 0 for eid in ids}
-    for eid, frames in shard.frames.items():
-        if eid not in n_frames:
-            raise NavmemError(f"house {seed}: frames for unknown episode {eid!r}")
-        arr = np.asarray(frames)
-        if arr.ndim != 4 or arr.shape[-1] != 3 or arr.dtype != np.uint8:
-            raise NavmemError(f"house {seed}: frames of episode {eid!r} must be (N, H, W, 3) uint8, "
-                              f"got {arr.shape} {arr.dtype}")
-        n_frames[eid] = int(arr.shape[0])
-
-    def check_frame(eid: str, index: int, what: str) -> None:
-        if eid not in n_frames:
-            raise NavmemError(f"house {seed}: {what} refers to unknown episode {eid!r}")
-        if index != -1 and not 0 <= index < n_frames[eid]:
-            raise NavmemError(f"house {seed}: {what} of episode {eid!r} refers to frame {index}, "
-                              f"but the episode keeps {n_frames[eid]} frames")
-
-    for s in shard.steps:
-        check_frame(str(s["episode_id"]), int(s["frame_index"]), f"step {s['step_index']}")
-    sample_ids = [str(s["sample_id"]) for s in shard.samples]
-    if len(set(sample_ids)) != len(sample_ids):
-        raise NavmemError(f"house {seed}: duplicate sample ids")
-    for s in shard.samples:
-        eid = str(s["episode_id"])
-        for idx in s["memory_frames"]:
-            check_frame(eid, int(idx), f"sample {s['sample_id']} memory frame")
-        check_frame(eid, int(s["goal_image_frame"]), f"sample {s['sample_id']} goal image")
-    return n_frames
-
-
-def _write_frames(path: Path, shard: Shard) -> int:
+def _frames_bytes(shard: Shard) -> tuple[bytes, int]:
     """PNG-encode every frame into one parquet file, a row group per chunk of an episode."""
     count = 0
+    sink = pa.BufferOutputStream()
     # The png column is already compressed; only the small columns are worth compressing again.
     # Min/max statistics of the png column would copy two PNGs per row group into the footer.
-    with pq.ParquetWriter(path, FRAME_SCHEMA, compression={"episode_id": "zstd", "frame_index": "zstd",
+    with pq.ParquetWriter(sink, FRAME_SCHEMA, compression={"episode_id": "zstd", "frame_index": "zstd",
                                                            "png": "none"},
                           write_statistics=["episode_id", "frame_index"]) as writer:
         for episode in shard.episodes:
@@ -240,39 +164,34 @@ def _write_frames(path: Path, shard: Shard) -> int:
                     "png": [encode_png(np.ascontiguousarray(f)) for f in chunk],
                 }, schema=FRAME_SCHEMA))
                 count += len(chunk)
-    return count
+    return sink.getvalue().to_pybytes(), count
 
 
-def write_shard(root: str | Path, shard: Shard) -> dict:
-    """Write one house's shard into ROOT/data atomically; returns its shard.json record.
+@dataclass(frozen=True)
+class EncodedShard:
+    """A shard as the bytes of its files and its shard.json record (what a worker sends the driver)."""
 
-    Everything goes into a temporary directory that is renamed into place once complete. When the
-    shard already exists (another, orphaned, writer finished it first: generation is deterministic,
-    so its content is the same), the new copy is discarded.
-    """
-    data = Path(root) / "data"
-    data.mkdir(parents=True, exist_ok=True)
-    final = shard_dir(root, shard.house_seed)
-    n_frames = _check_shard(shard)
+    scene_id: str
+    files: dict[str, bytes]  # file name -> bytes
+    record: dict
+
+
+def encode_shard(shard: Shard) -> EncodedShard:
+    """Check a shard and encode its tables (parquet) and frames (PNG in parquet) in memory."""
+    n_frames = check_shard(shard)
+    scene = shard.scene_id
     tables = {
-        "episodes": _table(shard.episodes, EPISODE_SCHEMA, "episode", shard.house_seed),
-        "steps": _table(shard.steps, STEP_SCHEMA, "step", shard.house_seed),
-        "samples": _table(shard.samples, SAMPLE_SCHEMA, "sample", shard.house_seed),
+        "episodes": shard_table(shard.episodes, EPISODE_SCHEMA, "episode", scene),
+        "steps": shard_table(shard.steps, STEP_SCHEMA, "step", scene),
+        "samples": shard_table(shard.samples, SAMPLE_SCHEMA, "sample", scene),
     }
-    tmp = data / f".tmp-{shard_name(shard.house_seed)}.{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
-    try:
-        for name, table in tables.items():
-            pq.write_table(table, tmp / f"{name}.parquet", compression="zstd")
-        frames_written = _write_frames(tmp / "frames.parquet", shard)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)  # never leave half a shard behind on a failure we see
-        raise
+    files = {f"{name}.parquet": _parquet_bytes(table) for name, table in tables.items()}
+    files["frames.parquet"], frames_written = _frames_bytes(shard)
+    rows = {name: table.num_rows for name, table in tables.items()}
+    rows["frames"] = frames_written
     sizes = {tuple(np.asarray(f).shape[1:3]) for f in shard.frames.values() if len(f)}
     record = {
-        "house_seed": int(shard.house_seed),
+        "scene_id": scene,
         "episodes": len(shard.episodes),
         "steps": len(shard.steps),
         "samples": len(shard.samples),
@@ -280,28 +199,96 @@ def write_shard(root: str | Path, shard: Shard) -> dict:
         "frame_sizes": sorted([int(h), int(w)] for h, w in sizes),
         "frames_per_episode": {k: v for k, v in n_frames.items() if v},
         "rejected": dict(sorted((str(k), int(v)) for k, v in shard.rejected.items())),
+        "files": {name: {"rows": rows[name.removesuffix(".parquet")],
+                         "sha256": hashlib.sha256(data).hexdigest()} for name, data in sorted(files.items())},
     }
-    write_json_atomic(tmp / "shard.json", record)
+    return EncodedShard(scene, files, record)
+
+
+def write_encoded_shard(root: str | Path, encoded: EncodedShard) -> dict:
+    """Write an encoded shard into ROOT/data atomically (temporary directory, then rename); its record.
+
+    A damaged copy already there (see `verify_shard`) is replaced; a sound one (an orphaned
+    writer finished first: generation is deterministic, so the content is the same) is kept.
+    """
+    data = Path(root) / "data"
+    final = shard_dir(root, encoded.scene_id)
+    tmp = data / f".tmp-{shard_name(encoded.scene_id)}.{os.getpid()}"
     try:
-        os.rename(tmp, final)
-    except OSError:
-        if not (final / "shard.json").is_file():
-            raise
-        shutil.rmtree(tmp)
-    return record
+        data.mkdir(parents=True, exist_ok=True)
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        tmp.mkdir()
+        for name, payload in encoded.files.items():
+            atomic_write_bytes(tmp / name, payload)
+        atomic_write_json(tmp / "shard.json", encoded.record)
+        if final.exists() and verify_shard(root, encoded.scene_id) is not None:
+            shutil.rmtree(final)
+        try:
+            os.rename(tmp, final)
+        except OSError:
+            if verify_shard(root, encoded.scene_id) is not None:
+                raise
+            shutil.rmtree(tmp)
+        fsync_dir(data)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)  # never leave half a shard behind on a failure we see
+        raise
+    return encoded.record
 
 
-def read_shard_record(root: str | Path, house_seed: int) -> dict | None:
-    """The shard.json of a finished shard, or None when the house is not (completely) written."""
-    path = shard_dir(root, house_seed) / "shard.json"
+def write_shard(root: str | Path, shard: Shard) -> dict:
+    """Encode and write one scene's shard into ROOT/data atomically; returns its shard.json record."""
+    return write_encoded_shard(root, encode_shard(shard))
+
+
+def read_shard_record(root: str | Path, scene_id: str) -> dict | None:
+    """The shard.json of a finished shard, or None when the scene is not (completely) written."""
+    path = shard_dir(root, scene_id) / "shard.json"
     return read_json(path) if path.is_file() else None
 
 
+def verify_shard(root: str | Path, scene_id: str) -> str | None:
+    """None when the finished shard of `scene_id` matches its shard.json, else what is wrong.
+
+    Every file must exist with the sha256 and (parquet) row count its record gives: a deleted,
+    emptied, truncated or altered file is found, so a resumed run never keeps a damaged shard.
+    """
+    folder = shard_dir(root, scene_id)
+    path = folder / "shard.json"
+    if not path.is_file():
+        return f"{path} is missing"
+    try:
+        record = read_json(path)
+    except NavmemError as exc:
+        return str(exc)
+    files = record.get("files")
+    if record.get("scene_id") != scene_id or not isinstance(files, dict):
+        return f"{path} is not the record of scene {scene_id}"
+    if sorted(files) != sorted(f"{t}.parquet" for t in SHARD_TABLES):
+        return f"{path} lists files {sorted(files)}"
+    for name, want in sorted(files.items()):
+        file = folder / name
+        if not file.is_file():
+            return f"{file} is missing"
+        digest = hashlib.sha256(file.read_bytes()).hexdigest()
+        if not isinstance(want, dict) or digest != want.get("sha256"):
+            return f"{file} differs from its record (sha256 {digest[:12]}…, recorded {str(want.get('sha256'))[:12]}…)"
+        try:
+            rows = pq.ParquetFile(file).metadata.num_rows
+        except (pa.ArrowException, OSError) as exc:
+            return f"{file} is not a readable parquet file ({exc})"
+        if rows != want.get("rows"):
+            return f"{file} has {rows} rows, its record says {want.get('rows')}"
+    return None
+
+
 def remove_stale_temporaries(root: str | Path) -> list[Path]:
-    """Delete half-written shard directories left by a killed run; returns what was removed."""
+    """Delete half-written shard directories and files left by a killed run; returns what was removed."""
     data, meta = Path(root) / "data", Path(root) / "meta"
     stale = sorted(data.glob(".tmp-shard-*")) if data.is_dir() else []
-    stale += sorted(meta.glob(".*.tmp*")) if meta.is_dir() else []  # half-written manifest/episodes
+    for folder in (data, meta):
+        stale += sorted(folder.glob(".*.tmp")) if folder.is_dir() else []  # from files.atomic_target
     for path in stale:
         shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True)
     return stale
@@ -312,31 +299,29 @@ def _concat(tables: list[pa.Table], schema: pa.Schema) -> pa.Table:
     return pa.concat_tables(tables) if tables else schema.empty_table()
 
 
-def finalise_dataset(root: str | Path, house_seeds: list[int], generation: dict) -> dict:
+def finalise_dataset(root: str | Path, scene_ids: list[str], generation: dict) -> dict:
     """Write meta/episodes.parquet, then meta/info.json (last); returns the manifest.
 
-    `generation` is the job description of meta/generation.json (pipeline, config, sim config, seeds).
-    Every house in `house_seeds` must have a finished shard.
+    `generation` is the job description of meta/generation.json (pipeline, config, sim config, scene
+    ids). Every scene in `scene_ids` must have a finished shard.
     """
     root = Path(root)
     records, episode_tables = [], []
-    for seed in sorted(house_seeds):
-        record = read_shard_record(root, seed)
+    for scene in sorted(scene_ids):
+        record = read_shard_record(root, scene)
         if record is None:
-            raise NavmemError(f"{shard_dir(root, seed)}: shard of house {seed} is not finished; cannot finalise")
+            raise NavmemError(f"{shard_dir(root, scene)}: shard of scene {scene} is not finished; cannot finalise")
         records.append(record)
-        episode_tables.append(read_parquet(shard_dir(root, seed) / "episodes.parquet"))
+        episode_tables.append(read_parquet(shard_dir(root, scene) / "episodes.parquet"))
     episodes = _concat(episode_tables, EPISODE_SCHEMA)
     ids = episodes.column("episode_id").to_pylist()
     if len(set(ids)) != len(ids):
         dup = sorted(k for k, v in Counter(ids).items() if v > 1)
-        raise NavmemError(f"{root}: episode ids repeat across houses, e.g. {dup[:5]}; ids must be unique "
+        raise NavmemError(f"{root}: episode ids repeat across scenes, e.g. {dup[:5]}; ids must be unique "
                           "in the dataset")
     meta = root / "meta"
-    meta.mkdir(parents=True, exist_ok=True)
-    tmp = meta / f".episodes.parquet.tmp{os.getpid()}"
-    pq.write_table(episodes, tmp, compression="zstd")
-    os.replace(tmp, meta / "episodes.parquet")
+    with atomic_target(meta / "episodes.parquet") as tmp:
+        pq.write_table(episodes, tmp, compression="zstd")
     rejected: Counter[str] = Counter()
     for r in records:
         rejected.update(r["rejected"])
@@ -348,7 +333,7 @@ def finalise_dataset(root: str | Path, house_seeds: list[int], generation: dict)
         "format_version": FORMAT_VERSION,
         "navmem_version": __version__,
         **generation,
-        "counts": {"houses": len(records),
+        "counts": {"scenes": len(records),
                    **{k: sum(r[k] for r in records) for k in ("episodes", "steps", "samples", "frames")}},
         "splits": dict(sorted(Counter(episodes.column("split").to_pylist()).items())),
         "rejected": dict(sorted(rejected.items())),
@@ -358,7 +343,7 @@ def finalise_dataset(root: str | Path, house_seeds: list[int], generation: dict)
                   **{t: f"data/shard-*/{t}.parquet" for t in ("steps", "samples", "frames")}},
         "schema": {name: {f.name: str(f.type) for f in schema} for name, schema in TABLE_SCHEMAS.items()},
     }
-    write_json_atomic(info_path(root), info)
+    atomic_write_json(info_path(root), info)
     return info
 
 
@@ -370,11 +355,11 @@ class Dataset:
         """Use `open_dataset`, which checks the manifest first."""
         self.root = root
         self.info = info
-        self.house_seeds: list[int] = sorted(int(s) for s in info.get("house_seeds", []))
+        self.scene_ids: list[str] = sorted(str(s) for s in info.get("scene_ids", []))
         self._tables: dict[str, pa.Table] = {}
-        self._episode_house: dict[str, int] | None = None
-        self._frame_index: dict[int, dict[str, dict[int, tuple[int, int]]]] = {}
-        self._files: dict[int, pq.ParquetFile] = {}
+        self._episode_scene: dict[str, str] | None = None
+        self._frame_index: dict[str, dict[str, dict[int, tuple[int, int]]]] = {}
+        self._files: dict[str, pq.ParquetFile] = {}
         self._pid = os.getpid()
 
     def __repr__(self) -> str:
@@ -383,10 +368,10 @@ class Dataset:
 
     # tables ---------------------------------------------------------------
     def shard_files(self, table: str) -> list[Path]:
-        """The per-house parquet files of `table` ("steps", "samples" or "frames"), in house order."""
+        """The per-scene parquet files of `table` ("steps", "samples" or "frames"), in scene order."""
         if table not in ("steps", "samples", "frames"):
             raise NavmemError(f"unknown shard table {table!r}; expected steps, samples or frames")
-        return [shard_dir(self.root, s) / f"{table}.parquet" for s in self.house_seeds]
+        return [shard_dir(self.root, s) / f"{table}.parquet" for s in self.scene_ids]
 
     def _sharded(self, table: str) -> pa.Table:
         if table not in self._tables:
@@ -403,56 +388,55 @@ class Dataset:
 
     @property
     def samples(self) -> pa.Table:
-        """All sample rows, houses in seed order."""
+        """All sample rows, scenes in id order."""
         return self._sharded("samples")
 
     @property
     def steps(self) -> pa.Table:
-        """All step rows, houses in seed order."""
+        """All step rows, scenes in id order."""
         return self._sharded("steps")
 
     # frames ---------------------------------------------------------------
-    def _house_of(self, episode_id: str) -> int:
-        if self._episode_house is None:
+    def _scene_of(self, episode_id: str) -> str:
+        if self._episode_scene is None:
             ep = self.episodes
-            self._episode_house = dict(zip(ep.column("episode_id").to_pylist(),
-                                           (int(h) for h in ep.column("house_seed").to_pylist())))
+            self._episode_scene = dict(zip(ep.column("episode_id").to_pylist(), ep.column("scene_id").to_pylist()))
         try:
-            return self._episode_house[episode_id]
+            return self._episode_scene[episode_id]
         except KeyError:
             raise NavmemError(f"{self.root}: no episode {episode_id!r} in this dataset") from None
 
-    def _frames_file(self, house: int) -> pq.ParquetFile:
+    def _frames_file(self, scene: str) -> pq.ParquetFile:
         if os.getpid() != self._pid:  # forked (a DataLoader worker): do not share open handles
             self._files.clear()
             self._pid = os.getpid()
-        if house not in self._files:
-            path = shard_dir(self.root, house) / "frames.parquet"
+        if scene not in self._files:
+            path = shard_dir(self.root, scene) / "frames.parquet"
             if not path.is_file():
                 raise NavmemError(f"{path}: frames file missing (the dataset was modified)")
             with parquet_errors(path):
-                self._files[house] = pq.ParquetFile(path)
-        return self._files[house]
+                self._files[scene] = pq.ParquetFile(path)
+        return self._files[scene]
 
-    def _index_of(self, house: int) -> dict[str, dict[int, tuple[int, int]]]:
-        """episode -> frame index -> (row group, row within it), read once per house."""
-        if house not in self._frame_index:
-            pf = self._frames_file(house)
-            path = shard_dir(self.root, house) / "frames.parquet"
+    def _index_of(self, scene: str) -> dict[str, dict[int, tuple[int, int]]]:
+        """episode -> frame index -> (row group, row within it), read once per scene."""
+        if scene not in self._frame_index:
+            pf = self._frames_file(scene)
+            path = shard_dir(self.root, scene) / "frames.parquet"
             index: dict[str, dict[int, tuple[int, int]]] = {}
             with parquet_errors(path):
                 for rg in range(pf.num_row_groups):
                     part = pf.read_row_group(rg, columns=["episode_id", "frame_index"])
                     for row, (eid, fi) in enumerate(zip(part.column(0).to_pylist(), part.column(1).to_pylist())):
                         index.setdefault(eid, {})[int(fi)] = (rg, row)
-            self._frame_index[house] = index
-        return self._frame_index[house]
+            self._frame_index[scene] = index
+        return self._frame_index[scene]
 
     def frames(self, episode_id: str, indices: list[int] | np.ndarray | range) -> np.ndarray:
         """Frames `indices` of one episode as an (N, H, W, 3) uint8 array, in the order asked."""
-        house = self._house_of(episode_id)
-        path = shard_dir(self.root, house) / "frames.parquet"
-        where = self._index_of(house).get(episode_id, {})
+        scene = self._scene_of(episode_id)
+        path = shard_dir(self.root, scene) / "frames.parquet"
+        where = self._index_of(scene).get(episode_id, {})
         wanted = [int(i) for i in indices]
         by_group: dict[int, list[int]] = {}
         for i in wanted:
@@ -461,7 +445,7 @@ class Dataset:
                                   f"(it keeps {len(where)} frames)")
             by_group.setdefault(where[i][0], []).append(i)
         decoded: dict[int, np.ndarray] = {}
-        pf = self._frames_file(house)
+        pf = self._frames_file(scene)
         for rg, members in by_group.items():
             with parquet_errors(path):
                 column = pf.read_row_group(rg, columns=["png"]).column(0)
