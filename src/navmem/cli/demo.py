@@ -29,6 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--segments", type=int, default=3, help="segments of the chained episodes (default 3)")
     parser.add_argument("--agents", default=",".join(DEFAULT_AGENTS), help="comma-separated agent names")
     parser.add_argument("--workers", type=int, default=2, help="evaluation workers (default 2)")
+    parser.add_argument("--ray", default=None, metavar="auto|ADDRESS", help="run the workers on Ray (default: local)")
     parser.add_argument("--size", type=int, default=128, help="frame size in pixels (default 128)")
     parser.add_argument("--seed", type=int, default=0, help="episode and agent seed (default 0)")
     parser.add_argument("--max-steps", type=int, default=500, help="step budget per episode (default 500)")
@@ -122,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
     """Generate, evaluate, report."""
     from navmem.errors import NavmemError
     from navmem.eval.backend import default_backend
-    from navmem.eval.runfiles import atomic_write_text
+    from navmem.files import atomic_write_json, atomic_write_text
     from navmem.eval.runner import EvalConfig, episodes_sha256, evaluate
     from navmem.sim.base import SimConfig
     from navmem.tasks.episode import save_episodes
@@ -156,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
         )
         set_aside_stale_run(out / agent, config, digest, len(episodes))
         metrics = evaluate(episodes_path, out / agent, config, workers=args.workers,
-                           report_samples=args.report_samples)
+                           report_samples=args.report_samples, ray=args.ray)
         assert metrics is not None  # evaluate returns None only when stopped early
         rows.append({"agent": agent, "metrics": metrics, "seconds": time.perf_counter() - t0})
         print(f"navmem demo: {agent}: success {metrics['success_rate']:.3f}, SPL {metrics['spl']:.3f} "
@@ -178,7 +179,7 @@ def run(args: argparse.Namespace) -> int:
             lines += [f"![{r['agent']}: {img.stem}]({r['agent']}/report/{img.name})", ""]
     atomic_write_text(out / "report.md", "\n".join(lines))
     summary = {r["agent"]: {k: r["metrics"][k] for k in ("success_rate", "spl", "oracle_success_rate")} for r in rows}
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    atomic_write_json(out / "summary.json", summary)
 
     print(f"{'agent':<10} {'SR':>6} {'SPL':>6} {'OS':>6} {'NE':>6}")
     for r in rows:
