@@ -27,6 +27,7 @@ from navmem.data.store import open_dataset, shard_dir
 from navmem.errors import NavmemError
 from navmem.scene.house import scene_id_for_seed, seed_from_scene_id
 from navmem.sim.base import AgentState
+from navmem.sim.follower import ShortestPathFollower
 
 HERE = Path(__file__).resolve().parent
 
@@ -54,10 +55,10 @@ def generate_shard(scene_id: str, config: WalkConfig, sim) -> Shard:
         raise NavmemError(f"episodes must be >= 1, got {config.episodes}")
     house_seed = seed_from_scene_id(scene_id)
     rng = np.random.default_rng([config.seed, house_seed])
-    grid = sim.navgrid
+    follower = ShortestPathFollower(sim)  # the protocol is all this pipeline uses
     shard = Shard(scene_id=scene_id, rejected=Counter())
     for k in range(config.episodes):
-        start, goal = grid.sample_navigable(rng), grid.sample_navigable(rng)
+        start, goal = sim.sample_navigable(rng), sim.sample_navigable(rng)
         heading = float(rng.uniform(-math.pi, math.pi))
         d = sim.geodesic_distance(start, goal)
         if not math.isfinite(d):
@@ -66,9 +67,9 @@ def generate_shard(scene_id: str, config: WalkConfig, sim) -> Shard:
         if d < config.min_distance:
             shard.rejected["goal too close"] += 1
             continue
-        actions, states = sim.follower.rollout(AgentState(start, heading), goal, 0.5, config.max_steps)
+        actions, states = follower.rollout(AgentState(start, heading), goal, 0.5, config.max_steps)
         eid = f"walk-{house_seed:05d}-{k:03d}"
-        frames = np.stack([sim.set_state(s, check=False).rgb for s in states[:-1]])
+        frames = np.stack([sim.set_state(s).rgb for s in states[:-1]])
         shard.frames[eid] = frames
         instruction = f"walk to {goal[0]:.2f}, {goal[2]:.2f}"
         shard.episodes.append(dict(
@@ -139,7 +140,7 @@ def test_generate_in_process_writes_a_readable_dataset(tmp_path: Path) -> None:
     sim.load_scene("house_00001")
     steps = [r for r in ds.steps.to_pylist() if r["episode_id"].startswith("walk-00001")]
     row = steps[-1]
-    obs = sim.set_state(AgentState((row["x"], row["y"], row["z"]), row["heading"]), check=False)
+    obs = sim.set_state(AgentState((row["x"], row["y"], row["z"]), row["heading"]))
     np.testing.assert_array_equal(ds.frame(row["episode_id"], row["frame_index"]), obs.rgb)
     sim.close()
     # A second run over a complete dataset generates nothing and leaves it unchanged.
@@ -240,7 +241,7 @@ def test_cli_generate_parses_houses_and_options() -> None:
     with pytest.raises(NavmemError, match="--houses"):
         cli.parse_houses("3:x")
     assert cli.parse_houses("2:5") == ["house_00002", "house_00003", "house_00004"]
-    with pytest.raises(NavmemError, match="at most"):
+    with pytest.raises(NavmemError, match="more than"):
         cli.parse_houses("0:999999999")
     spec_options = cli.config_options(WalkConfig)
     assert {"episodes", "max_steps", "size", "min_distance"} <= {o.dest for o in spec_options}

@@ -99,19 +99,12 @@ def build_config(config_class: type, overrides: dict[str, Any], seed: int | None
 
 
 def parse_houses(text: str) -> list[str]:
-    """'A:B' -> the scene ids of house seeds A..B-1; NavmemError for a malformed, empty or huge range."""
+    """'A:B' -> the scene ids of house seeds A..B-1; NavmemError for a malformed, empty or huge range
+    (bounded by `parse_house_range` before any list is built)."""
     from navmem.cli.episodes import parse_house_range
-    from navmem.data.generation import MAX_SCENES
     from navmem.scene.house import scene_id_for_seed
 
-    houses = parse_house_range(text)
-    if len(houses) == 0:
-        raise NavmemError(f"--houses {text!r} selects no house (B must be greater than A)")
-    if houses.start < 0:
-        raise NavmemError(f"--houses {text!r}: house seeds must be >= 0")
-    if len(houses) > MAX_SCENES:  # refused before a list of that size is built
-        raise NavmemError(f"--houses {text!r} selects {len(houses)} houses; at most {MAX_SCENES} per dataset")
-    return [scene_id_for_seed(seed) for seed in houses]
+    return [scene_id_for_seed(seed) for seed in parse_house_range(text)]
 
 
 def _common(parser: argparse.ArgumentParser) -> None:

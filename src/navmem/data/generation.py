@@ -31,7 +31,7 @@ import shutil
 import sys
 import time
 from collections import Counter
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sized
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -199,8 +199,8 @@ def _dir_bytes(root: Path) -> int:
 
 def _scene_list(scene_ids: Iterable[str]) -> list[str]:
     """The distinct, valid scene ids, sorted; NavmemError for none, a bad one, a repeat or too many."""
-    if hasattr(scene_ids, "__len__") and len(scene_ids) > MAX_SCENES:  # type: ignore[arg-type]
-        raise NavmemError(f"{len(scene_ids)} scenes is more than {MAX_SCENES} in one dataset; split the job")  # type: ignore[arg-type]
+    if isinstance(scene_ids, Sized) and len(scene_ids) > MAX_SCENES:  # a range: refused before it is listed
+        raise NavmemError(f"{len(scene_ids)} scenes is more than {MAX_SCENES} in one dataset; split the job")
     scenes: list[str] = []
     for scene in scene_ids:
         scenes.append(check_scene_id(scene))
