@@ -47,11 +47,13 @@ def generated_dataset(config: ToyDataConfig, cache_dir: Path) -> Path:
     from navmem.data.generation import generate_dataset
     from navmem.data.store import info_path
     from navmem.data.vlmb import VlmbConfig
+    from navmem.scene.house import scene_id_for_seed
 
     if not info_path(cache_dir).is_file():
         vlmb = VlmbConfig(seed=config.seed, episodes_per_house=config.episodes_per_house,
                           frame_size=config.render_size, min_target_pixels=config.min_target_pixels)
-        generate_dataset("vlmb", list(parse_house_range(config.houses)), vlmb, cache_dir, progress=False)
+        scenes = [scene_id_for_seed(seed) for seed in parse_house_range(config.houses)]
+        generate_dataset("vlmb", scenes, vlmb, cache_dir, progress=False)
     return cache_dir
 
 
