@@ -12,7 +12,7 @@ points), rendered by the embedded simulator, the kind of frames every pipeline s
 
 Figures per option: bytes per frame, encode ms per frame, sequential read ms per frame (whole
 episodes), random single-frame read ms, max absolute pixel error, PSNR (dB), and whether encoding
-twice gives identical bytes. Usage: ``python benchmarks/bench_frames.py [--houses 2] [--size 128]``.
+twice gives identical bytes. Usage: ``python benchmarks/bench_frames.py [--houses 2] [--size 128]`` (PyAV: ``pip install -e ".[bench]"``).
 """
 
 from __future__ import annotations

@@ -13,7 +13,8 @@ from navmem.scene.house import Box, House, Room, SceneObject
 from navmem.sim import renderer as renderer_mod
 from navmem.sim.base import AgentState, SimConfig
 from navmem.sim.render_numpy import NumpyRenderer
-from navmem.sim.renderer import AMBIENT, DIFFUSE, LIGHT_DIR, RendererUnavailableError, make_renderer
+from navmem.sim.camera import AMBIENT, DIFFUSE, LIGHT_DIR, RendererUnavailableError
+from navmem.sim.renderer import make_renderer
 
 
 def _gl_available() -> bool:

@@ -51,7 +51,7 @@ from navmem.errors import NavmemError
 from navmem.scene.categories import CATEGORIES, COLORS, MATERIALS
 from navmem.scene.house import SceneObject
 from navmem.sim.base import AgentState, SceneGraph
-from navmem.sim.renderer import AMBIENT
+from navmem.sim.camera import AMBIENT
 
 UNCERTAINTY_WORDS: tuple[str, ...] = (
     "maybe", "probably", "possibly", "perhaps", "around", "approximately", "roughly", "about", "seems",

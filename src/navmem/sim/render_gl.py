@@ -25,7 +25,7 @@ import numpy as np
 
 from navmem.scene.house import House
 from navmem.sim.base import AgentState, SimConfig
-from navmem.sim.renderer import (
+from navmem.sim.camera import (
     AMBIENT,
     DIFFUSE,
     LIGHT_DIR,

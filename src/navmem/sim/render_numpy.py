@@ -31,7 +31,15 @@ import numpy as np
 
 from navmem.scene.house import House
 from navmem.sim.base import AgentState, SimConfig
-from navmem.sim.renderer import NEAR, Camera, ConeCuller, Frame, camera_axes, house_boxes, shade
+from navmem.sim.camera import (
+    NEAR,
+    Camera,
+    ConeCuller,
+    Frame,
+    camera_axes,
+    house_boxes,
+    shade,
+)
 
 _TINY = 1e-30  # replaces zero direction components so slab divisions give +-huge, never nan
 
