@@ -2,8 +2,8 @@
 
 `navmem bench sim` prints one JSON line per measurement:
 
-- per renderer (gl, numpy) and resolution (128, 224): `steps_per_s`, full embedded-simulator steps
-  calls (move, collide, render RGB + depth + semantic), and `render_fps`, the renderer alone,
+- per renderer (gl, numpy) and resolution (128, 224): `steps_per_s`, full embedded-simulator
+  steps (move, collide, render RGB + depth + semantic), and `render_fps`, the renderer alone,
   in the same process, on the same poses the walk visited. The two passes alternate round by
   round (`--repeats` rounds, at least five): rates are medians over rounds with min and max beside
   them, and `step_over_render` is the median of the per-round ratios;
