@@ -16,6 +16,8 @@ from PIL import Image
 
 from navmem.errors import NavmemError
 from navmem.files import (
+    atomic_directory,
+    atomic_symlink,
     atomic_target,
     atomic_write_bytes,
     atomic_write_json,
@@ -168,3 +170,52 @@ def test_a_full_disk_leaves_the_old_file_and_no_temporary(tmp_path: Path) -> Non
     assert out.stdout.split()[0] == str(errno.EFBIG)  # the OSError itself reaches the caller
     assert (tmp_path / "f.bin").read_bytes() == b"old"
     assert [p.name for p in tmp_path.iterdir()] == ["f.bin"]
+
+
+# ----------------------------------------------------------------------------- directories
+def _tree(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_an_atomic_directory_appears_whole_and_leaves_no_temporary(tmp_path: Path) -> None:
+    target = tmp_path / "nested" / "ckpt"
+    with atomic_directory(target) as tmp:
+        assert tmp.parent == target.parent and tmp.is_dir() and not target.exists()
+        (tmp / "a.bin").write_bytes(b"a")
+        atomic_write_text(tmp / "sub" / "b.txt", "b")
+    assert _tree(target) == {"a.bin": b"a", "sub/b.txt": b"b"}
+    assert [p.name for p in target.parent.iterdir()] == ["ckpt"]
+
+
+def test_an_existing_directory_is_replaced_only_when_asked(tmp_path: Path) -> None:
+    target = tmp_path / "ckpt"
+    target.mkdir()
+    (target / "old.bin").write_bytes(b"old")
+    with pytest.raises(NavmemError, match="ckpt already exists"):
+        with atomic_directory(target) as tmp:
+            (tmp / "new.bin").write_bytes(b"new")
+    assert _tree(target) == {"old.bin": b"old"} and [p.name for p in tmp_path.iterdir()] == ["ckpt"]
+    with atomic_directory(target, replace=True) as tmp:
+        (tmp / "new.bin").write_bytes(b"new")
+    assert _tree(target) == {"new.bin": b"new"}  # replaced whole: nothing of the old one is kept
+    assert [p.name for p in tmp_path.iterdir()] == ["ckpt"]
+
+
+def test_a_failing_directory_writer_keeps_the_old_one_and_removes_its_temporary(tmp_path: Path) -> None:
+    target = tmp_path / "ckpt"
+    target.mkdir()
+    (target / "old.bin").write_bytes(b"old")
+    with pytest.raises(RuntimeError, match="boom"):
+        with atomic_directory(target, replace=True) as tmp:
+            (tmp / "half.bin").write_bytes(b"half")
+            raise RuntimeError("boom")
+    assert _tree(target) == {"old.bin": b"old"} and [p.name for p in tmp_path.iterdir()] == ["ckpt"]
+
+
+def test_atomic_symlink_replaces_the_link_in_place(tmp_path: Path) -> None:
+    (tmp_path / "one").mkdir()
+    (tmp_path / "two").mkdir()
+    atomic_symlink(tmp_path / "latest", "one")
+    atomic_symlink(tmp_path / "latest", "two")
+    assert os.readlink(tmp_path / "latest") == "two"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["latest", "one", "two"]

@@ -4,8 +4,11 @@ Every artifact navmem writes goes through `atomic_target` (or the `atomic_write_
 on it): the bytes go to a unique temporary name in the target's own directory (same filesystem,
 so the rename is atomic; unique, so two writers never share a temporary file), the file is
 fsynced, renamed over the target, and the directory is fsynced so the rename itself survives a
-power cut. Readers therefore see the old file or the new one, never half of one. A failure
-(disk full, read-only mount, a name too long) removes the temporary file and re-raises the
+power cut. Readers therefore see the old file or the new one, never half of one. Whole
+directories (checkpoints) get the same guarantee from `atomic_directory`: filled under a unique
+temporary name beside the target, fsynced, then renamed into place; `atomic_symlink` swaps a
+link (a run's `latest`) in one rename. A failure (disk full, read-only mount, a name too long)
+removes the temporary file and re-raises the
 OSError with the target as its filename (its errno kept, for the CLI's one-line "disk full at
 PATH" report), so nothing half-written is left behind.
 
@@ -25,6 +28,7 @@ import io
 import json
 import math
 import os
+import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -101,6 +105,84 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
 def atomic_write_text(path: str | Path, text: str) -> None:
     """Write UTF-8 `text` to `path` atomically and durably."""
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_symlink(link: str | Path, points_to: str) -> None:
+    """Make `link` a symlink to `points_to`, replacing what `link` was in one rename (never absent)."""
+    link = Path(link)
+    fd, name = tempfile.mkstemp(prefix=f".{link.name[:100]}.", suffix=".tmp", dir=link.parent)
+    os.close(fd)
+    os.unlink(name)  # only the unique name is wanted: symlink() refuses an existing path
+    try:
+        os.symlink(points_to, name)
+        os.replace(name, link)
+    except BaseException:
+        Path(name).unlink(missing_ok=True)
+        raise
+    fsync_dir(link.parent)
+
+
+# ----------------------------------------------------------------------------- atomic directories
+def fsync_tree(directory: str | Path) -> None:
+    """fsync every file and folder under `directory` (and it), so a rename of it publishes durable bytes."""
+    directory = Path(directory)
+    for path in sorted(directory.rglob("*")):
+        if path.is_symlink():
+            continue
+        if path.is_dir():
+            fsync_dir(path)
+        else:
+            with open(path, "rb+") as fh:
+                os.fsync(fh.fileno())
+    fsync_dir(directory)
+
+
+def seal_directory(tmp: str | Path, target: str | Path, replace: bool = False) -> None:
+    """Publish the finished directory `tmp` as `target` by rename (same parent), fsynced first.
+
+    An existing `target` is refused (NavmemError) unless `replace`: then it is moved aside to a
+    unique name, `tmp` renamed into place (the old one put back if that fails), and the old removed.
+    """
+    tmp, target = Path(tmp), Path(target)
+    fsync_tree(tmp)
+    old = None
+    if target.exists() or target.is_symlink():
+        if not replace:
+            raise NavmemError(f"{target} already exists; refusing to replace it")
+        old = Path(tempfile.mkdtemp(prefix=f".{target.name[:100]}.old-", dir=target.parent))
+        os.rmdir(old)  # only the unique name is wanted
+        os.replace(target, old)
+    try:
+        os.rename(tmp, target)
+    except BaseException:
+        if old is not None:
+            os.replace(old, target)
+        raise
+    fsync_dir(target.parent)
+    if old is not None:
+        if old.is_dir() and not old.is_symlink():
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            old.unlink(missing_ok=True)
+
+
+@contextlib.contextmanager
+def atomic_directory(target: str | Path, replace: bool = False) -> Iterator[Path]:
+    """Yield a fresh temporary directory beside `target`; on a clean exit it becomes `target`.
+
+    Fill it inside the `with` block; on success every file is fsynced and the directory renamed
+    into place (see `seal_directory`: an existing target is replaced only when `replace`), so a
+    reader sees the whole directory or none of it. On any exception the temporary one is removed.
+    """
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name[:100]}.tmp-", dir=target.parent))
+    try:
+        yield tmp
+        seal_directory(tmp, target, replace=replace)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
 
 
 # ----------------------------------------------------------------------------- strict JSON

@@ -14,9 +14,9 @@ import math
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
 
 from navmem.errors import NavmemError
+from navmem.files import write_png
 from navmem.sim.base import Navigable, SceneGraph
 
 HELP = "generate a house: house.json, a top-down map and first-person views"
@@ -31,13 +31,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--size", type=int, default=256, help="width and height of each view in pixels")
     parser.add_argument("--px-per-m", type=float, default=40.0, help="scale of the top-down map")
     parser.add_argument("--renderer", default="auto", choices=("auto", "gl", "numpy"), help="view renderer")
-
-
-def _save_png(path: Path, image: np.ndarray) -> None:
-    """Write atomically: a temporary name, then rename."""
-    tmp = path.with_name(path.name + ".tmp")
-    Image.fromarray(image).save(tmp, format="PNG")
-    tmp.replace(path)
 
 
 MAX_SEED = 2**31 - 1  # house seeds are non-negative 31-bit integers (numpy's seed range, a portable int)
@@ -114,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
             graph = sim.scene_graph()
             for k, (pos, heading) in enumerate(view_poses(graph, sim, args.views, np.random.default_rng(args.seed))):
                 obs = sim.set_state(AgentState(pos, heading))
-                _save_png(out / f"view_{k}.png", obs.rgb)
+                write_png(out / f"view_{k}.png", obs.rgb)
                 ahead = (pos[0] - 0.6 * math.sin(heading), pos[1], pos[2] - 0.6 * math.cos(heading))
                 markers += [(ahead, (255, 140, 0), 3, "circle"), (pos, (30, 90, 230), 6, "circle")]
                 print(out / f"view_{k}.png")
@@ -123,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
             sim.close()
     if topdown is None:
         topdown = render_topdown(house, markers=markers, px_per_m=args.px_per_m, labels=True)
-    _save_png(out / "topdown.png", topdown)
+    write_png(out / "topdown.png", topdown)
     print(out / "house.json")
     print(out / "topdown.png")
     return 0

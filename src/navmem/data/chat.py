@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import base64
 import hashlib
-import io
 import json
 import os
 import re
@@ -37,9 +36,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from PIL import Image
 
 from navmem.errors import NavmemError
+from navmem.files import atomic_write_text, encode_png
 
 BASE_URL_ENV = "NAVMEM_CHAT_BASE_URL"
 MODEL_ENV = "NAVMEM_CHAT_MODEL"
@@ -82,9 +81,7 @@ def image_data_url(rgb: np.ndarray) -> str:
     arr = np.asarray(rgb)
     if arr.ndim != 3 or arr.shape[2] != 3 or arr.dtype != np.uint8:
         raise NavmemError(f"image must be an (H, W, 3) uint8 array, got {arr.shape} {arr.dtype}")
-    buf = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(arr)).save(buf, format="PNG")
-    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+    return "data:image/png;base64," + base64.b64encode(encode_png(arr)).decode("ascii")
 
 
 def system_message(text: str) -> Message:
@@ -141,10 +138,8 @@ class ChatClient:
                 return ChatReply(text, cached=True, attempts=0)
         text, attempts = self._send(list(messages))
         if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-            tmp.write_text(json.dumps({"model": self.model, "key": key, "reply": text}))
-            tmp.replace(path)
+            # unique temporary name: two workers asking the same question never share one
+            atomic_write_text(path, json.dumps({"model": self.model, "key": key, "reply": text}))
         return ChatReply(text, cached=False, attempts=attempts)
 
     def close(self) -> None:

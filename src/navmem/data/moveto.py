@@ -35,7 +35,6 @@ that implements it can be sampled.
 
 from __future__ import annotations
 
-import io
 import math
 from collections import Counter
 from collections.abc import Sequence
@@ -44,9 +43,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-from PIL import Image
 
 from navmem.errors import NavmemError
+from navmem.files import write_png
 from navmem.scene.house import STRUCTURAL_CATEGORIES, scene_id_for_seed, scene_seed
 from navmem.sim.base import (
     Action,
@@ -417,7 +416,7 @@ def write_frames(frames_dir: str | Path, frames: dict[str, list[np.ndarray]]) ->
     out.mkdir(parents=True, exist_ok=True)
     for episode_id, images in frames.items():
         for k, rgb in enumerate(images):
-            _write_png(out / f"{episode_id}_{k}.png", rgb)
+            write_png(out / f"{episode_id}_{k}.png", rgb)
 
 
 def sample_moveto_episodes(
@@ -425,14 +424,6 @@ def sample_moveto_episodes(
 ) -> list[Episode]:
     """Just the episodes of `sample_moveto` (no frames written)."""
     return sample_moveto(scenes, per_house, segments, seed, MoveToConfig(size=size)).episodes
-
-
-def _write_png(path: Path, rgb: np.ndarray) -> None:
-    buf = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(rgb, dtype=np.uint8)).save(buf, format="PNG")
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(buf.getvalue())
-    tmp.replace(path)
 
 
 def write_moveto_dataset(out_dir: str | Path, result: MoveToResult) -> Path:

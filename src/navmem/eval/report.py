@@ -10,7 +10,6 @@ are written atomically; a simulator whose `render_topdown` gives no picture gets
 
 from __future__ import annotations
 
-import io
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -19,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from navmem.eval.backend import Backend
-from navmem.eval.runfiles import atomic_write_bytes, atomic_write_text
+from navmem.files import atomic_write_bytes, atomic_write_text, encode_png
 from navmem.sim.base import AgentState, Simulator
 from navmem.tasks.episode import Episode
 from navmem.tasks.metrics import EpisodeResult, navigation_error, spl, success
@@ -54,14 +53,6 @@ def select_samples(results: Sequence[EpisodeResult], k: int) -> list[EpisodeResu
         return [items[i] for i in idx]
 
     return spread(singles, k_single) + spread(chains, k_chain)
-
-
-def _png_bytes(image: np.ndarray) -> bytes:
-    from PIL import Image
-
-    buf = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8)).save(buf, format="PNG")
-    return buf.getvalue()
 
 
 def _safe_name(episode_id: str) -> str:
@@ -222,8 +213,8 @@ def _sample_section(run_dir: Path, sim: Simulator, episode: Episode, result: Epi
     if picture is None:
         return lines + ["(no pictures: the simulator draws no top-down map)", ""]
     stem = _safe_name(episode.episode_id)
-    atomic_write_bytes(run_dir / IMAGES_DIR / f"{stem}_map.png", _png_bytes(picture))
-    atomic_write_bytes(run_dir / IMAGES_DIR / f"{stem}_frames.png", _png_bytes(frame_strip(sim, result)))
+    atomic_write_bytes(run_dir / IMAGES_DIR / f"{stem}_map.png", encode_png(picture))
+    atomic_write_bytes(run_dir / IMAGES_DIR / f"{stem}_frames.png", encode_png(frame_strip(sim, result)))
     return lines + [
         f"![top-down map of {episode.episode_id}]({IMAGES_DIR}/{stem}_map.png)",
         "",

@@ -18,7 +18,7 @@ from typing import IO, Any
 
 from navmem.errors import NavmemError
 from navmem.eval.config import COMPARED_FIELDS, RUN_KEY_FIELD, describe_differences
-from navmem.files import atomic_write_bytes, atomic_write_text, file_lock  # noqa: F401 - writers re-exported for eval/report.py
+from navmem.files import file_lock
 
 RESULTS_NAME = "results.jsonl"
 RUN_CONFIG_NAME = "run.json"

@@ -24,6 +24,7 @@ import torch
 from torch import Tensor, nn
 
 from navmem.errors import NavmemError
+from navmem.files import atomic_write_json
 
 # Published normalisation of each family, used when no preprocessor_config.json sits beside the weights.
 _IMAGENET = ((0.485, 0.456, 0.406), (0.229, 0.224, 0.225))
@@ -143,7 +144,7 @@ class FrozenBackbone(nn.Module):
             "image_std": self.image_std.flatten().tolist(),
             "micro_batch": self.micro_batch,
         }
-        (path / "backbone.json").write_text(json.dumps(meta, indent=2))
+        atomic_write_json(path / "backbone.json", meta)
 
     # ----------------------------------------------------------------------------------- geometry
     def grid_size(self, height: int, width: int) -> tuple[int, int]:

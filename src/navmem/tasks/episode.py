@@ -10,17 +10,15 @@ sorted, gzip header without timestamp, so the same episodes give the same bytes.
 
 from __future__ import annotations
 
-import contextlib
 import gzip
 import json
 import math
-import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from navmem.errors import NavmemError
+from navmem.files import atomic_write_bytes
 from navmem.tasks.jsonfile import read_json
 
 Vec3 = tuple[float, float, float]
@@ -199,20 +197,7 @@ def episodes_to_bytes(episodes: list[Episode]) -> bytes:
 
 def save_episodes(path: str | Path, episodes: list[Episode]) -> None:
     """Write episodes to `path` (.json.gz) atomically: a unique temporary name, fsync, rename."""
-    path = Path(path)
-    data = episodes_to_bytes(episodes)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    atomic_write_bytes(path, episodes_to_bytes(episodes))
 
 
 def load_episodes(path: str | Path) -> list[Episode]:

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import random
 import shutil
 from dataclasses import dataclass
@@ -35,6 +34,7 @@ import numpy as np
 import torch
 
 from navmem.errors import NavmemError
+from navmem.files import atomic_symlink, atomic_target, atomic_write_bytes, seal_directory
 
 FORMAT = "navmem-checkpoint"
 VERSION = 1
@@ -43,32 +43,13 @@ LATEST = "latest"
 
 
 # ----------------------------------------------------------------------------- small atomic writes
-def fsync_dir(path: Path) -> None:
-    """Make a rename inside `path` durable (best effort where directories cannot be opened)."""
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def write_bytes_atomic(path: Path, data: bytes) -> None:
-    """Write `data` through a unique temporary name, fsync, rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as handle:
-        handle.write(data)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
-
-
 def write_json_atomic(path: Path, payload: Any) -> None:
-    """JSON (sorted keys, indented) through `write_bytes_atomic`."""
-    write_bytes_atomic(path, (json.dumps(payload, indent=2, sort_keys=True) + "\n").encode())
+    """JSON (sorted keys, indented), written atomically by navmem.files.
+
+    Not `atomic_write_json`: a diverged run's NaN loss is recorded in its manifest rather than
+    refused, so the checkpoint that shows the divergence can still be sealed and inspected.
+    """
+    atomic_write_bytes(path, (json.dumps(payload, indent=2, sort_keys=True) + "\n").encode())
 
 
 def read_json(path: Path) -> Any:
@@ -82,10 +63,9 @@ def read_json(path: Path) -> Any:
 
 
 def torch_save_atomic(path: Path, obj: Any) -> None:
-    """torch.save through a temporary name."""
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    """torch.save through a unique temporary name, fsync, rename (navmem.files.atomic_target)."""
+    with atomic_target(path) as tmp:
+        torch.save(obj, tmp)
 
 
 def torch_load_safe(path: Path) -> Any:
@@ -189,21 +169,13 @@ class CheckpointInfo:
 def finish(root: Path, tmp: Path, manifest: dict, keep: int) -> Path:
     """Seal the checkpoint assembled in `tmp`: manifest last, rename, point `latest` at it, prune to `keep`."""
     step = int(manifest["step"])
-    for path in tmp.rglob("*"):
-        if path.is_file():
-            with open(path, "rb+") as handle:
-                os.fsync(handle.fileno())
     record = {"format": FORMAT, "version": VERSION, **manifest, "files": _files_of(tmp)}
     write_json_atomic(tmp / MANIFEST, record)
+    # replace=True: a directory of this step is one a run killed after this rename but before
+    # `latest` moved wrote; seal_directory fsyncs every file before the rename publishes them
     final = root / step_name(step)
-    if final.exists():  # written by a run killed after this rename but before `latest` moved
-        shutil.rmtree(final)
-    os.rename(tmp, final)
-    link = root / f".{LATEST}.tmp{os.getpid()}"
-    link.unlink(missing_ok=True)
-    os.symlink(step_name(step), link)
-    os.replace(link, root / LATEST)
-    fsync_dir(root)
+    seal_directory(tmp, final, replace=True)
+    atomic_symlink(root / LATEST, step_name(step))
     for old in checkpoint_steps(root)[:-keep]:
         if old != step:
             shutil.rmtree(root / step_name(old), ignore_errors=True)

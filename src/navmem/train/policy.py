@@ -26,6 +26,7 @@ import torch
 from torch import Tensor, nn
 
 from navmem.errors import NavmemError
+from navmem.files import atomic_target
 
 TRAINABLE_FILE = "trainable.safetensors"
 
@@ -86,9 +87,8 @@ def save_trainable_safetensors(module: nn.Module, directory: Path, filename: str
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / filename
-    tmp = path.with_name(f".{filename}.tmp")
-    save_file(trainable_state(module), str(tmp))
-    tmp.replace(path)
+    with atomic_target(path) as tmp:  # a unique temporary name: two savers never share one
+        save_file(trainable_state(module), str(tmp))
     return path
 
 

@@ -13,7 +13,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from navmem.train.checkpoint import write_bytes_atomic
+from navmem.files import atomic_write_bytes
 
 METRICS = "metrics.jsonl"
 PLOT = "loss.png"
@@ -27,7 +27,7 @@ class MetricsLog:
         """Open RUN/metrics.jsonl, keeping only rows of steps <= `resume_step` (0: a fresh run)."""
         self.path = Path(run_dir) / METRICS
         rows = [r for r in read_metrics(self.path) if int(r.get("step", 0)) <= resume_step] if resume_step else []
-        write_bytes_atomic(self.path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in rows).encode())
+        atomic_write_bytes(self.path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in rows).encode())
         self._handle = open(self.path, "a")  # noqa: SIM115 - held for the run
 
     def write(self, row: dict[str, Any]) -> None:
@@ -83,7 +83,7 @@ def plot_losses(rows: list[dict], path: Path, title: str) -> None:
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     plt.close(fig)
-    write_bytes_atomic(Path(path), buf.getvalue())
+    atomic_write_bytes(Path(path), buf.getvalue())
 
 
 def write_report(run_dir: Path, recipe: str, config: dict, config_hash: str, rows: list[dict],
@@ -109,5 +109,5 @@ def write_report(run_dir: Path, recipe: str, config: dict, config_hash: str, row
         lines.append("")
     lines += ["## Config", "", "```json", json.dumps(config, indent=2, sort_keys=True), "```", ""]
     path = run_dir / REPORT
-    write_bytes_atomic(path, "\n".join(lines).encode())
+    atomic_write_bytes(path, "\n".join(lines).encode())
     return path

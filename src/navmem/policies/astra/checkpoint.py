@@ -18,9 +18,6 @@ is refused.
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +25,7 @@ import torch
 from torch import Tensor
 
 from navmem.errors import NavmemError
+from navmem.files import atomic_directory, atomic_write_text
 from navmem.policies.astra.configuration import POLICY_NAME, AstraConfig
 from navmem.policies.astra.modeling import QwenNavigator, load_stock_vlm
 from navmem.policies.factory import CONFIG_FILE, read_checkpoint_config
@@ -49,11 +47,8 @@ def save_checkpoint(navigator: QwenNavigator, directory: str | Path) -> Path:
     target = Path(directory)
     if target.exists() and not (target.is_dir() and (not any(target.iterdir()) or (target / CONFIG_FILE).is_file())):
         raise NavmemError(f"{target} exists and is not a checkpoint directory; refusing to replace it")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
-    try:
+    with atomic_directory(target, replace=True) as tmp:
         save_file(_unshared(navigator.trainable_state()), str(tmp / WEIGHTS_FILE), metadata={"policy": POLICY_NAME})
-        _fsync(tmp / WEIGHTS_FILE)
         if navigator.tokenizer is not None:
             NavProcessor(navigator.tokenizer).save_pretrained(tmp)
         meta = {
@@ -64,14 +59,8 @@ def save_checkpoint(navigator: QwenNavigator, directory: str | Path) -> Path:
             "backbone_config": None if navigator.backbone is None else navigator.backbone.model.config.to_dict(),
             "base_vocab_size": navigator.base_vocab_size,
         }
-        with open(tmp / CONFIG_FILE, "w") as f:  # written last: a directory with it is complete
-            json.dump(meta, f, indent=2, allow_nan=False)
-            f.flush()
-            os.fsync(f.fileno())
-        _replace_dir(tmp, target)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        # written last: a directory with it is complete
+        atomic_write_text(tmp / CONFIG_FILE, json.dumps(meta, indent=2, allow_nan=False))
     return target
 
 
@@ -161,25 +150,3 @@ def _unshared(state: dict[str, Tensor]) -> dict[str, Tensor]:
         out[name] = value.clone().contiguous() if ptr in seen else value.contiguous()
         seen.add(ptr)
     return out
-
-
-def _fsync(path: Path) -> None:
-    with open(path, "rb") as f:
-        os.fsync(f.fileno())
-
-
-def _replace_dir(tmp: Path, target: Path) -> None:
-    """Move `tmp` to `target`, replacing a previous checkpoint there (moved aside first, deleted after)."""
-    old = None
-    if target.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
-        old.rmdir()
-        target.rename(old)
-    try:
-        tmp.rename(target)
-    except BaseException:
-        if old is not None:
-            old.rename(target)
-        raise
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)

@@ -14,7 +14,6 @@ missing, and saves/loads it inside a checkpoint.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -22,6 +21,7 @@ from typing import Any
 import torch
 
 from navmem.errors import NavmemError
+from navmem.files import atomic_write_json
 from navmem.policies.astra.prompt import GOAL_IMAGE_TEXT, IGNORE_INDEX, build_navigation_prompt, format_pose
 from navmem.policies.coordinates import CLOSE_TAG, OPEN_TAG
 
@@ -130,4 +130,4 @@ class NavProcessor:
         out = Path(path) / "tokenizer"
         out.mkdir(parents=True, exist_ok=True)  # inside a checkpoint's temporary directory
         self.tokenizer.save_pretrained(str(out))
-        (out / "navmem_processor.json").write_text(json.dumps({"coordinate_tags": list(COORDINATE_TAGS)}))
+        atomic_write_json(out / "navmem_processor.json", {"coordinate_tags": list(COORDINATE_TAGS)}, indent=None)

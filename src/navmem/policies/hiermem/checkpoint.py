@@ -17,13 +17,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import shutil
-import uuid
 from pathlib import Path
 from typing import Any
 
 from navmem.errors import NavmemError
+from navmem.files import atomic_directory, atomic_write_text
 from navmem.policies.hiermem.configuration import HierMemConfig
 
 POLICY_NAME = "hiermem"
@@ -47,10 +45,7 @@ def save_checkpoint(policy: Any, directory: str | Path) -> Path:
     path = Path(directory)
     if any("lora_" in name for name, _ in policy.named_parameters()):
         raise NavmemError(f"{path}: the policy carries LoRA adapters; merge them (merge_and_unload) before saving")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex[:8]}"
-    tmp.mkdir()
-    try:
+    with atomic_directory(path, replace=True) as tmp:
         save_model(policy, str(tmp / WEIGHTS))  # drops duplicate names of tied tensors
         policy.processor.save_pretrained(tmp)
         meta = {
@@ -60,20 +55,7 @@ def save_checkpoint(policy: Any, directory: str | Path) -> Path:
             "llava": policy.llava.config.to_dict(),
             "weights_blake2b": _digest(tmp / WEIGHTS),
         }
-        config_tmp = tmp / f".{CONFIG}.tmp"
-        with config_tmp.open("w") as f:
-            json.dump(meta, f, indent=2, sort_keys=True)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(config_tmp, tmp / CONFIG)
-        old = path.parent / f".{path.name}.old-{uuid.uuid4().hex[:8]}"
-        if path.exists():
-            os.replace(path, old)
-        os.replace(tmp, path)
-        shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        atomic_write_text(tmp / CONFIG, json.dumps(meta, indent=2, sort_keys=True))  # last: marks it complete
     return path
 
 
