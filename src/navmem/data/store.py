@@ -79,7 +79,7 @@ from navmem.data.shard import (
     shard_table,
 )
 from navmem.errors import NavmemError
-from navmem.files import atomic_target, atomic_write_bytes, atomic_write_json, decode_png, encode_png, fsync_dir
+from navmem.files import atomic_target, atomic_write_bytes, atomic_write_json, decode_png, encode_png, seal_directory
 
 FORMAT_NAME = "navmem-dataset"
 FORMAT_VERSION = 2  # 2: shards named and keyed by scene id (no house_seed column), file hashes in shard.json
@@ -225,12 +225,11 @@ def write_encoded_shard(root: str | Path, encoded: EncodedShard) -> dict:
         if final.exists() and verify_shard(root, encoded.scene_id) is not None:
             shutil.rmtree(final)
         try:
-            os.rename(tmp, final)
-        except OSError:
+            seal_directory(tmp, final)  # never replaces: a copy there now is another writer's
+        except (OSError, NavmemError):
             if verify_shard(root, encoded.scene_id) is not None:
                 raise
             shutil.rmtree(tmp)
-        fsync_dir(data)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)  # never leave half a shard behind on a failure we see
         raise
