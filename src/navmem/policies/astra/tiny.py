@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 
 from navmem.errors import NavmemError
 from navmem.policies.astra.configuration import DEFAULT_RATE, AstraConfig, BaseWeights, LMTraining
+from navmem.policies.bpe import train_qwen2_bpe
 
 if TYPE_CHECKING:
     from transformers import PreTrainedTokenizerFast
@@ -49,13 +50,6 @@ QWEN_SPECIAL_TOKENS = (
     "<|video_pad|>",
 )
 COORDINATE_TOKENS = ("<coordinate>", "</coordinate>")
-
-# Qwen2's pre-tokenisation regex (digits split one by one, newlines grouped), so segment-wise and
-# whole-string tokenisation agree the way they do for the real tokenizer.
-QWEN2_SPLIT_PATTERN = (
-    r"(?i:'s|'t|'re|'ve|'m|'ll|'d)|[^\r\n\p{L}\p{N}]?\p{L}+|\p{N}| ?[^\s\p{L}\p{N}]+[\r\n]*"
-    r"|\s*[\r\n]+|\s+(?!\S)|\s+"
-)
 
 # The chat template of Qwen2.5-VL, reduced to text and images (what navmem uses).
 QWEN_CHAT_TEMPLATE = (
@@ -91,23 +85,7 @@ def _corpus() -> list[str]:
 @functools.lru_cache(maxsize=4)
 def _tokenizer_json(vocab_size: int) -> str:
     """The serialised backend tokenizer (cached: training takes a few milliseconds, still)."""
-    from tokenizers import Regex, Tokenizer, decoders, models, pre_tokenizers, trainers
-
-    tok = Tokenizer(models.BPE())
-    tok.pre_tokenizer = pre_tokenizers.Sequence(
-        [
-            pre_tokenizers.Split(Regex(QWEN2_SPLIT_PATTERN), behavior="isolated"),
-            pre_tokenizers.ByteLevel(add_prefix_space=False, use_regex=False),
-        ]
-    )
-    tok.decoder = decoders.ByteLevel()
-    trainer = trainers.BpeTrainer(
-        vocab_size=vocab_size,
-        special_tokens=list(QWEN_SPECIAL_TOKENS),
-        initial_alphabet=pre_tokenizers.ByteLevel.alphabet(),
-        show_progress=False,
-    )
-    tok.train_from_iterator(_corpus(), trainer=trainer)
+    tok = train_qwen2_bpe(_corpus(), vocab_size, QWEN_SPECIAL_TOKENS)
     tok.add_tokens(list(COORDINATE_TOKENS))
     return tok.to_str()
 

@@ -4,7 +4,7 @@ No weights can be downloaded here, so tests, the CPU recipe and the agent withou
 everything from code:
 
 * `tiny_tokenizer()` — byte-level BPE trained in-process on a fixed navigation corpus with Qwen2's
-  split pattern (as `navmem.models.tiny` does), carrying Qwen's special tokens, LLaVA-OneVision's
+  split pattern (`navmem.policies.bpe`, as astra's tiny tokenizer), carrying Qwen's special tokens, LLaVA-OneVision's
   `<image>` / `<video>` tokens and the four action words as whole tokens. Same call → same vocabulary.
 * `tiny_llava_config(...)` — a `LlavaOnevisionConfig` with SigLIP at 32–64 px (patch 8) and a Qwen2
   128 wide with 2–4 layers, token ids matching the tokenizer.
@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
+from navmem.policies.bpe import train_qwen2_bpe
 from navmem.policies.hiermem.configuration import ACTION_WORDS, HierMemConfig
 
 if TYPE_CHECKING:
@@ -27,11 +28,6 @@ if TYPE_CHECKING:
 
 QWEN_SPECIAL_TOKENS = ("<|endoftext|>", "<|im_start|>", "<|im_end|>")
 LLAVA_TOKENS = ("<image>", "<video>")  # LLaVA-OneVision's additions to Qwen2's vocabulary
-
-QWEN2_SPLIT_PATTERN = (
-    r"(?i:'s|'t|'re|'ve|'m|'ll|'d)|[^\r\n\p{L}\p{N}]?\p{L}+|\p{N}| ?[^\s\p{L}\p{N}]+[\r\n]*"
-    r"|\s*[\r\n]+|\s+(?!\S)|\s+"
-)
 
 CHAT_TEMPLATE = (
     "{% for message in messages %}<|im_start|>{{ message['role'] }}\n{{ message['content'] }}<|im_end|>\n"
@@ -50,23 +46,7 @@ _CORPUS = (
 @functools.lru_cache(maxsize=4)
 def _tokenizer_json(vocab_size: int) -> str:
     """The serialised backend tokenizer (cached: BPE training is deterministic, but not free)."""
-    from tokenizers import Regex, Tokenizer, decoders, models, pre_tokenizers, trainers
-
-    tok = Tokenizer(models.BPE())
-    tok.pre_tokenizer = pre_tokenizers.Sequence(
-        [
-            pre_tokenizers.Split(Regex(QWEN2_SPLIT_PATTERN), behavior="isolated"),
-            pre_tokenizers.ByteLevel(add_prefix_space=False, use_regex=False),
-        ]
-    )
-    tok.decoder = decoders.ByteLevel()
-    trainer = trainers.BpeTrainer(
-        vocab_size=vocab_size,
-        special_tokens=list(QWEN_SPECIAL_TOKENS),
-        initial_alphabet=pre_tokenizers.ByteLevel.alphabet(),
-        show_progress=False,
-    )
-    tok.train_from_iterator([_CORPUS] * 4, trainer=trainer)
+    tok = train_qwen2_bpe([_CORPUS] * 4, vocab_size, QWEN_SPECIAL_TOKENS)
     tok.add_special_tokens(list(LLAVA_TOKENS))
     # whole-word tokens, so the four action logits are four single tokens as in Qwen2's real vocabulary
     tok.add_tokens(list(ACTION_WORDS))
