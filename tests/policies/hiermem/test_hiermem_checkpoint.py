@@ -60,7 +60,7 @@ def test_bad_checkpoints_are_one_line_errors(saved, tmp_path) -> None:
     cases["no such"] = tmp_path / "absent"
     d = _copy(path, tmp_path / "noconfig")
     (d / "config.json").unlink()
-    cases["config.json: missing"] = d
+    cases["no config.json"] = d
     d = _copy(path, tmp_path / "badjson")
     (d / "config.json").write_text("{not json")
     cases["not valid JSON"] = d

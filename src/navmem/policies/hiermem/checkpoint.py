@@ -22,6 +22,7 @@ from typing import Any
 
 from navmem.errors import NavmemError
 from navmem.files import atomic_directory, atomic_write_text
+from navmem.policies.factory import read_checkpoint_config as read_config_json
 from navmem.policies.hiermem.configuration import HierMemConfig
 
 POLICY_NAME = "hiermem"
@@ -61,18 +62,8 @@ def save_checkpoint(policy: Any, directory: str | Path) -> Path:
 
 def read_checkpoint_config(directory: str | Path) -> dict[str, Any]:
     """config.json of a hiermem checkpoint, checked for kind and format (no weights read)."""
-    path = Path(directory)
-    if not path.is_dir():
-        raise NavmemError(f"{path}: no such checkpoint directory")
-    cfg_path = path / CONFIG
-    if not cfg_path.is_file():
-        raise NavmemError(f"{cfg_path}: missing (not a checkpoint, or one that was never completed)")
-    try:
-        meta = json.loads(cfg_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        raise NavmemError(f"{cfg_path}: not valid JSON (corrupt checkpoint)") from None
-    if not isinstance(meta, dict):
-        raise NavmemError(f"{cfg_path}: expected a JSON object")
+    meta = read_config_json(directory)  # the directory, the file, JSON, an object: as for every family
+    cfg_path = Path(directory) / CONFIG
     policy = meta.get("policy")
     if policy != POLICY_NAME:
         raise NavmemError(f"{cfg_path}: a checkpoint of policy {policy!r}, not {POLICY_NAME!r}")
