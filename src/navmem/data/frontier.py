@@ -321,6 +321,16 @@ def check_simulator(sim: Simulator, size: int) -> None:
                           f"asks for size={size}: build it with SimConfig(width={size}, height={size})")
 
 
+def start_shard(scene_id: str, seed: int, size: int, sim: Simulator) -> tuple[np.random.Generator, Shard, dict]:
+    """What every exploration pipeline's shard begins with: the simulator checked and on the scene,
+    the scene's own RNG (seeded by the config seed and the scene, so shards are independent of each
+    other and of the order they run in), an empty shard and the scene's goal candidates."""
+    check_simulator(sim, size)
+    rng = np.random.default_rng([int(seed), scene_seed(scene_id)])
+    sim.load_scene(scene_id)
+    return rng, Shard(scene_id=scene_id), goal_candidates(sim)
+
+
 def explore_episode(explorer: Explorer, goal: ExplorationGoal, rng: np.random.Generator, config: FrontierConfig,
                     step_limit: int, always_frontier: bool = False) -> tuple[list[SubgoalDecision], str]:
     """Explore towards `goal` until it is reached or `step_limit` steps; the decisions and how it ended.
@@ -393,11 +403,7 @@ def step_rows(episode_id: str, explorer: Explorer) -> list[dict]:
 
 def generate_shard(scene_id: str, config: FrontierConfig, sim: Simulator) -> Shard:
     """Frontier-subgoal episodes and samples for one scene (module doc); deterministic in its arguments."""
-    check_simulator(sim, config.size)
-    rng = np.random.default_rng([int(config.seed), scene_seed(scene_id)])
-    sim.load_scene(scene_id)
-    shard = Shard(scene_id=scene_id)
-    candidates = goal_candidates(sim)
+    rng, shard, candidates = start_shard(scene_id, config.seed, config.size, sim)
     used: set[int] = set()
     settings = {"name": "frontier", **asdict(config)}
     for k in range(config.episodes_per_house):

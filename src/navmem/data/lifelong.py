@@ -43,16 +43,15 @@ from navmem.data.frontier import (
     FrontierConfig,
     SubgoalDecision,
     check_exploration_settings,
-    check_simulator,
     explore_episode,
     sample_row,
+    start_shard,
     step_rows,
 )
-from navmem.data.goals import GOAL_KINDS, ExplorationGoal, goal_candidates, pick_goal
+from navmem.data.goals import GOAL_KINDS, ExplorationGoal, pick_goal
 from navmem.data.moveto import split_of
 from navmem.data.shard import Shard
 from navmem.errors import NavmemError
-from navmem.scene.house import scene_seed
 from navmem.sim.base import Action, AgentState, Simulator
 
 MEMORY_LENGTHS: tuple[int, ...] = (50, 100, 200, 500)
@@ -248,11 +247,7 @@ def slice_samples(episode_id: str, explorer: Explorer, subtasks: list[Subtask], 
 
 def generate_shard(scene_id: str, config: LifelongConfig, sim: Simulator) -> Shard:
     """Lifelong episodes and their memory-length samples for one scene; deterministic in its arguments."""
-    check_simulator(sim, config.size)
-    rng = np.random.default_rng([int(config.seed), scene_seed(scene_id)])
-    sim.load_scene(scene_id)
-    shard = Shard(scene_id=scene_id)
-    candidates = goal_candidates(sim)
+    rng, shard, candidates = start_shard(scene_id, config.seed, config.size, sim)
     settings = {"name": "lifelong", **asdict(config)}
     for k in range(config.episodes_per_house):
         explorer, subtasks = run_lifelong(sim, rng, config, candidates, shard.rejected)
