@@ -144,16 +144,21 @@ def test_cost_to_targets_matches_dijkstra_around_a_wall() -> None:
     assert np.median(rel) < 0.06 and rel.max() < 0.12
 
 
-def test_waypoint_goes_around_obstacle() -> None:
-    cfg = SimConfig()
-    omap = OccupancyMap((0.0, 0.0, 0.0), cfg, MapConfig(cell=0.1, extent=10.0))
+def _room_with_wall(cell: float) -> tuple[OccupancyMap, int, int, int]:
+    """A free 4 m square with a wall along x = 0 from z = -2 to z = 1.2 (the way round is at
+    positive z); the map and the wall's first row, last row (exclusive) and column."""
+    omap = OccupancyMap((0.0, 0.0, 0.0), SimConfig(), MapConfig(cell=cell, extent=10.0))
     r0, c0 = omap.world_to_cell(-2.0, -2.0)
     r1, c1 = omap.world_to_cell(2.0, 2.0)
     omap.grid[int(r0): int(r1), int(c0): int(c1)] = FREE
-    # A wall across x = 0 from z = -2 to z = 1.2; the way round is at positive z.
     wr0, wc = omap.world_to_cell(0.0, -2.0)
     wr1, _ = omap.world_to_cell(0.0, 1.2)
     omap.grid[int(wr0): int(wr1), int(wc)] = OCCUPIED
+    return omap, int(wr0), int(wr1), int(wc)
+
+
+def test_waypoint_goes_around_obstacle() -> None:
+    omap, wr0, wr1, wc = _room_with_wall(0.1)
     omap.invalidate()
     targets = omap.disc_targets(np.array([[1.5, -1.0]]), 0.3)
     plan = omap.plan((-1.5, 0.0, -1.0), targets, lookahead=3.0)
@@ -166,16 +171,9 @@ def test_waypoint_goes_around_obstacle() -> None:
 
 def test_standing_cell_is_on_the_objects_side_of_a_wall() -> None:
     """A free cell right behind a wall is nearer to the object, but only one in sight of it counts."""
-    cfg = SimConfig()
-    omap = OccupancyMap((0.0, 0.0, 0.0), cfg, MapConfig(cell=0.05, extent=10.0))
-    r0, c0 = omap.world_to_cell(-2.0, -2.0)
-    r1, c1 = omap.world_to_cell(2.0, 2.0)
-    omap.grid[int(r0): int(r1), int(c0): int(c1)] = FREE
     # A tall wall along x = 0 with a doorway at z in [1.2, 2.0); the object sits against it at x = 0.3.
-    wr0, wc = omap.world_to_cell(0.0, -2.0)
-    wr1, _ = omap.world_to_cell(0.0, 1.2)
-    omap.grid[int(wr0): int(wr1), int(wc)] = OCCUPIED
-    omap.tall[int(wr0): int(wr1), int(wc)] = True
+    omap, wr0, wr1, wc = _room_with_wall(0.05)
+    omap.tall[wr0:wr1, wc] = True
     obj = np.array([[0.15, -1.0], [0.15, -0.95], [0.15, -0.9]])
     orow, ocol = omap.world_to_cell(obj[:, 0], obj[:, 1])
     omap.grid[orow, ocol] = OCCUPIED

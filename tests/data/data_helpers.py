@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from navmem.data.enrich import View
 from navmem.data.moveto import MoveToConfig, sample_house
 from navmem.scene.house import scene_id_for_seed
@@ -34,3 +36,42 @@ def episode_steps(shard, episode_id: str) -> list[dict]:
 def step_pose(step: dict) -> AgentState:
     """The agent state a step row records."""
     return AgentState((step["x"], step["y"], step["z"]), step["heading"])
+
+
+def module_sim(config: SimConfig):
+    """A module-scoped `sim` fixture: one embedded simulator per test module, houses loaded in turn.
+
+    Use as ``sim = module_sim(SimConfig(width=SIZE, height=SIZE))`` at a test module's top level.
+    """
+
+    @pytest.fixture(scope="module")
+    def sim():
+        s = EmbeddedSimulator(config)
+        yield s
+        s.close()
+
+    return sim
+
+
+SHARD_DAMAGE = ("deleted", "emptied", "altered", "record-deleted", "record-garbled")
+
+
+def damage_shard(folder, damage: str) -> str:
+    """Damage one written shard folder the way `damage` names (see SHARD_DAMAGE); the file it hit."""
+    import pyarrow.parquet as pq
+
+    target = folder / "samples.parquet"
+    if damage == "deleted":
+        target.unlink()
+    elif damage == "emptied":
+        target.write_bytes(b"")
+    elif damage == "altered":
+        # a valid parquet file with the right name but other rows: only the hash tells
+        pq.write_table(pq.read_table(target).slice(0, 1), target)
+    elif damage == "record-deleted":
+        (folder / "shard.json").unlink()
+    elif damage == "record-garbled":
+        (folder / "shard.json").write_text("{not json")
+    else:
+        raise ValueError(f"unknown damage {damage!r}")
+    return "shard.json" if damage.startswith("record") else "samples.parquet"

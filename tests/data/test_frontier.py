@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from data_helpers import episode_steps, step_pose
+from data_helpers import episode_steps, module_sim, step_pose
 
 from navmem.agents.mapping import MapConfig, OccupancyMap
 from navmem.data.frontier import FRONTIER_SNAP, FrontierConfig, generate_shard
@@ -19,19 +19,13 @@ from navmem.policies.coordinates import parse_coordinate
 from navmem.scene.generate import generate_house
 from navmem.scene.house import scene_id_for_seed
 from navmem.sim.base import Action, AgentState, SimConfig
-from navmem.sim.embedded import EmbeddedSimulator
 
 SIZE = 64
 HOUSES = (4, 9)
 CONFIG = FrontierConfig(seed=1, episodes_per_house=6, size=SIZE)
 
 
-@pytest.fixture(scope="module")
-def sim():
-    """One simulator for the whole module: houses load into it in turn."""
-    s = EmbeddedSimulator(SimConfig(width=SIZE, height=SIZE))
-    yield s
-    s.close()
+sim = module_sim(SimConfig(width=SIZE, height=SIZE))
 
 
 @pytest.fixture(scope="module")

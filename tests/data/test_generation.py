@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from data_helpers import damage_shard
 
 from navmem.data.generation import GenerationSummary, PipelineSpec, generate_dataset, resolve_pipeline
 from navmem.data.shard import Shard
@@ -335,27 +336,15 @@ def finished_walk(tmp_path_factory) -> tuple[Path, dict]:
 def test_a_damaged_shard_is_rebuilt_not_resumed(finished_walk, tmp_path: Path, damage: str) -> None:
     import shutil
 
-    import pyarrow.parquet as pq
-
     source, fingerprint = finished_walk
     root = tmp_path / "ds"
     shutil.copytree(source, root)
-    folder = shard_dir(root, "house_00001")
-    target = folder / "samples.parquet"
-    if damage == "deleted":
-        target.unlink()
-    elif damage == "emptied":
-        target.write_bytes(b"")
-    elif damage == "altered":
-        pq.write_table(pq.read_table(target).slice(0, 2), target)  # valid parquet, rows lost
-    else:
-        (folder / "shard.json").unlink()
+    named = damage_shard(shard_dir(root, "house_00001"), damage)
     messages: list[str] = []
     summary = generate_dataset(WALK, scenes(0, 1), WalkConfig(), root, workers=1, progress=False,
                                log=messages.append)
     assert summary.scenes_resumed == 1 and summary.scenes_generated == 1
     assert summary.scenes_rebuilt == 1 and "1 of them rebuilt after damage" in summary.format()
-    named = "shard.json" if damage == "record-deleted" else "samples.parquet"
     assert len(messages) == 1 and "house_00001" in messages[0] and named in messages[0]
     assert dataset_fingerprint(root) == fingerprint
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
+from data_helpers import module_sim
 
 from navmem.agents.baselines import RandomAgent
 from navmem.data import store
@@ -40,7 +41,6 @@ from navmem.data.imitation_loader import (
 from navmem.data.shard import EPISODE_COLUMNS, SAMPLE_COLUMNS, STEP_COLUMNS
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, AgentState
-from navmem.sim.embedded import EmbeddedSimulator
 from navmem.sim.follower import ShortestPathFollower
 from navmem.sim.motion import MotionModel
 from navmem.tasks.episode import Goal
@@ -50,11 +50,7 @@ SCENE = "house_00003"
 CONFIG = BcConfig(seed=4, episodes_per_house=6, frame_size=SIZE, min_target_pixels=12)
 
 
-@pytest.fixture(scope="module")
-def sim():
-    s = EmbeddedSimulator(CONFIG.sim_config())
-    yield s
-    s.close()
+sim = module_sim(CONFIG.sim_config())
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ from collections import Counter
 
 import numpy as np
 import pytest
-from data_helpers import episode_steps, step_pose
+from data_helpers import episode_steps, module_sim, step_pose
 
 from navmem.data.lifelong import LifelongConfig, generate_shard
 from navmem.data.moveto import snap_goal
@@ -17,7 +17,6 @@ from navmem.errors import NavmemError
 from navmem.policies.coordinates import parse_coordinate
 from navmem.scene.house import scene_id_for_seed
 from navmem.sim.base import SimConfig
-from navmem.sim.embedded import EmbeddedSimulator
 
 SIZE = 32  # cheap frames: the 500-step memories need long trajectories
 HOUSE = 4
@@ -26,11 +25,7 @@ SHORT = LifelongConfig(seed=2, episodes_per_house=1, size=SIZE, min_subtasks=5, 
                        memory_lengths=(50, 100, 200, 500), max_samples_per_length=3, max_steps_per_subtask=60)
 
 
-@pytest.fixture(scope="module")
-def sim():
-    s = EmbeddedSimulator(SimConfig(width=SIZE, height=SIZE))
-    yield s
-    s.close()
+sim = module_sim(SimConfig(width=SIZE, height=SIZE))
 
 
 @pytest.fixture(scope="module")

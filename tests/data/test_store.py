@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from data_helpers import SHARD_DAMAGE, damage_shard
 
 from navmem.data import store
 from navmem.data.shard import SAMPLE_COLUMNS, Shard
@@ -200,27 +201,14 @@ def test_tables_load_with_hf_datasets(dataset: tuple[Path, dict[int, Shard]], tm
     assert episodes["episode_id"] == ["ep-4-0", "ep-4-1", "ep-7-0", "ep-7-1"]
 
 
-@pytest.mark.parametrize("damage", ["deleted", "emptied", "altered", "record-deleted", "record-garbled"])
+@pytest.mark.parametrize("damage", SHARD_DAMAGE)
 def test_verify_shard_finds_every_kind_of_damage(tmp_path: Path, damage: str) -> None:
     record = write_shard(tmp_path, make_shard(3))
     assert store.verify_shard(tmp_path, S(3)) is None
     assert record["files"]["samples.parquet"]["rows"] == len(make_shard(3).samples)
-    folder = shard_dir(tmp_path, S(3))
-    target = folder / "samples.parquet"
-    if damage == "deleted":
-        target.unlink()
-    elif damage == "emptied":
-        target.write_bytes(b"")
-    elif damage == "altered":
-        # A valid parquet file with the right name but other rows: only the hash tells.
-        pq.write_table(pq.read_table(target).slice(0, 1), target)
-    elif damage == "record-deleted":
-        (folder / "shard.json").unlink()
-    else:
-        (folder / "shard.json").write_text("{not json")
+    name = damage_shard(shard_dir(tmp_path, S(3)), damage)
     problem = store.verify_shard(tmp_path, S(3))
     assert problem is not None
-    name = "shard.json" if damage.startswith("record") else "samples.parquet"
     assert name in problem
     # A fresh write replaces the damaged copy instead of keeping it.
     write_shard(tmp_path, make_shard(3))

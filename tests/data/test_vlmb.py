@@ -9,6 +9,7 @@ from dataclasses import asdict
 import numpy as np
 import pytest
 from chat_server import ChatServer
+from data_helpers import module_sim
 
 from navmem.data.chat import ChatSettings
 from navmem.data.enrich import rule_violation
@@ -26,11 +27,7 @@ SINGLE = VlmbConfig(seed=4, episodes_per_house=6, segments=1, frame_size=SIZE, m
 CHAIN = VlmbConfig(seed=4, episodes_per_house=3, segments=2, frame_size=SIZE, min_target_pixels=12)
 
 
-@pytest.fixture(scope="module")
-def sim():
-    s = EmbeddedSimulator(SINGLE.sim_config())
-    yield s
-    s.close()
+sim = module_sim(SINGLE.sim_config())
 
 
 @pytest.fixture(scope="module")

@@ -85,7 +85,8 @@ def test_cli_on_ray_killed_then_rerun_is_byte_identical_to_local(local_vlmb, tmp
     assert file_hashes(out) == local_vlmb
 
 
-def test_eval_on_ray_is_byte_identical_to_local(tmp_path):
+def _real_episodes_file(tmp_path, count: int, seed: int):
+    """`count` episodes sampled in one real house (tests/eval's sampler), saved under tmp_path."""
     sys.path.insert(0, str(REPO / "tests" / "eval"))
     try:
         from real_episodes import sample_real_episodes
@@ -94,7 +95,12 @@ def test_eval_on_ray_is_byte_identical_to_local(tmp_path):
     from navmem.tasks.episode import save_episodes
 
     episodes = tmp_path / "episodes.json.gz"
-    save_episodes(episodes, sample_real_episodes(4, 1, seed=3))
+    save_episodes(episodes, sample_real_episodes(count, 1, seed=seed))
+    return episodes
+
+
+def test_eval_on_ray_is_byte_identical_to_local(tmp_path):
+    episodes = _real_episodes_file(tmp_path, 4, seed=3)
     config = EvalConfig("oracle", seed=0, max_steps=200, sim=SimConfig(width=32, height=32))
     local = evaluate(episodes, tmp_path / "local", config, workers=2, report_samples=1)
     on_ray = evaluate(episodes, tmp_path / "ray", config, workers=2, report_samples=1, ray="auto")
@@ -105,15 +111,7 @@ def test_eval_on_ray_is_byte_identical_to_local(tmp_path):
 
 
 def test_eval_cli_on_ray_killed_then_rerun_is_byte_identical_to_local(tmp_path):
-    sys.path.insert(0, str(REPO / "tests" / "eval"))
-    try:
-        from real_episodes import sample_real_episodes
-    finally:
-        sys.path.pop(0)
-    from navmem.tasks.episode import save_episodes
-
-    episodes = tmp_path / "episodes.json.gz"
-    save_episodes(episodes, sample_real_episodes(8, 1, seed=5))
+    episodes = _real_episodes_file(tmp_path, 8, seed=5)
     config = EvalConfig("random", seed=1, max_steps=150, sim=SimConfig(width=32, height=32))
     evaluate(episodes, tmp_path / "local", config, workers=2, report_samples=0)
     out = tmp_path / "killed"
