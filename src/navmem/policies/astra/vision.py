@@ -90,21 +90,14 @@ def vision_grid(
     return ph // n, pw // n
 
 
-def tokens_per_frame(
-    height: int,
-    width: int,
-    rate: int,
-    patch_size: int = 16,
-    merge_size: int = QWEN_MERGE,
-    qwen_patch_size: int = QWEN_PATCH,
-    min_pixels: int = QWEN_MIN_PIXELS,
-    max_pixels: int = QWEN_MAX_PIXELS,
-) -> int:
+def tokens_per_frame(height: int, width: int, rate: int, merge_size: int = QWEN_MERGE, **geometry: int) -> int:
     """Language-model tokens one frame costs at this rate (after Qwen's 2×2 merger).
 
-    `patch_size` is the backbone's (compressed rates); rate 1 follows Qwen's own resize rules.
+    `geometry` is `vision_grid`'s other keywords (patch_size, the backbone's for compressed rates;
+    qwen_patch_size, min_pixels, max_pixels: rate 1 follows Qwen's own resize rules), passed on
+    rather than restated so the two cannot disagree on a default.
     """
-    gh, gw = vision_grid(height, width, rate, patch_size, merge_size, qwen_patch_size, min_pixels, max_pixels)
+    gh, gw = vision_grid(height, width, rate, merge_size=merge_size, **geometry)
     return (gh // merge_size) * (gw // merge_size)
 
 
