@@ -1,7 +1,8 @@
-"""Helpers shared by the data-pipeline tests: Stage-1 start views, and reading a shard's step rows."""
+"""Helpers shared by the data-pipeline tests: start views, step rows, the module simulator, shard damage."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from navmem.data.enrich import View
@@ -36,6 +37,13 @@ def episode_steps(shard, episode_id: str) -> list[dict]:
 def step_pose(step: dict) -> AgentState:
     """The agent state a step row records."""
     return AgentState((step["x"], step["y"], step["z"]), step["heading"])
+
+
+def visible_objects(sim, step: dict, min_px: int) -> set[int]:
+    """Instance ids covering at least `min_px` pixels of the semantic frame seen from a step row's pose."""
+    sem = sim.set_state(step_pose(step)).semantic
+    ids, counts = np.unique(sem[sem >= 0], return_counts=True)
+    return {int(i) for i, c in zip(ids, counts) if c >= min_px}
 
 
 def module_sim(config: SimConfig):

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from data_helpers import episode_steps, module_sim, step_pose
+from data_helpers import episode_steps, module_sim, step_pose, visible_objects
 
 from navmem.agents.mapping import MapConfig, OccupancyMap
 from navmem.data.frontier import FRONTIER_SNAP, FrontierConfig, generate_shard
@@ -142,9 +142,7 @@ def test_target_answers_follow_a_sighting(sim, shards) -> None:
         for fi in s["memory_frames"]:
             key = (h, s["episode_id"], fi)
             if key not in seen_cache:
-                sem = sim.set_state(step_pose(by_frame[fi])).semantic
-                ids, counts = np.unique(sem[sem >= 0], return_counts=True)
-                seen_cache[key] = {int(i) for i, c in zip(ids, counts) if c >= min_px}
+                seen_cache[key] = visible_objects(sim, by_frame[fi], min_px)
             visible |= seen_cache[key]
         targets = set(e["goal_object_ids"])
         kinds.add(s["answer_kind"])

@@ -8,7 +8,7 @@ from collections import Counter
 
 import numpy as np
 import pytest
-from data_helpers import episode_steps, module_sim, step_pose
+from data_helpers import episode_steps, module_sim, visible_objects
 
 from navmem.data.lifelong import LifelongConfig, generate_shard
 from navmem.data.moveto import snap_goal
@@ -73,9 +73,7 @@ def test_labels_are_consistent_with_the_window(sim, long_shard) -> None:
         seen = set()
         for fi in s["memory_frames"]:
             if fi not in visible:
-                sem = sim.set_state(step_pose(by_frame[fi])).semantic
-                ids, counts = np.unique(sem[sem >= 0], return_counts=True)
-                visible[fi] = {int(i) for i, c in zip(ids, counts) if c >= min_px}
+                visible[fi] = visible_objects(sim, by_frame[fi], min_px)
             seen |= visible[fi]
         targets = set(e["goal_object_ids"])
         kinds[s["answer_kind"]] += 1
