@@ -87,7 +87,7 @@ def test_bad_options_and_order_are_clear_errors(sim, episodes, tmp_path) -> None
         build_hiermem_agent(sim, 0, None, {"temperature": "1"})
     with pytest.raises(NavmemError, match="window must be an integer"):
         build_hiermem_agent(sim, 0, None, {"window": "eight"})
-    with pytest.raises(NavmemError, match="no such checkpoint"):
+    with pytest.raises(NavmemError, match="missing: no such directory"):
         build_hiermem_agent(sim, 0, str(tmp_path / "missing"), {})
     agent = build_hiermem_agent(sim, 0, None, {})
     obs = sim.reset(episodes[0])
