@@ -357,9 +357,17 @@ def test_ctrl_c_in_a_verb_is_one_line_and_130(monkeypatch, capsys, paths):
     assert_one_line(err, r"^navmem primitives: interrupted; rerun the same command to resume$")
 
 
-def test_ctrl_c_during_eval_leaves_a_resumable_run(tmp_path, three_episodes):
+def test_ctrl_c_during_eval_leaves_a_resumable_run(tmp_path):
+    from real_episodes import sample_real_episodes
+
+    from navmem.tasks.episode import save_episodes
+
+    # Twelve long episodes: after the first result lands there is still work for seconds, so the
+    # interrupt arrives mid-run even when a loaded machine delays this process.
+    episodes = tmp_path / "twelve.json.gz"
+    save_episodes(episodes, sample_real_episodes(12, 0))
     out = tmp_path / "run"
-    argv = [*NAVMEM, *_eval_argv(three_episodes, out, "--max-steps", "400", "--set", "p_stop=0")]
+    argv = [*NAVMEM, *_eval_argv(str(episodes), out, "--max-steps", "400", "--set", "p_stop=0")]
     proc = subprocess.Popen(argv, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     results = out / "results.jsonl"
     deadline = time.monotonic() + 120
@@ -374,11 +382,11 @@ def test_ctrl_c_during_eval_leaves_a_resumable_run(tmp_path, three_episodes):
     assert err.strip().splitlines()[-1] == "navmem eval: interrupted; rerun the same command to resume"
     assert_nothing_half_written(out)
     done = results.read_bytes().count(b"\n")
-    assert 1 <= done < 3
+    assert 1 <= done < 12
     rerun = subprocess.run(argv, env=ENV, capture_output=True, text=True, timeout=300)
     assert rerun.returncode == 0, rerun.stderr
     ids = [json.loads(line)["episode_id"] for line in results.read_text().splitlines()]
-    assert sorted(ids) == sorted(set(ids)) and len(ids) == 3
+    assert sorted(ids) == sorted(set(ids)) and len(ids) == 12
 
 
 def test_closed_stdout_ends_quietly(paths):
