@@ -357,6 +357,10 @@ def test_ctrl_c_in_a_verb_is_one_line_and_130(monkeypatch, capsys, paths):
     assert_one_line(err, r"^navmem primitives: interrupted; rerun the same command to resume$")
 
 
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_during_eval_leaves_a_resumable_run(tmp_path):
     from real_episodes import sample_real_episodes
 
@@ -368,7 +372,10 @@ def test_ctrl_c_during_eval_leaves_a_resumable_run(tmp_path):
     save_episodes(episodes, sample_real_episodes(12, 0))
     out = tmp_path / "run"
     argv = [*NAVMEM, *_eval_argv(str(episodes), out, "--max-steps", "400", "--set", "p_stop=0")]
-    proc = subprocess.Popen(argv, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    # The child must take SIGINT as a terminal would deliver it: a pytest worker that ran other
+    # tests first (Ray, process pools) may hold SIGINT ignored, and an ignored disposition is inherited.
+    proc = subprocess.Popen(argv, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint)
     results = out / "results.jsonl"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None and not (results.exists() and results.stat().st_size):
