@@ -1,0 +1,195 @@
+"""`HierMemPolicy` behind the training loop's contract (`navmem.train.policy`), and back out of a run's checkpoint.
+
+`navmem train` needs a policy built from one flat dataclass config (every field settable with
+``--set policy.KEY=VALUE``), with ``loss``, ``parameter_groups``, ``save_trainable`` and
+``load_trainable``. `TrainableHierMem` is that thin wrapper: it builds the policy from
+`HierMemTrainConfig` — the tiny random LLaVA-OneVision of `navmem.policies.hiermem.tiny`
+(``base="tiny"``), or a stock LLaVA-OneVision directory (``base=PATH``, the GPU recipes) — and
+forwards everything else to the `HierMemPolicy` it holds as ``.policy``.
+
+A training checkpoint (`RUN/checkpoints/<step>/`: ``policy.json`` with this config,
+``trainable.safetensors``) holds only what trained; `load_train_checkpoint` rebuilds the policy from
+the config (the random init of the tiny model depends only on ``init_seed``, and a stock base is
+read from its directory again) and loads the trained weights, so `navmem eval --agent hiermem
+--checkpoint RUN/checkpoints/latest` works on what `navmem train` wrote.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from torch import Tensor, nn
+
+from navmem.errors import NavmemError
+from navmem.policies.hiermem.configuration import HierMemConfig
+
+POLICY_NAME = "hiermem"
+TRAIN_MANIFEST = "checkpoint.json"  # what marks a `navmem train` checkpoint directory
+_HIERMEM_FIELDS = ("window", "long_term", "long_term_unit", "slot_grid", "aggregator", "temporal_embedding",
+                   "segment_embedding", "train_vision_tower", "train_projector", "train_language_model")
+
+
+@dataclass(frozen=True)
+class HierMemTrainConfig:
+    """The policy section of a hiermem recipe: memory layout, what trains, the base model and its size."""
+
+    base: str = "tiny"  # "tiny" (random init from code) or a stock LLaVA-OneVision directory
+    window: int = 4  # W: previous frames in full next to the current one
+    long_term: int = 8  # M (in long_term_unit)
+    long_term_unit: str = "slots"
+    slot_grid: int = 1
+    aggregator: str = "mean_mlp"
+    temporal_embedding: bool = True
+    segment_embedding: bool = True
+    train_vision_tower: bool = True  # a random tower must learn; the seed freezes SigLIP
+    train_projector: bool = True
+    train_language_model: bool = True
+    # the tiny model (ignored with a stock base)
+    image_size: int = 64
+    patch_size: int = 8
+    vision_hidden: int = 64
+    vision_layers: int = 2
+    hidden_size: int = 128
+    num_layers: int = 2
+    init_seed: int = 0  # the tiny model's random weights and the memory modules' init
+    # learning-rate multipliers of the parts (x train.lr)
+    vision_lr_scale: float = 1.0
+    projector_lr_scale: float = 1.0
+    memory_lr_scale: float = 1.0
+
+    def hiermem(self, frame_size: int) -> HierMemConfig:
+        """The `HierMemConfig` this section describes, for frames of `frame_size`."""
+        return HierMemConfig(frame_size=int(frame_size), **{k: getattr(self, k) for k in _HIERMEM_FIELDS})
+
+
+class TrainableHierMem(nn.Module):
+    """A `HierMemPolicy` (``.policy``) with the training loop's contract."""
+
+    def __init__(self, config: HierMemTrainConfig) -> None:
+        """Build the policy from `config` (NavmemError for a bad setting or a missing base directory)."""
+        super().__init__()
+        if not isinstance(config, HierMemTrainConfig):
+            raise NavmemError(f"hiermem policy: expected a HierMemTrainConfig, got {type(config).__name__}")
+        self.config = config
+        self.policy = build_policy(config)
+
+    @property
+    def processor(self) -> Any:
+        """The policy's processor (the recipe's collator tokenises with it)."""
+        return self.policy.processor
+
+    def forward(self, batch: dict[str, Any]) -> Tensor:
+        """The loss (the loop's `LossModule` calls `loss`; DDP needs the work inside some forward)."""
+        return self.policy(batch, loss=True)
+
+    def loss(self, batch: dict[str, Any]) -> Tensor:
+        """Inflection-weighted cross-entropy over the four action logits (`HierMemPolicy.loss`)."""
+        return self.policy(batch, loss=True)
+
+    def action_logits(self, batch: dict[str, Any]) -> Tensor:
+        """(B, 4) action logits."""
+        return self.policy.action_logits(batch)
+
+    def parameter_groups(self, lr: float) -> list[dict[str, Any]]:
+        """One AdamW group per trained part; the tower, projector and memory at their `*_lr_scale`."""
+        c = self.config
+        lrs = {"vision_tower": lr * c.vision_lr_scale, "projector": lr * c.projector_lr_scale,
+               "memory": lr * c.memory_lr_scale}
+        return self.policy.parameter_groups(lr, lrs)
+
+    def enable_gradient_checkpointing(self) -> None:
+        """The LM's gradient checkpointing (train.gradient_checkpointing)."""
+        self.policy.gradient_checkpointing_enable()
+
+    def lora_target_modules(self) -> list[str]:
+        """The language model's attention and MLP projections (train.lora_rank > 0)."""
+        return ["q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj"]
+
+    def save_trainable(self, directory: Path) -> None:
+        """The trained parameters as safetensors."""
+        from navmem.train.policy import save_trainable_safetensors
+
+        save_trainable_safetensors(self, directory)
+
+    def load_trainable(self, directory: Path) -> None:
+        """Read back `save_trainable`'s file; NavmemError when it does not fit."""
+        from navmem.train.policy import load_trainable_safetensors
+
+        load_trainable_safetensors(self, directory)
+
+
+def build_policy(config: HierMemTrainConfig) -> Any:
+    """The `HierMemPolicy` of `config`: tiny random weights (seeded), or a stock LLaVA-OneVision directory."""
+    if config.base == "tiny":
+        from navmem.policies.hiermem.tiny import tiny_policy
+
+        hier = config.hiermem(config.image_size)
+        return tiny_policy(hier, seed=config.init_seed, image_size=config.image_size, patch_size=config.patch_size,
+                           vision_hidden=config.vision_hidden, vision_layers=config.vision_layers,
+                           hidden_size=config.hidden_size, num_layers=config.num_layers)
+    from navmem.policies.hiermem.checkpoint import policy_from_llava
+
+    # frame_size follows the stock tower's image_size (policy_from_llava replaces it)
+    return policy_from_llava(config.base, config.hiermem(384), seed=config.init_seed)
+
+
+def is_train_checkpoint(directory: str | Path) -> bool:
+    """Whether `directory` is a `navmem train` checkpoint (it has the loop's manifest)."""
+    return (Path(directory) / TRAIN_MANIFEST).is_file()
+
+
+def load_train_checkpoint(directory: str | Path, device: str = "cpu") -> Any:
+    """The `HierMemPolicy` a `navmem train` checkpoint of a hiermem recipe holds, in eval mode on `device`.
+
+    The checkpoint is verified against its manifest (sizes and digests) first; one of another
+    policy, or with weights that do not fit its config, is a one-line NavmemError.
+    """
+    from navmem.train.checkpoint import load_policy
+
+    known = {f.name for f in fields(HierMemTrainConfig)}
+    path = Path(directory)
+    try:
+        import json
+
+        saved = json.loads((path / "policy.json").read_text()).get("config", {})
+    except (OSError, ValueError, AttributeError):
+        saved = None
+    if isinstance(saved, dict) and set(saved) - known:
+        raise NavmemError(f"{path / 'policy.json'}: not a hiermem policy config (unknown field "
+                          f"{sorted(set(saved) - known)[0]!r})")
+    wrapper = load_policy(path, POLICY_NAME, TrainableHierMem, HierMemTrainConfig)
+    return wrapper.policy.to(device).eval()
+
+
+def trainable_summary(module: nn.Module) -> dict[str, int]:
+    """Trained and total parameter counts (for the run's log)."""
+    total = sum(p.numel() for p in module.parameters())
+    trained = sum(p.numel() for p in module.parameters() if p.requires_grad)
+    return {"parameters": int(total), "trained": int(trained)}
+
+
+
+def make_processor(config: HierMemTrainConfig) -> Any:
+    """The `HierMemProcessor` the policy of `config` uses, without building the model (data collation)."""
+    from navmem.policies.hiermem.processing import HierMemProcessor
+
+    if config.base == "tiny":
+        from navmem.policies.hiermem.tiny import tiny_llava_config, tiny_tokenizer
+
+        llava = tiny_llava_config(image_size=config.image_size, patch_size=config.patch_size,
+                                  vision_hidden=config.vision_hidden, vision_layers=config.vision_layers,
+                                  hidden_size=config.hidden_size, num_layers=config.num_layers)
+        return HierMemProcessor(tiny_tokenizer(), config.hiermem(config.image_size), llava)
+    from transformers import AutoTokenizer, LlavaOnevisionConfig
+
+    path = Path(config.base)
+    if not path.is_dir():
+        raise NavmemError(f"policy.base {path}: no such LLaVA-OneVision directory (weights cannot be downloaded here)")
+    try:
+        llava = LlavaOnevisionConfig.from_pretrained(str(path), local_files_only=True)
+        tokenizer = AutoTokenizer.from_pretrained(str(path), local_files_only=True)
+    except (OSError, ValueError) as exc:
+        raise NavmemError(f"policy.base {path}: not a LLaVA-OneVision checkpoint ({type(exc).__name__})") from None
+    return HierMemProcessor(tokenizer, config.hiermem(int(llava.vision_config.image_size)), llava)

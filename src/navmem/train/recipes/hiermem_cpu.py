@@ -1,0 +1,136 @@
+"""`hiermem-cpu`: the hierarchical-memory policy on tiny random LLaVA-OneVision configs, trained on 2 CPU cores.
+
+No weights can be downloaded here, so the whole model starts at random and trains, the SigLIP tower
+included (the seed freezes a pretrained one). Frames are small (``policy.image_size``, 32 px by
+default), the memory short (W = ``policy.window``, M = ``policy.long_term`` slots).
+
+Data (`navmem.train.recipes.hiermem_data`): behaviour cloning from the shortest-path follower on the
+VLMB move-to episodes of the train houses of ``data.houses``, R-Nav and VLMB instructions, plus
+noise-injected rollouts labelled by the follower; cached under RUN/data. With ``--data DIR`` a
+finished `bc` dataset made by `navmem generate` is used instead.
+
+Evaluation at the end: closed loop, `navmem.eval` with the `hiermem` agent on RUN/checkpoints/latest,
+over ``data.eval_per_house`` move-to episodes (A.1's band, ``data.eval_min_distance`` m and up) of
+each val_unseen house of ``data.eval_houses``; SR and SPL with their 95% intervals and the
+by-distance table go to RUN/eval.json (the full run under RUN/eval/closed_loop).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+from navmem.errors import NavmemError
+from navmem.policies.hiermem.trainable import POLICY_NAME, HierMemTrainConfig, TrainableHierMem, make_processor
+from navmem.train.config import TrainConfig
+from navmem.train.recipe import DataBundle, EvalContext, Recipe, open_data_dir
+from navmem.train.recipes.hiermem_data import ChunkCollator, EpisodeChunks, HierMemDataConfig, generate_cache
+
+
+def build_data(data: HierMemDataConfig, policy: HierMemTrainConfig, data_dir: Path | None,
+               cache_dir: Path) -> DataBundle:
+    """Chunks of the train split's samples to train on, of val_unseen for the held-out loss."""
+    from navmem.data.imitation_loader import ImitationDataset
+    from navmem.train.recipes.hiermem_data import CachedReader
+
+    processor = make_processor(policy)
+    if data_dir is not None:
+        reader: Any = open_data_dir(Path(data_dir))
+        source = str(data_dir)
+    else:
+        root = generate_cache(data, policy.image_size, Path(cache_dir),
+                              log=lambda m: print(m, file=sys.stderr, flush=True))
+        reader, source = CachedReader(root), str(root)
+    history = data.max_history or None
+    weight = data.inflection_weight
+    try:
+        train = ImitationDataset(reader, inflection_weight=weight, max_history=history, splits=["train"])
+    except NavmemError as exc:
+        raise NavmemError(f"{source}: {exc}") from None
+    try:
+        val = ImitationDataset(reader, inflection_weight=weight, max_history=history, splits=["val_unseen"])
+    except NavmemError:
+        val = None  # no val_unseen house in the range: no held-out loss
+    return DataBundle(train=EpisodeChunks(train, data.chunk), collate=ChunkCollator(processor),
+                      val=EpisodeChunks(val, data.chunk) if val is not None else None, source=source)
+
+
+def eval_episodes(data: HierMemDataConfig, root: Path) -> Path:
+    """The val_unseen move-to episodes of the closed-loop evaluation (as `navmem episodes` makes them)."""
+    from navmem.cli.episodes import parse_house_range
+    from navmem.data.moveto import MoveToConfig, houses_of_split, sample_moveto, write_moveto_dataset
+
+    path = root / "episodes.json.gz"
+    if path.is_file():
+        return path
+    seeds = houses_of_split(parse_house_range(data.eval_houses), "val_unseen")
+    if not seeds:
+        raise NavmemError(f"data.eval_houses {data.eval_houses!r} holds no val_unseen house")
+    result = sample_moveto(seeds, data.eval_per_house, 1, data.seed, MoveToConfig(min_distance=data.eval_min_distance),
+                           frames_dir=root / "frames")
+    return write_moveto_dataset(root, result)
+
+
+def closed_loop(checkpoint: Path, episodes: Path, out: Path, workers: int) -> dict[str, Any]:
+    """`navmem eval --agent hiermem --checkpoint CHECKPOINT` on `episodes` into `out`: the headline metrics."""
+    from navmem.agents.base import AgentSpec
+    from navmem.eval.config import EvalConfig
+    from navmem.eval.runner import evaluate
+
+    config = EvalConfig(agent=AgentSpec("hiermem", checkpoint=str(checkpoint.resolve())))
+    metrics = evaluate(episodes, out, config, workers=workers, report_samples=2)
+    if metrics is None:
+        raise NavmemError(f"{out}: the closed-loop evaluation did not finish")
+    keep = ("num_episodes", "success_rate", "success_rate_ci95", "spl", "spl_ci95", "oracle_success_rate",
+            "navigation_error")
+    summary = {k: metrics[k] for k in keep if k in metrics}
+    summary["by_distance"] = metrics.get("aggregate", {}).get("by_distance")
+    summary["eval_dir"] = str(out)
+    return summary
+
+
+def evaluate(policy: Any, ctx: EvalContext) -> dict[str, Any]:
+    """Closed-loop SR/SPL on val_unseen episodes (module doc), and the held-out action accuracy."""
+    import torch
+    from accelerate.utils import send_to_device
+
+    from navmem.train.batches import fixed_batches
+
+    out: dict[str, Any] = {}
+    data = ctx.data.val
+    if data is not None:
+        correct = total = 0
+        for batch in fixed_batches(data, ctx.data.collate, 16, 20):
+            batch = send_to_device(batch, ctx.device)
+            pred = policy.action_logits(batch).argmax(-1)
+            correct += int((pred == batch["actions"]).sum())
+            total += int(batch["actions"].shape[0])
+        out["val_action_accuracy"] = correct / max(total, 1)
+        out["val_samples"] = total
+    section = ctx.config.get("data", {})
+    cfg = HierMemDataConfig(**section) if isinstance(section, dict) else HierMemDataConfig()
+    if cfg.eval_per_house == 0:
+        return out
+    latest = ctx.run_dir / "checkpoints" / "latest"
+    if not latest.exists():
+        return out
+    step = latest.resolve().name
+    episodes = eval_episodes(cfg, ctx.run_dir / "eval" / "episodes")
+    torch.set_grad_enabled(False)
+    out["closed_loop"] = closed_loop(latest, episodes, ctx.run_dir / "eval" / f"closed_loop_{step}", cfg.eval_workers)
+    return out
+
+
+RECIPE = Recipe(
+    name="hiermem-cpu",
+    summary="the hierarchical-memory policy, tiny configs, <= 15 min on 2 CPU cores",
+    policy_name=POLICY_NAME,
+    build_policy=TrainableHierMem,
+    policy=HierMemTrainConfig(),
+    build_data=build_data,
+    data=HierMemDataConfig(),
+    train=TrainConfig(steps=3000, batch_size=4, lr=1e-3, weight_decay=0.01, warmup_steps=50, min_lr_ratio=0.05,
+                      clip_norm=1.0, checkpoint_every=500, keep_checkpoints=2, eval_every=500, eval_batches=8),
+    evaluate=evaluate,
+)

@@ -1,0 +1,279 @@
+"""The hiermem recipes' data: behaviour cloning (plus noise-injected rollouts) cached per house, served in episode chunks.
+
+**Generation** (no ``--data``). For every house of ``data.houses`` the `bc` pipeline's shard
+function (`navmem.data.imitation.generate_shard`: VLMB Stage 1-2 episodes, cross-validated, rolled
+out by the shortest-path follower; R-Nav and VLMB instructions) renders at ``data.render_size``
+(128, what `navmem eval` renders), then ``data.noisy_rollouts`` more rollouts of every episode in
+which a random turn or step replaces the follower's action with probability ``data.noise`` (a
+DAgger rollout with a random policy, `navmem.data.imitation.dagger_shard`): the follower labels
+every visited state, so the data shows how to recover from the drift a learned policy makes. Frames
+are then resized to the policy's input size with the processor's own resize (so training sees what
+evaluation feeds the model) and cached in ``RUN/data/houses/house_NNNNN.npz`` (atomic; a rerun skips
+finished houses), ``RUN/data/meta/info.json`` last.
+
+**Serving.** The training loop draws uniform random batches of dataset items. An item here is a
+*chunk*: up to ``data.chunk`` samples of one rollout and instruction source, consecutive steps, so
+they share their frames; a batch of ``train.batch_size`` chunks encodes each distinct frame once
+(the policy's collator deduplicates by ``frame_ids``). So ``train.batch_size`` counts chunks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import os
+import zlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from torch.utils.data import Dataset
+
+from navmem.errors import NavmemError
+
+FORMAT = 1
+NON_STOP = (1, 2, 3)  # MOVE_FORWARD, TURN_LEFT, TURN_RIGHT: a random perturbation never stops
+
+
+@dataclass(frozen=True)
+class HierMemDataConfig:
+    """What data the hiermem CPU recipe generates, and how it is served and evaluated."""
+
+    houses: str = "0:200"  # house seeds A:B; seed % 5 == 4 are val_unseen (held-out loss only)
+    episodes_per_house: int = 8
+    render_size: int = 128
+    min_target_pixels: int = 20
+    instructions: str = "both"  # rnav | vlmb | both
+    cross_validate: bool = True
+    noisy_rollouts: int = 1  # extra rollouts per episode with random actions mixed in
+    noise: float = 0.25  # probability that a random move replaces the follower's in those
+    chunk: int = 16  # samples per dataset item (one rollout, consecutive steps)
+    max_history: int = 0  # frames a sample keeps (0: all); the long-term memory compresses them anyway
+    inflection_weight: float = 1.0  # 1 = off; VLN-CE weighting of samples where the label changes
+    seed: int = 0
+    # the closed-loop evaluation at the end of the run (navmem.eval on val_unseen houses)
+    eval_houses: str = "0:100"
+    eval_per_house: int = 2
+    eval_min_distance: float = 3.0
+    eval_workers: int = 2
+
+    def __post_init__(self) -> None:
+        from navmem.cli.episodes import parse_house_range
+
+        for name in ("houses", "eval_houses"):
+            if len(parse_house_range(getattr(self, name))) == 0:
+                raise NavmemError(f"data.{name} {getattr(self, name)!r} selects no house")
+        for name in ("episodes_per_house", "chunk", "render_size", "eval_workers"):
+            if int(getattr(self, name)) < 1:
+                raise NavmemError(f"data.{name} must be >= 1, got {getattr(self, name)!r}")
+        if self.noisy_rollouts < 0 or self.eval_per_house < 0 or self.max_history < 0:
+            raise NavmemError("data.noisy_rollouts, data.eval_per_house and data.max_history must be >= 0")
+        if not 0.0 <= self.noise <= 1.0:
+            raise NavmemError(f"data.noise must lie in [0, 1], got {self.noise!r}")
+
+    def bc(self) -> Any:
+        """The bc pipeline's config."""
+        from navmem.data.imitation import BcConfig
+
+        return BcConfig(seed=self.seed, episodes_per_house=self.episodes_per_house, frame_size=self.render_size,
+                        instructions=self.instructions, cross_validate=self.cross_validate,
+                        min_target_pixels=self.min_target_pixels)
+
+    def generation_record(self, image_size: int) -> dict[str, Any]:
+        """The fields that decide the cached data (the serving and evaluation ones do not)."""
+        keep = ("houses", "episodes_per_house", "render_size", "min_target_pixels", "instructions",
+                "cross_validate", "noisy_rollouts", "noise", "seed")
+        return {"format": FORMAT, "image_size": int(image_size), **{k: getattr(self, k) for k in keep}}
+
+
+# ----------------------------------------------------------------------------- generation
+def _random_mover(episode_id: str, seed: int) -> Any:
+    """`make_policy` result: uniform random non-stop actions, seeded by the episode id."""
+    rng = np.random.default_rng([int(seed), zlib.crc32(episode_id.encode())])
+
+    def act(_obs: Any) -> int:
+        return int(NON_STOP[int(rng.integers(len(NON_STOP)))])
+
+    return act
+
+
+def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:
+    """(N, H, W, 3) uint8 -> (N, size, size, 3) uint8 with the hiermem processor's resize (bilinear, antialiased)."""
+    import torch
+    import torch.nn.functional as F
+
+    if frames.shape[1] == size and frames.shape[2] == size:
+        return frames
+    t = torch.from_numpy(np.ascontiguousarray(frames)).permute(0, 3, 1, 2).float() / 255.0
+    t = F.interpolate(t, size=(size, size), mode="bilinear", align_corners=False, antialias=True)
+    return (t.clamp(0, 1) * 255.0).round().to(torch.uint8).permute(0, 2, 3, 1).numpy()
+
+
+def house_shard(house: int, config: HierMemDataConfig, image_size: int, sim: Any) -> dict[str, Any]:
+    """One house's rows and frames: the follower's rollouts and the noisy ones (module doc)."""
+    from navmem.data.imitation import bc_episodes, dagger_shard, generate_shard
+    from navmem.data.imitation_loader import ShardReader
+    from navmem.scene.house import scene_id_for_seed
+
+    scene = scene_id_for_seed(int(house))
+    bc = config.bc()
+    shards = [generate_shard(scene, bc, sim)]
+    episodes = bc_episodes(ShardReader(shards), scene) if shards[0].episodes else []
+    for r in range(config.noisy_rollouts):
+        if not episodes:
+            break
+        # DAgger's round r + 1 with p = 1 - noise draws beta = (1 - noise) ** (r + 1); one round at
+        # beta = 1 - noise each is what we want, so every noisy round is "round 1" of its own seed.
+        noisy = dataclasses.replace(bc, seed=bc.seed + 1000 * (r + 1))
+        shard = dagger_shard(scene, episodes, noisy, sim, lambda ep: _random_mover(ep.episode_id, noisy.seed),
+                             round_index=1, p=1.0 - config.noise)
+        for row in shard.episodes:
+            row["episode_id"] = row["episode_id"].replace("_r1", f"_n{r + 1}")
+        for row in shard.samples + shard.steps:
+            row["episode_id"] = row["episode_id"].replace("_r1", f"_n{r + 1}")
+        for row in shard.samples:
+            row["sample_id"] = row["sample_id"].replace("_r1_", f"_n{r + 1}_")
+        shard.frames = {k.replace("_r1", f"_n{r + 1}"): v for k, v in shard.frames.items()}
+        shards.append(shard)
+    samples = [r for s in shards for r in s.samples]
+    rows = [r for s in shards for r in s.episodes]
+    frames = {k: resize_frames(np.asarray(v), image_size) for s in shards for k, v in s.frames.items()}
+    return {"samples": samples, "episodes": [_plain(r) for r in rows], "frames": frames,
+            "rejected": {k: int(v) for s in shards for k, v in s.rejected.items()}}
+
+
+def _plain(row: dict[str, Any]) -> dict[str, Any]:
+    return {k: (v.item() if hasattr(v, "item") else v) for k, v in row.items()}
+
+
+def _write_house(path: Path, shard: dict[str, Any]) -> None:
+    """One npz (frames + the rows as JSON), written under a temporary name and renamed."""
+    arrays = {f"frames/{k}": v for k, v in shard["frames"].items()}
+    meta = json.dumps({"samples": shard["samples"], "episodes": shard["episodes"], "rejected": shard["rejected"]})
+    buf = io.BytesIO()
+    np.savez(buf, meta=np.frombuffer(meta.encode(), dtype=np.uint8), **arrays)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_bytes(buf.getvalue())
+    os.replace(tmp, path)
+
+
+def _read_house(path: Path) -> dict[str, Any]:
+    try:
+        with np.load(path) as z:
+            meta = json.loads(bytes(z["meta"]).decode())
+            meta["frames"] = {k.split("/", 1)[1]: z[k] for k in z.files if k.startswith("frames/")}
+    except (OSError, ValueError, KeyError, zlib.error) as exc:
+        raise NavmemError(f"{path}: unreadable cached house ({type(exc).__name__}); delete it to regenerate") from None
+    return meta
+
+
+def generate_cache(config: HierMemDataConfig, image_size: int, root: Path, log: Any = None) -> Path:
+    """Generate (or finish) the cached data of `config` under `root`; returns `root`."""
+    from navmem.cli.episodes import parse_house_range
+    from navmem.sim.embedded import EmbeddedSimulator
+
+    root = Path(root)
+    record = config.generation_record(image_size)
+    info = root / "meta" / "info.json"
+    if info.is_file():
+        saved = json.loads(info.read_text())
+        if saved.get("generation") != record:
+            raise NavmemError(f"{root}: cached data of another data config; choose a new --out")
+        return root
+    houses = list(parse_house_range(config.houses))
+    (root / "houses").mkdir(parents=True, exist_ok=True)
+    (root / "meta").mkdir(parents=True, exist_ok=True)
+    gen = root / "meta" / "generation.json"
+    if gen.is_file() and json.loads(gen.read_text()) != record:
+        raise NavmemError(f"{root}: a half-made cache of another data config; choose a new --out")
+    _atomic_json(gen, record)
+    sim = EmbeddedSimulator(config.bc().sim_config())
+    counts = {"episodes": 0, "samples": 0, "frames": 0}
+    try:
+        for i, house in enumerate(houses):
+            path = root / "houses" / f"house_{house:05d}.npz"
+            if not path.is_file():
+                _write_house(path, house_shard(house, config, image_size, sim))
+            if log is not None and (i + 1) % 25 == 0:
+                log(f"hiermem data: {i + 1}/{len(houses)} houses")
+    finally:
+        sim.close()
+    for house in houses:
+        shard = _read_house(root / "houses" / f"house_{house:05d}.npz")
+        counts["episodes"] += len(shard["episodes"])
+        counts["samples"] += len(shard["samples"])
+        counts["frames"] += sum(len(v) for v in shard["frames"].values())
+    _atomic_json(info, {"generation": record, "houses": houses, "counts": counts})
+    return root
+
+
+def _atomic_json(path: Path, payload: Any) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(payload, indent=2, sort_keys=True))
+    os.replace(tmp, path)
+
+
+class CachedReader:
+    """The imitation reader protocol (samples, episodes, frames) over cached houses, all in memory."""
+
+    def __init__(self, root: Path) -> None:
+        """Every house listed in ``meta/info.json``."""
+        info = json.loads((Path(root) / "meta" / "info.json").read_text())
+        self.samples: list[dict[str, Any]] = []
+        self.episodes: list[dict[str, Any]] = []
+        self._frames: dict[str, np.ndarray] = {}
+        for house in info["houses"]:
+            shard = _read_house(Path(root) / "houses" / f"house_{int(house):05d}.npz")
+            self.samples.extend(shard["samples"])
+            self.episodes.extend(shard["episodes"])
+            self._frames.update(shard["frames"])
+
+    def frames(self, episode_id: str, indices: Sequence[int]) -> np.ndarray:
+        """Frames `indices` of one rollout."""
+        if episode_id not in self._frames:
+            raise NavmemError(f"no frames for episode {episode_id!r}")
+        return self._frames[episode_id][list(indices)]
+
+
+# ----------------------------------------------------------------------------- serving
+class EpisodeChunks(Dataset):
+    """Items = chunks of up to `chunk` consecutive samples of one rollout and instruction source (module doc)."""
+
+    def __init__(self, samples: Any, chunk: int) -> None:
+        """`samples` an `ImitationDataset`."""
+        self.samples = samples
+        groups: dict[tuple[str, str], list[tuple[int, int]]] = {}
+        for i, row in enumerate(samples.rows):
+            source = row["sample_id"].rsplit("_", 2)[-2]  # "<episode>_<source>_<step>"
+            groups.setdefault((row["episode_id"], source), []).append((int(row["memory"][-1]), i))
+        self.items: list[list[int]] = []
+        for key in sorted(groups):
+            ordered = [i for _, i in sorted(groups[key])]
+            self.items.extend(ordered[s:s + chunk] for s in range(0, len(ordered), chunk))
+
+    def __len__(self) -> int:
+        """Chunks served."""
+        return len(self.items)
+
+    def __getitem__(self, index: int) -> list[dict[str, Any]]:
+        """The chunk's samples (see `ImitationDataset.__getitem__`)."""
+        return [self.samples[i] for i in self.items[int(index)]]
+
+    def num_samples(self) -> int:
+        """Samples over every chunk."""
+        return sum(len(c) for c in self.items)
+
+
+class ChunkCollator:
+    """Chunks -> one batch of their samples through the policy's collator (frames deduplicated)."""
+
+    def __init__(self, processor: Any) -> None:
+        """`processor` a `HierMemProcessor`."""
+        self.processor = processor
+
+    def __call__(self, chunks: list[list[dict[str, Any]]]) -> dict[str, Any]:
+        """The flattened samples, collated."""
+        return self.processor.collate([s for c in chunks for s in c])
