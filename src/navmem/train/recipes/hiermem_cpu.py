@@ -6,8 +6,9 @@ default), the memory short (W = ``policy.window``, M = ``policy.long_term`` slot
 
 Data (`navmem.train.recipes.hiermem_data`): behaviour cloning from the shortest-path follower on the
 VLMB move-to episodes of the train houses of ``data.houses``, R-Nav and VLMB instructions, plus
-noise-injected rollouts labelled by the follower; cached under RUN/data. With ``--data DIR`` a
-finished `bc` dataset made by `navmem generate` is used instead.
+noise-injected rollouts labelled by the follower; cached under RUN/data. ``--data DIR`` takes
+another hiermem run's RUN/data (runs of one data config share it), or a finished `bc` dataset made
+by `navmem generate`.
 
 Evaluation at the end: closed loop, `navmem.eval` with the `hiermem` agent on RUN/checkpoints/latest,
 over ``data.eval_per_house`` move-to episodes (A.1's band, ``data.eval_min_distance`` m and up) of
@@ -25,7 +26,8 @@ from navmem.errors import NavmemError
 from navmem.policies.hiermem.trainable import POLICY_NAME, HierMemTrainConfig, TrainableHierMem, make_processor
 from navmem.train.config import TrainConfig
 from navmem.train.recipe import DataBundle, EvalContext, Recipe, open_data_dir
-from navmem.train.recipes.hiermem_data import ChunkCollator, EpisodeChunks, HierMemDataConfig, generate_cache
+from navmem.train.recipes.hiermem_data import (ChunkCollator, EpisodeChunks, HierMemDataConfig, generate_cache,
+                                               is_cache)
 
 
 def build_data(data: HierMemDataConfig, policy: HierMemTrainConfig, data_dir: Path | None,
@@ -34,9 +36,12 @@ def build_data(data: HierMemDataConfig, policy: HierMemTrainConfig, data_dir: Pa
     from navmem.data.imitation_loader import ImitationDataset
     from navmem.train.recipes.hiermem_data import CachedReader
 
+    reader: Any
     processor = make_processor(policy)
-    if data_dir is not None:
-        reader: Any = open_data_dir(Path(data_dir))
+    if data_dir is not None and is_cache(Path(data_dir)):
+        reader, source = CachedReader(Path(data_dir)), str(data_dir)  # another hiermem run's RUN/data
+    elif data_dir is not None:
+        reader = open_data_dir(Path(data_dir))
         source = str(data_dir)
     else:
         root = generate_cache(data, policy.image_size, Path(cache_dir),

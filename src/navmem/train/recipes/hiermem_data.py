@@ -216,6 +216,15 @@ def _atomic_json(path: Path, payload: Any) -> None:
     os.replace(tmp, path)
 
 
+def is_cache(root: Path) -> bool:
+    """Whether `root` is a finished cache of `generate_cache` (its info.json has the generation record)."""
+    info = Path(root) / "meta" / "info.json"
+    try:
+        return info.is_file() and "generation" in json.loads(info.read_text()) and (Path(root) / "houses").is_dir()
+    except (OSError, ValueError):
+        return False
+
+
 class CachedReader:
     """The imitation reader protocol (samples, episodes, frames) over cached houses, all in memory."""
 
