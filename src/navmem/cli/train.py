@@ -47,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
     recipe = recipe.with_sections(apply_overrides(recipe.sections(), parse_assignments(args.assignments)))
     if args.show_config:
         print(json.dumps(run_config(recipe.sections()), indent=2, sort_keys=True))
+        _describe(args.recipe, recipe)
         return 0
     if not args.out:
         raise NavmemError("--out RUN is required")
@@ -66,3 +67,15 @@ def run(args: argparse.Namespace) -> int:
             print("evaluation: " + ", ".join(f"{k} {v:.4f}" if isinstance(v, float) else f"{k} {v}"
                                              for k, v in result.evaluation.items()))
     return 0
+
+
+def _describe(name: str, recipe: object) -> None:
+    """A recipe module's `describe(recipe)` (hardware estimates), on stderr so stdout stays JSON."""
+    import importlib
+    import sys
+
+    from navmem.train.recipe import RECIPES
+
+    describe = getattr(importlib.import_module(RECIPES[name][0]), "describe", None)
+    if callable(describe):
+        print(describe(recipe), file=sys.stderr)

@@ -25,10 +25,12 @@ from navmem.train.config import TrainConfig
 RECIPES: dict[str, tuple[str, str]] = {
     "toy-cpu": ("navmem.train.recipes.toy_cpu",
                 "a small CNN action policy on vlmb move-to steps; trains in seconds on CPU"),
-    # The hierarchical-memory policy's CPU recipe (issue 9, item 4) is built by another change: it
-    # lands as navmem/train/recipes/hiermem_cpu.py defining RECIPE, and needs no other edit here.
     "hiermem-cpu": ("navmem.train.recipes.hiermem_cpu",
                     "the hierarchical-memory policy, tiny configs, <= 15 min on 2 CPU cores"),
+    "hiermem-7b": ("navmem.train.recipes.hiermem_7b",
+                   "the seed's setting on LLaVA-OneVision-Qwen2-7B (frozen SigLIP, Adam 3e-5, W=8, M=1568); GPUs"),
+    "hiermem-0.5b": ("navmem.train.recipes.hiermem_0_5b",
+                     "the seed's setting on LLaVA-OneVision-Qwen2-0.5B (frozen SigLIP, Adam 3e-5, W=8, M=1568); GPUs"),
 }
 
 

@@ -1,0 +1,6 @@
+"""`hiermem-7b`: the seed's setting on LLaVA-OneVision-Qwen2-7B, for GPUs (see `hiermem_gpu`)."""
+
+from navmem.train.recipes.hiermem_gpu import describe, gpu_recipe
+
+RECIPE = gpu_recipe("7b")
+__all__ = ["RECIPE", "describe"]
