@@ -23,12 +23,13 @@ from typing import Any
 from torch import Tensor, nn
 
 from navmem.errors import NavmemError
-from navmem.policies.hiermem.configuration import HierMemConfig
+from navmem.policies.hiermem.configuration import QUESTION_TEXT, SYSTEM_PROMPT, TASK_TEXT, HierMemConfig
 
 POLICY_NAME = "hiermem"
 TRAIN_MANIFEST = "checkpoint.json"  # what marks a `navmem train` checkpoint directory
 _HIERMEM_FIELDS = ("window", "long_term", "long_term_unit", "slot_grid", "aggregator", "temporal_embedding",
-                   "segment_embedding", "train_vision_tower", "train_projector", "train_language_model")
+                   "segment_embedding", "train_vision_tower", "train_projector", "train_language_model",
+                   "system_prompt", "task_text", "question_text")
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,10 @@ class HierMemTrainConfig:
     train_vision_tower: bool = True  # a random tower must learn; the seed freezes SigLIP
     train_projector: bool = True
     train_language_model: bool = True
+    # the prompt's fixed words (a shorter prompt is a cheaper step for a model that learns them anyway)
+    system_prompt: str = SYSTEM_PROMPT
+    task_text: str = TASK_TEXT
+    question_text: str = QUESTION_TEXT
     # the tiny model (ignored with a stock base)
     image_size: int = 64
     patch_size: int = 8

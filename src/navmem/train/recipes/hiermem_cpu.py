@@ -39,7 +39,8 @@ def build_data(data: HierMemDataConfig, policy: HierMemTrainConfig, data_dir: Pa
     reader: Any
     processor = make_processor(policy)
     if data_dir is not None and is_cache(Path(data_dir)):
-        reader, source = CachedReader(Path(data_dir)), str(data_dir)  # another hiermem run's RUN/data
+        # another hiermem run's RUN/data
+        reader, source = CachedReader(Path(data_dir), policy.image_size), str(data_dir)
     elif data_dir is not None:
         reader = open_data_dir(Path(data_dir))
         source = str(data_dir)
@@ -47,14 +48,14 @@ def build_data(data: HierMemDataConfig, policy: HierMemTrainConfig, data_dir: Pa
         root = generate_cache(data, policy.image_size, Path(cache_dir),
                               log=lambda m: print(m, file=sys.stderr, flush=True))
         reader, source = CachedReader(root), str(root)
-    history = data.max_history or None
-    weight = data.inflection_weight
+    kw: dict[str, Any] = {"inflection_weight": data.inflection_weight, "max_history": data.max_history or None,
+                          "sources": None if data.sources == "all" else [data.sources]}
     try:
-        train = ImitationDataset(reader, inflection_weight=weight, max_history=history, splits=["train"])
+        train = ImitationDataset(reader, splits=["train"], **kw)
     except NavmemError as exc:
         raise NavmemError(f"{source}: {exc}") from None
     try:
-        val = ImitationDataset(reader, inflection_weight=weight, max_history=history, splits=["val_unseen"])
+        val = ImitationDataset(reader, splits=["val_unseen"], **kw)
     except NavmemError:
         val = None  # no val_unseen house in the range: no held-out loss
     return DataBundle(train=EpisodeChunks(train, data.chunk), collate=ChunkCollator(processor),

@@ -53,6 +53,7 @@ class HierMemDataConfig:
     chunk: int = 16  # samples per dataset item (one rollout, consecutive steps)
     max_history: int = 0  # frames a sample keeps (0: all); the long-term memory compresses them anyway
     inflection_weight: float = 1.0  # 1 = off; VLN-CE weighting of samples where the label changes
+    sources: str = "all"  # instruction sources served: all (what was generated), rnav or vlmb
     seed: int = 0
     # the closed-loop evaluation at the end of the run (navmem.eval on val_unseen houses)
     eval_houses: str = "0:100"
@@ -71,6 +72,8 @@ class HierMemDataConfig:
                 raise NavmemError(f"data.{name} must be >= 1, got {getattr(self, name)!r}")
         if self.noisy_rollouts < 0 or self.eval_per_house < 0 or self.max_history < 0:
             raise NavmemError("data.noisy_rollouts, data.eval_per_house and data.max_history must be >= 0")
+        if self.sources not in ("all", "rnav", "vlmb"):
+            raise NavmemError(f"data.sources must be all, rnav or vlmb, got {self.sources!r}")
         if not 0.0 <= self.noise <= 1.0:
             raise NavmemError(f"data.noise must lie in [0, 1], got {self.noise!r}")
 
@@ -228,9 +231,11 @@ def is_cache(root: Path) -> bool:
 class CachedReader:
     """The imitation reader protocol (samples, episodes, frames) over cached houses, all in memory."""
 
-    def __init__(self, root: Path) -> None:
-        """Every house listed in ``meta/info.json``."""
+    def __init__(self, root: Path, image_size: int | None = None) -> None:
+        """Every house listed in ``meta/info.json``; frames resized to `image_size` when it is not the cached size
+        (another run's cache at another policy size: resized from the cached frames, not from the renders)."""
         info = json.loads((Path(root) / "meta" / "info.json").read_text())
+        stored = int(info.get("generation", {}).get("image_size", 0))
         self.samples: list[dict[str, Any]] = []
         self.episodes: list[dict[str, Any]] = []
         self._frames: dict[str, np.ndarray] = {}
@@ -238,6 +243,8 @@ class CachedReader:
             shard = _read_house(Path(root) / "houses" / f"house_{int(house):05d}.npz")
             self.samples.extend(shard["samples"])
             self.episodes.extend(shard["episodes"])
+            if image_size is not None and int(image_size) != stored:
+                shard["frames"] = {k: resize_frames(v, int(image_size)) for k, v in shard["frames"].items()}
             self._frames.update(shard["frames"])
 
     def frames(self, episode_id: str, indices: Sequence[int]) -> np.ndarray:
