@@ -54,12 +54,23 @@ def build_data(data: HierMemDataConfig, policy: HierMemTrainConfig, data_dir: Pa
         train = ImitationDataset(reader, splits=["train"], **kw)
     except NavmemError as exc:
         raise NavmemError(f"{source}: {exc}") from None
+    if not data.serve_noisy:
+        _drop_noisy(train)
     try:
         val = ImitationDataset(reader, splits=["val_unseen"], **kw)
     except NavmemError:
         val = None  # no val_unseen house in the range: no held-out loss
     return DataBundle(train=EpisodeChunks(train, data.chunk), collate=ChunkCollator(processor),
                       val=EpisodeChunks(val, data.chunk) if val is not None else None, source=source)
+
+
+def _drop_noisy(samples: Any) -> None:
+    """Keep only the follower's own rollouts (noisy ones have ids ``<episode>_<source>_n<k>``)."""
+    import re
+
+    samples.rows = [r for r in samples.rows if not re.search(r"_n\d+$", r["episode_id"])]
+    if not samples.rows:
+        raise NavmemError("data.serve_noisy=false leaves no training sample")
 
 
 def eval_episodes(data: HierMemDataConfig, root: Path) -> Path:

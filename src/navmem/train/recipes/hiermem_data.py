@@ -54,6 +54,7 @@ class HierMemDataConfig:
     max_history: int = 0  # frames a sample keeps (0: all); the long-term memory compresses them anyway
     inflection_weight: float = 1.0  # 1 = off; VLN-CE weighting of samples where the label changes
     sources: str = "all"  # instruction sources served: all (what was generated), rnav or vlmb
+    serve_noisy: bool = True  # serve the noise-injected rollouts (False: the follower's own only)
     seed: int = 0
     # the closed-loop evaluation at the end of the run (navmem.eval on val_unseen houses)
     eval_houses: str = "0:100"
