@@ -58,16 +58,20 @@ def test_gpu_recipes_use_the_seed_setting_and_estimate_resources():
     from navmem.train.recipe import resolve_recipe
     from navmem.train.recipes.hiermem_gpu import resources
 
-    for name, size in (("hiermem-7b", "7b"), ("hiermem-0.5b", "0.5b")):
+    gpus = {}
+    for name in ("hiermem-7b", "hiermem-0.5b"):
         r = resolve_recipe(name)
         assert (r.policy.window, r.policy.long_term, r.policy.long_term_unit) == (8, 1568, "slots")
         assert not r.policy.train_vision_tower and r.train.lr == pytest.approx(3e-5)
         est = resources(r)
-        # trained parameters (the LM + projector + memory) x 16 bytes (fp32 master, grad, 2 Adam moments)
-        assert est["trained_parameters"] < est["parameters"]
-        assert est["optimizer_state_gib"] == pytest.approx(est["trained_parameters"] * 16 / 2**30, rel=1e-6)
-        assert est["gpus"] >= 1
-    assert resources(resolve_recipe("hiermem-7b"))["gpus"] > resources(resolve_recipe("hiermem-0.5b"))["gpus"]
+        # everything but the frozen SigLIP trains; 16 bytes a trained parameter (bf16 weight and grad,
+        # fp32 master, two Adam moments) and 2 a frozen one
+        assert est["trained_parameters"] + est["frozen_parameters"] == est["parameters"]
+        assert est["frozen_parameters"] == est["parameters_by_part"]["vision_tower"]
+        assert est["training_state_gib"] * 2**30 == pytest.approx(
+            16 * est["trained_parameters"] + 2 * est["frozen_parameters"], rel=1e-9)
+        gpus[name] = est["gpus"]
+    assert gpus["hiermem-0.5b"] == 1 and gpus["hiermem-7b"] >= 2
 
 
 def test_chunks_hold_consecutive_steps_of_one_rollout(tmp_path):
