@@ -52,7 +52,7 @@ class HierMemTrainConfig:
     task_text: str = TASK_TEXT
     question_text: str = QUESTION_TEXT
     # the tiny model (ignored with a stock base)
-    image_size: int = 64
+    image_size: int = 48
     patch_size: int = 8
     vision_hidden: int = 64
     vision_layers: int = 2

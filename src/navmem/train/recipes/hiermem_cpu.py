@@ -1,8 +1,10 @@
 """`hiermem-cpu`: the hierarchical-memory policy on tiny random LLaVA-OneVision configs, trained on 2 CPU cores.
 
 No weights can be downloaded here, so the whole model starts at random and trains, the SigLIP tower
-included (the seed freezes a pretrained one). Frames are small (``policy.image_size``, 32 px by
-default), the memory short (W = ``policy.window``, M = ``policy.long_term`` slots).
+included (the seed freezes a pretrained one). Frames are small (``policy.image_size``, 48 px by
+default), the memory short (W = ``policy.window``, M = ``policy.long_term`` slots). On a shared
+machine run it with ``OMP_NUM_THREADS=1``: two intra-op threads on two busy cores made a step 20x
+slower (docs/hiermem_runs.md, run 1).
 
 Data (`navmem.train.recipes.hiermem_data`): behaviour cloning from the shortest-path follower on the
 VLMB move-to episodes of the train houses of ``data.houses``, R-Nav and VLMB instructions, plus
@@ -144,10 +146,12 @@ RECIPE = Recipe(
     summary="the hierarchical-memory policy, tiny configs, <= 15 min on 2 CPU cores",
     policy_name=POLICY_NAME,
     build_policy=TrainableHierMem,
-    policy=HierMemTrainConfig(),
+    # the best of docs/hiermem_runs.md (run 3): 48 px, a prompt without fixed words, R-Nav instructions
+    # and the follower's own rollouts served, 4000 steps of 2 chunks (~15 min at one thread)
+    policy=HierMemTrainConfig(system_prompt="", task_text="", question_text=""),
     build_data=build_data,
-    data=HierMemDataConfig(),
-    train=TrainConfig(steps=3000, batch_size=4, lr=1e-3, weight_decay=0.01, warmup_steps=50, min_lr_ratio=0.05,
+    data=HierMemDataConfig(sources="rnav", serve_noisy=False),
+    train=TrainConfig(steps=4000, batch_size=2, lr=1e-3, weight_decay=0.01, warmup_steps=100, min_lr_ratio=0.05,
                       clip_norm=1.0, checkpoint_every=500, keep_checkpoints=2, eval_every=500, eval_batches=8),
     evaluate=evaluate,
 )
