@@ -50,7 +50,12 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, tmp_path, capsys,
     if case == "unknown recipe":
         recipe, words = "toy-gpu", ["unknown recipe 'toy-gpu'", "toy-cpu"]
     elif case == "unbuilt recipe":
-        recipe, words = "hiermem-cpu", ["recipe 'hiermem-cpu' is not built"]
+        # a listed recipe whose module is not in this install (every shipped recipe is built now)
+        from navmem.train import recipe as recipe_table
+
+        request.getfixturevalue("monkeypatch").setitem(
+            recipe_table.RECIPES, "ghost-cpu", ("navmem.train.recipes.ghost_cpu", "a recipe not built here"))
+        recipe, words = "ghost-cpu", ["recipe 'ghost-cpu' is not built"]
     elif case == "unknown key":
         extra, words = _sets("train.stepz=3"), ["train.stepz", "unknown key", "train.steps"]
     elif case == "wrong type":
