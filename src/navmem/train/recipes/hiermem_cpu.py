@@ -111,7 +111,6 @@ def closed_loop(checkpoint: Path, episodes: Path, out: Path, workers: int) -> di
 
 def evaluate(policy: Any, ctx: EvalContext) -> dict[str, Any]:
     """Closed-loop SR/SPL on val_unseen episodes (module doc), and the held-out action accuracy."""
-    import torch
     from accelerate.utils import send_to_device
 
     from navmem.train.batches import fixed_batches
@@ -136,7 +135,6 @@ def evaluate(policy: Any, ctx: EvalContext) -> dict[str, Any]:
         return out
     step = latest.resolve().name
     episodes = eval_episodes(cfg, ctx.run_dir / "eval" / "episodes")
-    torch.set_grad_enabled(False)
     out["closed_loop"] = closed_loop(latest, episodes, ctx.run_dir / "eval" / f"closed_loop_{step}", cfg.eval_workers)
     return out
 
