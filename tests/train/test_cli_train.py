@@ -16,7 +16,7 @@ def _sets(*items: str) -> list[str]:
 def test_list_prints_one_line_per_recipe(capsys):
     assert main(["train", "--list"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert [ln.split()[0] for ln in lines] == ["toy-cpu", "hiermem-cpu"]
+    assert [ln.split()[0] for ln in lines] == ["toy-cpu", "hiermem-cpu", "hiermem-7b", "hiermem-0.5b"]
 
 
 def test_a_run_through_the_cli(action_data, tmp_path, capsys):
@@ -50,7 +50,12 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, tmp_path, capsys,
     if case == "unknown recipe":
         recipe, words = "toy-gpu", ["unknown recipe 'toy-gpu'", "toy-cpu"]
     elif case == "unbuilt recipe":
-        recipe, words = "hiermem-cpu", ["recipe 'hiermem-cpu' is not built"]
+        # a listed recipe whose module is not in this install (every shipped recipe is built now)
+        from navmem.train import recipe as recipe_table
+
+        request.getfixturevalue("monkeypatch").setitem(
+            recipe_table.RECIPES, "ghost-cpu", ("navmem.train.recipes.ghost_cpu", "a recipe not built here"))
+        recipe, words = "ghost-cpu", ["recipe 'ghost-cpu' is not built"]
     elif case == "unknown key":
         extra, words = _sets("train.stepz=3"), ["train.stepz", "unknown key", "train.steps"]
     elif case == "wrong type":
