@@ -37,7 +37,6 @@ from the same episodes (read back with `bc_episodes`) and a policy.
 from __future__ import annotations
 
 import dataclasses
-import inspect
 import json
 import math
 from collections import Counter
@@ -53,7 +52,7 @@ from navmem.data.moveto import FOLLOWER_STEP_CAP, split_of
 from navmem.data.shard import EPISODE_COLUMNS, Shard
 from navmem.data.validate import FILTERS
 from navmem.errors import NavmemError
-from navmem.scene.house import scene_id_for_seed, seed_from_scene_id
+from navmem.scene.house import seed_from_scene_id
 from navmem.sim.base import Action, AgentState, Observation, SimConfig
 from navmem.sim.follower import ShortestPathFollower
 from navmem.tasks.episode import Episode
@@ -299,11 +298,8 @@ def generate_shard(scene_id: str, config: BcConfig, sim: Any) -> Shard:
     """One house's behaviour-cloning data (module doc): vlmb's kept episodes, rolled out by the follower."""
     if not isinstance(config, BcConfig):
         raise NavmemError(f"bc pipeline takes a BcConfig, got {type(config).__name__}")
-    if isinstance(scene_id, (int, np.integer)) and not isinstance(scene_id, bool):
-        scene_id = scene_id_for_seed(int(scene_id))  # the generation driver of before scene ids passes seeds
-    scene_id = str(scene_id)
-    source_shard = _vlmb_shard(scene_id, config.vlmb_config(), sim)
-    shard = _new_shard(scene_id)
+    source_shard = vlmb.generate_shard(scene_id, config.vlmb_config(), sim)
+    shard = Shard(scene_id=scene_id)
     shard.rejected.update(source_shard.rejected)
     for row in source_shard.episodes:
         item = _bc_episode_of_vlmb_row(row)
@@ -333,8 +329,8 @@ def dagger_shard(
     default_rng([seed, house, round, k]), so a round depends only on its arguments.
     """
     beta = dagger_beta(p, round_index)
-    shard = _new_shard(str(scene_id))
-    house = seed_from_scene_id(str(scene_id))
+    shard = Shard(scene_id=scene_id)
+    house = seed_from_scene_id(scene_id)
     k = 0
     for item in episodes:
         if item.episode.scene_id != scene_id:
@@ -389,8 +385,6 @@ def add_rollout(shard: Shard, rollout: Rollout, item: BcEpisode, sources: Sequen
     }
     row = {"episode_id": eid, "scene_id": item.episode.scene_id, "split": split, "pipeline": PIPELINE,
            "instruction": item.instructions[sources[0]], "num_steps": n, "info_json": json.dumps(info, sort_keys=True)}
-    if "house_seed" in EPISODE_COLUMNS:  # the table loses this column with the scene-id contract
-        row["house_seed"] = seed_from_scene_id(item.episode.scene_id)
     shard.episodes.append({c: row[c] for c in EPISODE_COLUMNS})
     for t, (state, executed) in enumerate(zip(rollout.states, rollout.executed)):
         x, y, z = (float(v) for v in state.position)
@@ -419,20 +413,6 @@ def _bc_episode_of_vlmb_row(row: dict[str, Any]) -> BcEpisode:
     info = json.loads(row["info_json"])
     check_trainable(episode)
     return BcEpisode(episode, {"rnav": str(info["base_instruction"]), "vlmb": episode.instruction})
-
-
-def _vlmb_shard(scene_id: str, config: vlmb.VlmbConfig, sim: Any) -> Shard:
-    # The samplers move from house seeds to scene ids (the sim/ and data/ refactor); call whichever
-    # the installed vlmb pipeline takes, so this module works on both sides of that change.
-    first = next(iter(inspect.signature(vlmb.generate_shard).parameters))
-    return vlmb.generate_shard(scene_id if first == "scene_id" else seed_from_scene_id(scene_id), config, sim)
-
-
-def _new_shard(scene_id: str) -> Shard:
-    # Likewise `Shard` trades `house_seed: int` for `scene_id: str`.
-    if "scene_id" in {f.name for f in fields(Shard)}:
-        return Shard(scene_id=scene_id)  # type: ignore[call-arg]
-    return Shard(seed_from_scene_id(scene_id))
 
 
 def shard_counts(shard: Shard) -> dict[str, Any]:

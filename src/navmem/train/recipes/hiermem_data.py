@@ -22,7 +22,6 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
-import os
 import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -33,6 +32,7 @@ import numpy as np
 from torch.utils.data import Dataset
 
 from navmem.errors import NavmemError
+from navmem.files import atomic_write_bytes, atomic_write_json
 
 FORMAT = 1
 NON_STOP = (1, 2, 3)  # MOVE_FORWARD, TURN_LEFT, TURN_RIGHT: a random perturbation never stops
@@ -159,9 +159,7 @@ def _write_house(path: Path, shard: dict[str, Any]) -> None:
     meta = json.dumps({"samples": shard["samples"], "episodes": shard["episodes"], "rejected": shard["rejected"]})
     buf = io.BytesIO()
     np.savez(buf, meta=np.frombuffer(meta.encode(), dtype=np.uint8), **arrays)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_bytes(buf.getvalue())
-    os.replace(tmp, path)
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def _read_house(path: Path) -> dict[str, Any]:
@@ -177,7 +175,7 @@ def _read_house(path: Path) -> dict[str, Any]:
 def generate_cache(config: HierMemDataConfig, image_size: int, root: Path, log: Any = None) -> Path:
     """Generate (or finish) the cached data of `config` under `root`; returns `root`."""
     from navmem.cli.episodes import parse_house_range
-    from navmem.sim.embedded import EmbeddedSimulator
+    from navmem.sim.embedded import embedded_factory
 
     root = Path(root)
     record = config.generation_record(image_size)
@@ -193,8 +191,8 @@ def generate_cache(config: HierMemDataConfig, image_size: int, root: Path, log: 
     gen = root / "meta" / "generation.json"
     if gen.is_file() and json.loads(gen.read_text()) != record:
         raise NavmemError(f"{root}: a half-made cache of another data config; choose a new --out")
-    _atomic_json(gen, record)
-    sim = EmbeddedSimulator(config.bc().sim_config())
+    atomic_write_json(gen, record)
+    sim = embedded_factory(config.bc().sim_config())()
     counts = {"episodes": 0, "samples": 0, "frames": 0}
     try:
         for i, house in enumerate(houses):
@@ -210,14 +208,8 @@ def generate_cache(config: HierMemDataConfig, image_size: int, root: Path, log: 
         counts["episodes"] += len(shard["episodes"])
         counts["samples"] += len(shard["samples"])
         counts["frames"] += sum(len(v) for v in shard["frames"].values())
-    _atomic_json(info, {"generation": record, "houses": houses, "counts": counts})
+    atomic_write_json(info, {"generation": record, "houses": houses, "counts": counts})
     return root
-
-
-def _atomic_json(path: Path, payload: Any) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(payload, indent=2, sort_keys=True))
-    os.replace(tmp, path)
 
 
 def is_cache(root: Path) -> bool:
