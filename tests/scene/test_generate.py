@@ -338,3 +338,10 @@ def test_scene_seed_keeps_house_seeds_and_hashes_other_ids() -> None:
     assert split_of("house_00004") == split_of(4) == "val_unseen" and split_of("house_00003") == "train"
     with pytest.raises(NavmemError, match="scene id must be a non-empty string"):
         scene_seed("")
+
+
+def test_a_room_exactly_as_wide_as_a_free_item_needs_does_not_crash_the_generator() -> None:
+    # house 272 has such a room: the interior minus the margins rounded to a hair below zero, and
+    # rng.uniform(low, high) raised "high - low < 0"
+    house = generate_house(272)
+    assert house.objects

@@ -306,7 +306,8 @@ def _floor_candidate(rng: np.random.Generator, room: Room, spec: CategorySpec, s
     if spec.placement == "free":
         ix0, iz0, ix1, iz1 = _interior(room)
         m = FREE_MARGIN + max(w, d) / 2
-        if ix1 - ix0 < 2 * m or iz1 - iz0 < 2 * m:
+        # the second test catches a room exactly 2m wide, where rounding can still leave high < low
+        if ix1 - ix0 < 2 * m or iz1 - iz0 < 2 * m or ix1 - m < ix0 + m or iz1 - m < iz0 + m:
             return None
         x, z = float(rng.uniform(ix0 + m, ix1 - m)), float(rng.uniform(iz0 + m, iz1 - m))
         if spec.name == "armchair":  # face the middle of the room
