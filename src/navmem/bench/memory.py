@@ -108,7 +108,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--distinct-frames", type=int, default=4, help="real frames encoded per rate, then cycled")
     parser.add_argument("--seed", type=int, default=0, help="model weights and frames")
     parser.add_argument("--device", default="auto", help="cpu, cuda or auto")
-    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default on CPU: 1, see run())")
     parser.add_argument("--quick", action="store_true", help=f"frames {QUICK_FRAMES} at rate 16 only")
     parser.add_argument("--json", action="store_true", help="one JSON line per cell, then a summary line")
 
@@ -414,8 +414,12 @@ def run(args: argparse.Namespace) -> int:
         device = torch.device(args.device)
     if device.type == "cuda" and not torch.cuda.is_available():
         raise NavmemError("--device cuda asked for, but no CUDA device is available")
-    if args.threads is not None:
-        torch.set_num_threads(max(1, args.threads))
+    # One intra-op thread on CPU unless asked: with torch's default of one thread per core, a core
+    # busy with anything else leaves OpenMP's threads spinning at each barrier, and a 200-frame
+    # decision took 0.77 s instead of 0.06 s on a 2-core machine with one core loaded.
+    threads = args.threads if args.threads is not None else (1 if device.type == "cpu" else None)
+    if threads is not None:
+        torch.set_num_threads(max(1, threads))
     cells: list[Cell] = []
     paired: dict[str, Any] = {}
     for rate in rates:
@@ -429,6 +433,7 @@ def run(args: argparse.Namespace) -> int:
                 print(json.dumps(cell.json_line()), flush=True)
         del bench
     summary = summarise(cells, paired)
+    summary["threads"] = torch.get_num_threads()
     if args.json:
         print(json.dumps(summary), flush=True)
     else:
