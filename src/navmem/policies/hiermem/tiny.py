@@ -43,17 +43,30 @@ _CORPUS = (
 )
 
 
+def _scene_words() -> str:
+    """Every word an instruction can name: the house generator's categories, rooms, colours and materials.
+
+    In the corpus, so that each becomes one or two whole tokens as in Qwen2's real vocabulary. Split
+    into bytes ("Ġs i d e bo ar d"), a category is a spelling puzzle that a 2-layer random LM must
+    solve before it can ground it (docs/hiermem_runs.md, run 4).
+    """
+    from navmem.scene.categories import CATEGORIES, COLORS, MATERIALS, ROOM_KINDS
+
+    names = [*CATEGORIES, *ROOM_KINDS, *COLORS, *MATERIALS]
+    return " ".join(f"the {n}" for n in names)
+
+
 @functools.lru_cache(maxsize=4)
 def _tokenizer_json(vocab_size: int) -> str:
     """The serialised backend tokenizer (cached: BPE training is deterministic, but not free)."""
-    tok = train_qwen2_bpe([_CORPUS] * 4, vocab_size, QWEN_SPECIAL_TOKENS)
+    tok = train_qwen2_bpe([_CORPUS] * 4 + [_scene_words()] * 8, vocab_size, QWEN_SPECIAL_TOKENS)
     tok.add_special_tokens(list(LLAVA_TOKENS))
     # whole-word tokens, so the four action logits are four single tokens as in Qwen2's real vocabulary
     tok.add_tokens(list(ACTION_WORDS))
     return tok.to_str()
 
 
-def tiny_tokenizer(vocab_size: int = 420) -> PreTrainedTokenizerFast:
+def tiny_tokenizer(vocab_size: int = 1024) -> PreTrainedTokenizerFast:
     """An offline tokenizer with Qwen's chat tokens, `<image>` / `<video>` and the action words."""
     from tokenizers import Tokenizer
     from transformers import PreTrainedTokenizerFast
