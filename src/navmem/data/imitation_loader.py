@@ -156,7 +156,10 @@ class ImitationDataset(Dataset):
                                   "(not a bc dataset?)")
             rows.append({"sample_id": cols["sample_id"][i], "episode_id": cols["episode_id"][i],
                          "instruction": str(cols["instruction"][i]), "memory": memory, "action": int(action),
-                         "inflection": bool(extra["inflection"])})
+                         "inflection": bool(extra["inflection"]),
+                         # where the goal is in the current frame (auxiliary targets; older data lacks them)
+                         "target_fraction": extra.get("target_fraction"), "target_x": extra.get("target_x"),
+                         "category_grid": extra.get("category_grid")})
         if not rows:
             raise NavmemError(f"no imitation samples of pipeline(s) {list(pipelines)} to serve"
                               + (f" in splits {list(splits)}" if splits is not None else ""))
@@ -213,6 +216,9 @@ class ImitationDataset(Dataset):
             "weight": row["weight"],
             "frame_ids": [(eid, int(f)) for f in memory],
             "frames": [frames[int(f)] for f in memory],
+            "target_fraction": row["target_fraction"],
+            "target_x": row["target_x"],
+            "category_grid": row["category_grid"],
         }
 
 

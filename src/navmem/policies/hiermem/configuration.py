@@ -22,6 +22,22 @@ so the table is bounded (W + 1 + slots rows) however long the episode; s is 0 fo
 long-term tokens. The newline token LLaVA-OneVision appends after the short-term frames is a separator,
 not a frame's token, and gets neither.
 
+**Auxiliary target head** (training only; `aux_target_bins` > 0): a linear head on the same last
+hidden state as the action logits classifies where the goal object is in the current frame — not
+in view, or in which of `aux_target_bins` equal column bins its pixels' mean lies — from the
+simulator's instance masks (`navmem.data.imitation.target_view`), weighted by `aux_weight` in the
+loss. A random vision tower gets a dense grounding signal from it ("which of the things in view does
+the instruction name, and where") that the sparse action labels give only indirectly. Inference
+never reads it.
+
+**Auxiliary semantic head** (training only; `aux_semantic_weight` > 0): a linear head on each
+current-frame visual token, before the language model, classifies the semantic class (nothing, one
+of the house generator's furniture categories, wall, door, floor, ceiling) that dominates the
+token's cell (`navmem.data.imitation.category_grid`). It teaches a random tower what things look
+like with a label per token rather than one per frame. With `aux_semantic_tied` the classes are
+scored against the LM's own word embeddings of their names, which puts a visual token and the word
+that names it in one space.
+
 The answer is one of the four actions, read from the logits of four single-token words at the
 assistant's first position, in `navmem.sim.base.Action` order (STOP, MOVE_FORWARD, TURN_LEFT,
 TURN_RIGHT), so label k is `int(Action)`.
@@ -63,10 +79,14 @@ class HierMemConfig:
     system_prompt: str = SYSTEM_PROMPT
     task_text: str = TASK_TEXT
     question_text: str = QUESTION_TEXT
+    aux_target_bins: int = 0  # 0: no auxiliary target head (module doc)
+    aux_weight: float = 0.5
+    aux_semantic_weight: float = 0.0  # 0: no auxiliary semantic head (module doc)
+    aux_semantic_tied: bool = False  # classify by the class names' own word embeddings (modeling.SemanticHead)
 
     def __post_init__(self) -> None:
         """Refuse impossible settings with a one-line message naming the field."""
-        for name in ("window", "long_term"):
+        for name in ("window", "long_term", "aux_target_bins"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise NavmemError(f"hiermem config: {name} must be an int >= 0, got {value!r}")
@@ -80,10 +100,22 @@ class HierMemConfig:
             raise NavmemError(f"hiermem config: aggregator must be one of {AGGREGATORS}, got {self.aggregator!r}")
         if not isinstance(self.frame_size, int) or self.frame_size < 1:
             raise NavmemError(f"hiermem config: frame_size must be an int >= 1, got {self.frame_size!r}")
+        for name in ("aux_weight", "aux_semantic_weight"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not 0.0 <= float(value) < float("inf"):
+                raise NavmemError(f"hiermem config: {name} must be a number >= 0, got {value!r}")
+            object.__setattr__(self, name, float(value))
         words = tuple(self.action_words)
         if len(words) != 4 or len(set(words)) != 4 or not all(isinstance(w, str) and w for w in words):
             raise NavmemError(f"hiermem config: action_words must be 4 distinct words, got {self.action_words!r}")
         object.__setattr__(self, "action_words", words)
+
+    @property
+    def semantic_classes(self) -> int:
+        """Classes of the auxiliary semantic head (`navmem.data.imitation.semantic_classes`)."""
+        from navmem.data.imitation import semantic_classes
+
+        return len(semantic_classes())
 
     @property
     def num_slots(self) -> int:

@@ -21,6 +21,7 @@ Each distinct frame of a batch goes through the vision tower once (the collator 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -52,6 +53,35 @@ class SlotMLP(nn.Module):
         return mean + self.fc2(F.gelu(self.fc1(mean)))
 
 
+class SemanticHead(nn.Module):
+    """Per-token semantic classes from visual features: a linear layer, or tied to the class names' word embeddings.
+
+    Tied (`aux_semantic_tied`), class c's logit is s · cos(feature, mean embedding of c's name
+    tokens) + b_c, so training it pulls a visual token of a bench towards the LM's own embedding of
+    the word "bench": the instruction's word and the thing it names start out close, which is the
+    match the policy's attention has to find.
+    """
+
+    def __init__(self, dim: int, classes: int, name_ids: Tensor | None = None) -> None:
+        """`name_ids` (classes, L) token ids of the class names, right-padded with -1, when tied."""
+        super().__init__()
+        self.linear = nn.Linear(dim, classes) if name_ids is None else None
+        if name_ids is not None:
+            self.register_buffer("name_ids", name_ids.clamp(min=0), persistent=False)
+            self.register_buffer("name_mask", (name_ids >= 0).float(), persistent=False)
+            self.log_scale = nn.Parameter(torch.tensor(math.log(10.0)))
+            self.bias = nn.Parameter(torch.zeros(classes))
+
+    def forward(self, features: Tensor, word_embeddings: nn.Embedding) -> Tensor:
+        """(..., D) features -> (..., classes) logits."""
+        if self.linear is not None:
+            return self.linear(features)
+        names = word_embeddings(self.name_ids) * self.name_mask[..., None]
+        names = names.sum(1) / self.name_mask.sum(1, keepdim=True)
+        cos = F.normalize(features.float(), dim=-1) @ F.normalize(names.float(), dim=-1).T
+        return self.log_scale.exp() * cos + self.bias
+
+
 class HierMemPolicy(nn.Module):
     """LLaVA-OneVision + short/long-term memory + temporal/segment embeddings → four action logits."""
 
@@ -79,6 +109,12 @@ class HierMemPolicy(nn.Module):
             time_rows = config.time_table_size
             self.time_embedding = _zero_embedding(time_rows, dim, dtype) if config.temporal_embedding else None
             self.segment_embedding = _zero_embedding(2, dim, dtype) if config.segment_embedding else None
+            bins = config.aux_target_bins
+            self.target_head = nn.Linear(dim, bins + 1).to(dtype) if bins else None
+            self.semantic_head = None
+            if config.aux_semantic_weight > 0:
+                names = _class_name_ids(processor.tokenizer) if config.aux_semantic_tied else None
+                self.semantic_head = SemanticHead(dim, config.semantic_classes, names).to(dtype)
         self.register_buffer("action_ids", torch.tensor(processor.action_token_ids, dtype=torch.long), persistent=False)
         self._slot_mlp_used = False
         self.apply_trainable()
@@ -87,7 +123,9 @@ class HierMemPolicy(nn.Module):
     def parts(self) -> dict[str, list[nn.Module | nn.Parameter]]:
         """The four parameter groups by name (PART_NAMES): what is frozen or trained together."""
         inner = self.llava.model
-        memory = [m for m in (self.slot_mlp, self.time_embedding, self.segment_embedding) if m is not None]
+        # the modules the seed adds to LLaVA-OneVision (and the training-only auxiliary head)
+        added = (self.slot_mlp, self.time_embedding, self.segment_embedding, self.target_head, self.semantic_head)
+        memory = [m for m in added if m is not None]
         return {
             "vision_tower": [inner.vision_tower],
             "projector": [inner.multi_modal_projector, inner.image_newline],
@@ -224,6 +262,10 @@ class HierMemPolicy(nn.Module):
     # ---- forward -------------------------------------------------------------------------------
     def embed(self, batch: Mapping[str, Any]) -> Tensor:
         """`inputs_embeds` (B, L, D): text embeddings with the memory's tokens at their placeholders."""
+        return self._embed(batch)[0]
+
+    def _embed(self, batch: Mapping[str, Any]) -> tuple[Tensor, Tensor]:
+        """`embed`'s result and the batch's per-frame token features (U, S', D) it was built from."""
         ids = batch["input_ids"].to(self.action_ids.device)
         frame_index = batch["frame_index"]
         if len(frame_index) != ids.shape[0]:
@@ -246,15 +288,27 @@ class HierMemPolicy(nn.Module):
                 if values.shape[0]:
                     row = row.index_put((positions,), values.to(row.dtype))
             rows.append(row)
-        return torch.stack(rows)
+        return torch.stack(rows), features
 
     def _hidden(self, batch: Mapping[str, Any]) -> Tensor:
-        embeds = self.embed(batch)
+        return self._hidden_and_features(batch)[0]
+
+    def _hidden_and_features(self, batch: Mapping[str, Any]) -> tuple[Tensor, Tensor]:
+        embeds, features = self._embed(batch)
         mask = batch.get("attention_mask")
         out = self.llava.model.language_model(
             inputs_embeds=embeds, attention_mask=None if mask is None else mask.to(embeds.device), use_cache=False
         )
-        return out.last_hidden_state
+        return out.last_hidden_state, features
+
+    def last_hidden(self, batch: Mapping[str, Any]) -> Tensor:
+        """(B, D) the LM's last hidden state at each row's last prompt token (where the answer is read)."""
+        return self._last_hidden_and_features(batch)[0]
+
+    def _last_hidden_and_features(self, batch: Mapping[str, Any]) -> tuple[Tensor, Tensor]:
+        hidden, features = self._hidden_and_features(batch)
+        last = batch["last_index"].to(hidden.device)
+        return hidden[torch.arange(hidden.shape[0], device=hidden.device), last], features
 
     def action_head(self, hidden: Tensor) -> Tensor:
         """Hidden states (..., D) → the four action logits (..., 4), rows of the LM head."""
@@ -266,9 +320,7 @@ class HierMemPolicy(nn.Module):
 
     def action_logits(self, batch: Mapping[str, Any]) -> Tensor:
         """(B, 4) logits of the actions, in `Action` order, at each row's last prompt token."""
-        hidden = self._hidden(batch)
-        last = batch["last_index"].to(hidden.device)
-        return self.action_head(hidden[torch.arange(hidden.shape[0], device=hidden.device), last])
+        return self.action_head(self.last_hidden(batch))
 
     def sequence_logits(self, batch: Mapping[str, Any]) -> Tensor:
         """(B, L, vocab) logits over the whole prompt (what the parity test compares with stock)."""
@@ -294,21 +346,73 @@ class HierMemPolicy(nn.Module):
         if "actions" not in batch:
             raise NavmemError("batch has no 'actions': the samples need an 'action' label to compute a loss")
         self._slot_mlp_used = False
-        logits = self.action_logits(batch).float()
+        hidden, features = self._last_hidden_and_features(batch)
+        logits = self.action_head(hidden).float()
         labels = batch["actions"].to(logits.device)
         weights = batch.get("weights")
         weights = None if weights is None else weights.to(logits.device, torch.float32)
         loss = weighted_action_loss(logits, labels, weights, batch.get("episode_ids"))
+        if self.target_head is not None and torch.is_grad_enabled():
+            loss = loss + self.config.aux_weight * self.target_loss(hidden, batch)
+        if self.semantic_head is not None and torch.is_grad_enabled():
+            loss = loss + self.config.aux_semantic_weight * self.semantic_loss(features, batch)
         if self.slot_mlp is not None and not self._slot_mlp_used and torch.is_grad_enabled():
             # a batch of short histories leaves the aggregator unused; a zero-valued term keeps its
             # gradients defined so DDP's all-reduce sees every parameter every step
             loss = loss + 0.0 * sum(p.sum() for p in self.slot_mlp.parameters() if p.requires_grad)
         return loss
 
+    def target_loss(self, hidden: Tensor, batch: Mapping[str, Any]) -> Tensor:
+        """Cross-entropy of the auxiliary target head (configuration doc); zero without labels.
+
+        Rows labelled -1 (no target record) are ignored. The zero-valued term keeps the head's
+        gradients defined on a batch without labels, as DDP needs.
+        """
+        assert self.target_head is not None
+        logits = self.target_head(hidden).float()
+        bins = batch.get("target_bins")
+        zero = 0.0 * sum(p.sum() for p in self.target_head.parameters())
+        if bins is None:
+            return zero
+        bins = bins.to(logits.device)
+        if not bool((bins >= 0).any()):
+            return zero
+        return F.cross_entropy(logits, bins, ignore_index=-1) + zero
+
+    def semantic_loss(self, features: Tensor, batch: Mapping[str, Any]) -> Tensor:
+        """Cross-entropy of the dense semantic head on each sample's current-frame tokens (configuration doc).
+
+        `features` are the batch's per-frame tokens (U, g², D) in the pooled grid's row-major order;
+        `semantic_grids` (B, g, g) their classes. Zero-valued, with defined gradients, without labels.
+        """
+        assert self.semantic_head is not None
+        zero = 0.0 * sum(p.sum() for p in self.semantic_head.parameters())
+        grids = batch.get("semantic_grids")
+        if grids is None:
+            return zero
+        current = torch.stack([ix[-1] for ix in batch["frame_index"]]).to(features.device)
+        logits = self.semantic_head(features[current], self.llava.get_input_embeddings()).float()  # (B, g², C)
+        labels = grids.to(features.device).reshape(grids.shape[0], -1)
+        keep = (labels >= 0).all(dim=1)
+        if not bool(keep.any()):
+            return zero
+        return F.cross_entropy(logits[keep].reshape(-1, logits.shape[-1]), labels[keep].reshape(-1)) + zero
+
     def predict(self, batch: Mapping[str, Any]) -> Tensor:
         """(B,) argmax actions as `Action` values."""
         with torch.no_grad():
             return self.action_logits(batch).argmax(dim=-1)
+
+
+def _class_name_ids(tokenizer: Any) -> Tensor:
+    """(classes, L) token ids of " <class name>" per semantic class, right-padded with -1."""
+    from navmem.data.imitation import semantic_classes
+
+    rows = [tokenizer(" " + name, add_special_tokens=False)["input_ids"] for name in semantic_classes()]
+    out = torch.full((len(rows), max(len(r) for r in rows)), -1, dtype=torch.long)
+    for i, r in enumerate(rows):
+        out[i, : len(r)] = torch.tensor(r, dtype=torch.long)
+    return out
 
 
 def _zero_embedding(rows: int, dim: int, dtype: torch.dtype) -> nn.Embedding:

@@ -38,7 +38,7 @@ from torch import Tensor
 
 from navmem.errors import NavmemError
 from navmem.policies.hiermem.configuration import HierMemConfig
-from navmem.policies.hiermem.layout import HistoryLayout, history_layout, tokens_per_frame
+from navmem.policies.hiermem.layout import HistoryLayout, history_layout, pooled_side, tokens_per_frame
 
 PROMPT_TEMPLATE = (
     "<|im_start|>system\n{system}<|im_end|>\n<|im_start|>user\n{task}{instruction}\n"
@@ -216,6 +216,14 @@ class HierMemProcessor:
         batch["weights"] = torch.tensor(weights, dtype=torch.float32)
         if all("episode_id" in s for s in samples):
             batch["episode_ids"] = [str(s["episode_id"]) for s in samples]
+        bins = self.config.aux_target_bins
+        if bins and any(s.get("target_fraction") is not None for s in samples):
+            batch["target_bins"] = torch.tensor(
+                [target_bin(s.get("target_fraction"), s.get("target_x"), bins) for s in samples], dtype=torch.long)
+        if self.config.aux_semantic_weight > 0 and any(s.get("category_grid") for s in samples):
+            side = pooled_side(self.image_size, self.patch_size)
+            batch["semantic_grids"] = torch.from_numpy(
+                np.stack([pool_category_grid(s.get("category_grid"), side) for s in samples]))
         return batch
 
     __call__ = collate
@@ -237,6 +245,45 @@ class HierMemProcessor:
             return PreTrainedTokenizerFast.from_pretrained(str(path), local_files_only=True)
         except (OSError, ValueError, json.JSONDecodeError) as exc:
             raise NavmemError(f"{path}: unreadable tokenizer ({type(exc).__name__})") from None
+
+
+TARGET_MIN_FRACTION = 5e-4  # of the frame: 8 pixels of a 128² render; fewer reads as "not in view"
+
+
+def target_bin(fraction: float | None, x: float | None, bins: int) -> int:
+    """The auxiliary head's class: 0 the goal is not in view, 1..bins the column bin of its centre.
+
+    -1 (ignored by the loss) when the sample has no target record.
+    """
+    if fraction is None:
+        return -1
+    if float(fraction) < TARGET_MIN_FRACTION or x is None:
+        return 0
+    return 1 + min(bins - 1, max(0, int((float(x) + 1.0) / 2.0 * bins)))
+
+
+def pool_category_grid(grid_hex: str | None, side: int) -> np.ndarray:
+    """A sample's `category_grid` (hex of GRID² classes) pooled to the token grid: (side, side) int64.
+
+    Each token's class is the most frequent furniture class among its cells, else the most frequent
+    structure class (as `category_grid` decides a cell). -1 everywhere (ignored) without a grid.
+    """
+    from navmem.data.imitation import GRID, STRUCTURE_CLASSES, semantic_classes
+
+    if not grid_hex:
+        return np.full((side, side), -1, np.int64)
+    if GRID % side:
+        raise NavmemError(f"aux_semantic_weight: the token grid side {side} does not divide the label grid {GRID}")
+    cells = np.frombuffer(bytes.fromhex(grid_hex), np.uint8).astype(np.int64).reshape(GRID, GRID)
+    n, k = len(semantic_classes()), GRID // side
+    blocks = cells.reshape(side, k, side, k).transpose(0, 2, 1, 3).reshape(side * side, k * k)
+    counts = np.zeros((side * side, n), np.int64)
+    np.add.at(counts, (np.repeat(np.arange(side * side), k * k), blocks.ravel()), 1)
+    first_structure = n - len(STRUCTURE_CLASSES)
+    furniture, structure = counts[:, 1:first_structure], counts[:, first_structure:]
+    best = np.where(furniture.max(1) > 0, 1 + furniture.argmax(1),
+                    np.where(structure.max(1) > 0, first_structure + structure.argmax(1), 0))
+    return best.reshape(side, side)
 
 
 def _frame_key(frame: Any) -> bytes:

@@ -29,7 +29,8 @@ POLICY_NAME = "hiermem"
 TRAIN_MANIFEST = "checkpoint.json"  # what marks a `navmem train` checkpoint directory
 _HIERMEM_FIELDS = ("window", "long_term", "long_term_unit", "slot_grid", "aggregator", "temporal_embedding",
                    "segment_embedding", "train_vision_tower", "train_projector", "train_language_model",
-                   "system_prompt", "task_text", "question_text")
+                   "system_prompt", "task_text", "question_text", "aux_target_bins", "aux_weight",
+                   "aux_semantic_weight", "aux_semantic_tied")
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,11 @@ class HierMemTrainConfig:
     system_prompt: str = SYSTEM_PROMPT
     task_text: str = TASK_TEXT
     question_text: str = QUESTION_TEXT
+    # the auxiliary "where is the goal in this frame" head (HierMemConfig's doc); 0 bins = off
+    aux_target_bins: int = 0
+    aux_weight: float = 0.5
+    aux_semantic_weight: float = 0.0  # the per-token semantic head (HierMemConfig's doc); 0 = off
+    aux_semantic_tied: bool = False
     # the tiny model (ignored with a stock base)
     image_size: int = 48
     patch_size: int = 8

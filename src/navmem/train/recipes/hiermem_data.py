@@ -34,7 +34,7 @@ from torch.utils.data import Dataset
 from navmem.errors import NavmemError
 from navmem.files import atomic_write_bytes, atomic_write_json
 
-FORMAT = 1
+FORMAT = 2  # 2: samples carry the auxiliary target and semantic-grid labels
 NON_STOP = (1, 2, 3)  # MOVE_FORWARD, TURN_LEFT, TURN_RIGHT: a random perturbation never stops
 
 
@@ -56,6 +56,7 @@ class HierMemDataConfig:
     sources: str = "all"  # instruction sources served: all (what was generated), rnav or vlmb
     serve_noisy: bool = True  # serve the noise-injected rollouts (False: the follower's own only)
     seed: int = 0
+    workers: int = 2  # generation processes (one simulator each); the data does not depend on it
     # the closed-loop evaluation at the end of the run (navmem.eval on val_unseen houses)
     eval_houses: str = "0:100"
     eval_per_house: int = 2
@@ -68,7 +69,7 @@ class HierMemDataConfig:
         for name in ("houses", "eval_houses"):
             if len(parse_house_range(getattr(self, name))) == 0:
                 raise NavmemError(f"data.{name} {getattr(self, name)!r} selects no house")
-        for name in ("episodes_per_house", "chunk", "render_size", "eval_workers"):
+        for name in ("episodes_per_house", "chunk", "render_size", "eval_workers", "workers"):
             if int(getattr(self, name)) < 1:
                 raise NavmemError(f"data.{name} must be >= 1, got {getattr(self, name)!r}")
         if self.noisy_rollouts < 0 or self.eval_per_house < 0 or self.max_history < 0:
@@ -175,7 +176,9 @@ def _read_house(path: Path) -> dict[str, Any]:
 def generate_cache(config: HierMemDataConfig, image_size: int, root: Path, log: Any = None) -> Path:
     """Generate (or finish) the cached data of `config` under `root`; returns `root`."""
     from navmem.cli.episodes import parse_house_range
+    from navmem.scene.house import scene_id_for_seed
     from navmem.sim.embedded import embedded_factory
+    from navmem.workers import EngineConfig, Task, run_tasks
 
     root = Path(root)
     record = config.generation_record(image_size)
@@ -192,17 +195,20 @@ def generate_cache(config: HierMemDataConfig, image_size: int, root: Path, log: 
     if gen.is_file() and json.loads(gen.read_text()) != record:
         raise NavmemError(f"{root}: a half-made cache of another data config; choose a new --out")
     atomic_write_json(gen, record)
-    sim = embedded_factory(config.bc().sim_config())()
     counts = {"episodes": 0, "samples": 0, "frames": 0}
-    try:
-        for i, house in enumerate(houses):
-            path = root / "houses" / f"house_{house:05d}.npz"
-            if not path.is_file():
-                _write_house(path, house_shard(house, config, image_size, sim))
-            if log is not None and (i + 1) % 25 == 0:
-                log(f"hiermem data: {i + 1}/{len(houses)} houses")
-    finally:
-        sim.close()
+    todo = [h for h in houses if not (root / "houses" / f"house_{h:05d}.npz").is_file()]
+    done = [len(houses) - len(todo)]
+
+    def write(task: Task, shard: dict[str, Any]) -> bool:
+        _write_house(root / "houses" / f"house_{task.payload[0]:05d}.npz", shard)
+        done[0] += 1
+        if log is not None and done[0] % 25 == 0:
+            log(f"hiermem data: {done[0]}/{len(houses)} houses")
+        return True
+
+    tasks = [Task(f"house_{h:05d}", scene_id_for_seed(h), (h, config, int(image_size))) for h in todo]
+    engine = EngineConfig(workers=max(1, min(int(config.workers), len(tasks))))
+    run_tasks(tasks, _house_task, embedded_factory(config.bc().sim_config()), engine, write)
     for house in houses:
         shard = _read_house(root / "houses" / f"house_{house:05d}.npz")
         counts["episodes"] += len(shard["episodes"])
@@ -210,6 +216,12 @@ def generate_cache(config: HierMemDataConfig, image_size: int, root: Path, log: 
         counts["frames"] += sum(len(v) for v in shard["frames"].values())
     atomic_write_json(info, {"generation": record, "houses": houses, "counts": counts})
     return root
+
+
+def _house_task(sim: Any, payload: tuple[int, HierMemDataConfig, int]) -> dict[str, Any]:
+    """The worker side of `generate_cache`: one house's shard (module-level, so it pickles)."""
+    house, config, image_size = payload
+    return house_shard(house, config, image_size, sim)
 
 
 def is_cache(root: Path) -> bool:
