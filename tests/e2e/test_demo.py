@@ -30,7 +30,7 @@ def check_demo(out, agents, capsys) -> dict:
 def test_small_demo(tmp_path, capsys):
     out = tmp_path / "demo"
     args = ["demo", "--out", str(out), "--houses", "2", "--per-house", "2", "--chain-houses", "1",
-            "--agents", "random,oracle", "--size", "64", "--report-samples", "1"]
+            "--agents", "random,oracle", "--size", "64", "--report-samples", "1", "--train-minutes", "0"]
     assert main(args) == 0
     summary = check_demo(out, ["random", "oracle"], capsys)
     assert summary["oracle"]["success_rate"] == 1.0
@@ -47,7 +47,7 @@ def test_rerun_after_the_episodes_changed_sets_the_old_run_aside(tmp_path, capsy
     # to mix them, so the demo moves the old run to OUT/stale/ (keeping its files) and reruns.
     out = tmp_path / "demo"
     args = ["demo", "--out", str(out), "--houses", "1", "--per-house", "1", "--chain-houses", "0",
-            "--agents", "oracle", "--size", "48", "--report-samples", "0"]
+            "--agents", "oracle", "--size", "48", "--report-samples", "0", "--train-minutes", "0"]
     assert main(args) == 0
     run_json = out / "oracle" / "run.json"
     config = json.loads(run_json.read_text())
@@ -68,6 +68,28 @@ def test_rerun_after_the_episodes_changed_sets_the_old_run_aside(tmp_path, capsy
     assert sorted(p.name for p in (out / "stale").iterdir()) == ["oracle-0123456789ab"]
 
 
+def test_the_demo_trains_hiermem_cpu_and_evaluates_its_checkpoint_beside_the_baselines(tmp_path, capsys):
+    out = tmp_path / "demo"
+    args = ["demo", "--out", str(out), "--houses", "1", "--per-house", "2", "--chain-houses", "0",
+            "--agents", "oracle", "--report-samples", "1", "--max-steps", "60",
+            "--train-minutes", "0.15", "--train-houses", "5"]
+    assert main(args) == 0
+    check_demo(out, ["oracle", "hiermem"], capsys)
+    run = json.loads((out / "hiermem" / "run.json").read_text())
+    latest = (out / "train" / "checkpoints" / "latest").resolve()
+    assert run["agent"] == "hiermem" and run["checkpoint"] == str(latest)
+    report = (out / "report.md").read_text()
+    assert "## Training (hiermem-cpu)" in report and "train/loss.png" in report
+    assert (out / "train" / "loss.png").is_file()
+    # houses 0-4: the four train-split ones train, house 4 (val_unseen) gives only the held-out loss
+    info = json.loads((out / "train" / "data" / "meta" / "info.json").read_text())
+    assert info["houses"] == [0, 1, 2, 3, 4]
+    # a rerun resumes the training from its checkpoint and leaves the evaluation as it was
+    before = (out / "hiermem" / "results.jsonl").read_bytes()
+    assert main(args) == 0
+    assert (out / "hiermem" / "results.jsonl").read_bytes() == before
+
+
 def test_unknown_agent(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path / "d"), "--agents", "random,nobody"]) == 2
     assert "unknown agent" in capsys.readouterr().err
@@ -78,6 +100,6 @@ def test_unknown_agent(tmp_path, capsys):
 def test_full_demo(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out)]) == 0
-    summary = check_demo(out, ["random", "oracle", "frontier"], capsys)
+    summary = check_demo(out, ["random", "oracle", "frontier", "hiermem"], capsys)
     assert summary["oracle"]["success_rate"] == 1.0
     assert summary["random"]["success_rate"] < summary["frontier"]["success_rate"]

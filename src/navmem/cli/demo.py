@@ -1,9 +1,12 @@
-"""`navmem demo`: move-to episodes in a few unseen houses, three baselines evaluated, one report.
+"""`navmem demo`: move-to episodes in a few unseen houses, three baselines and a trained policy, one report.
 
 It generates single-step and 3-segment move-to episodes in val_unseen houses, evaluates the random,
-oracle and frontier agents into `OUT/<agent>/` (each a normal, resumable `navmem eval` run) and
-writes `OUT/report.md` comparing them. Rerunning resumes: the episodes are regenerated
-deterministically (same bytes), so finished agents are skipped.
+oracle and frontier agents into `OUT/<agent>/` (each a normal, resumable `navmem eval` run), trains
+a short `hiermem-cpu` run into `OUT/train/` (`--train-minutes`, its data from train-split houses,
+so the demo's houses stay unseen) and evaluates its checkpoint as `OUT/hiermem/`, and writes
+`OUT/report.md` comparing them, with the training's loss curve. Rerunning resumes: the episodes are
+regenerated deterministically (same bytes), finished agents are skipped, and the training resumes
+from its last checkpoint (or is skipped when it finished).
 """
 
 from __future__ import annotations
@@ -34,6 +37,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="episode and agent seed (default 0)")
     parser.add_argument("--max-steps", type=int, default=500, help="step budget per episode (default 500)")
     parser.add_argument("--report-samples", type=int, default=4, help="episodes pictured per agent (default 4)")
+    parser.add_argument("--train-minutes", type=float, default=3.0,
+                        help="train hiermem-cpu this long and evaluate it too (default 3; 0 skips it)")
+    parser.add_argument("--train-houses", type=int, default=60,
+                        help="house seeds 0..N-1 whose train-split houses make the training data (default 60)")
+
+
+# The demo's training: hiermem-cpu on a small cache; the steps fit about 3 minutes on 2 cores, so
+# the learning-rate schedule ends with the budget rather than being cut off.
+DEMO_TRAIN_SETTINGS = ("data.episodes_per_house=8", "data.eval_per_house=0", "train.steps=1400",
+                       "train.eval_every=700", "train.checkpoint_every=700")
+
+
+def train_demo_policy(args: argparse.Namespace, out: Path) -> Path:
+    """Train (or resume) the demo's hiermem-cpu run in `out`; its latest checkpoint."""
+    from navmem.errors import NavmemError
+    from navmem.train.config import apply_overrides, parse_assignments
+    from navmem.train.loop import train
+    from navmem.train.recipe import resolve_recipe
+
+    if args.train_houses < 5:
+        raise NavmemError(f"--train-houses must be >= 5 (one in five houses is held out), got {args.train_houses}")
+    latest = out / "checkpoints" / "latest"
+    if latest.exists() and (out / "report.md").is_file():
+        # a run that ended (its steps or its time budget) is kept: a rerun evaluates the same checkpoint
+        return latest
+    recipe = resolve_recipe("hiermem-cpu")
+    settings = [f"data.houses=0:{args.train_houses}", f"data.seed={args.seed}", *DEMO_TRAIN_SETTINGS]
+    recipe = recipe.with_sections(apply_overrides(recipe.sections(), parse_assignments(settings)))
+    result = train(recipe, out, minutes=args.train_minutes, progress=sys.stderr.isatty())
+    print(f"navmem demo: hiermem-cpu trained to step {result.step} ({result.stopped})", file=sys.stderr, flush=True)
+    return latest
 
 
 def unseen_house_seeds(count: int) -> list[int]:
@@ -121,6 +155,7 @@ def set_aside_stale_run(run_dir: Path, config: Any, digest: str, num_episodes: i
 
 def run(args: argparse.Namespace) -> int:
     """Generate, evaluate, report."""
+    from navmem.agents.base import AgentSpec
     from navmem.errors import NavmemError
     from navmem.eval.backend import default_backend
     from navmem.files import atomic_write_json, atomic_write_text
@@ -135,6 +170,8 @@ def run(args: argparse.Namespace) -> int:
         raise NavmemError(f"--agents {args.agents!r}: unknown agent(s) {unknown}; choose from {', '.join(known)}")
     if args.houses < 1 or args.per_house < 1:
         raise NavmemError(f"--houses and --per-house must be >= 1, got {args.houses} and {args.per_house}")
+    if not args.train_minutes >= 0:
+        raise NavmemError(f"--train-minutes must be >= 0, got {args.train_minutes}")
 
     out = Path(args.out)
     start = time.perf_counter()
@@ -149,11 +186,18 @@ def run(args: argparse.Namespace) -> int:
     print(f"navmem demo: {len(episodes)} episodes ({chains} chained) in {args.houses} houses "
           f"[{time.perf_counter() - start:.1f} s]", file=sys.stderr, flush=True)
 
+    specs: list[Any] = [AgentSpec(a) for a in agents]
+    if args.train_minutes > 0:
+        t0 = time.perf_counter()
+        latest = train_demo_policy(args, out / "train")
+        print(f"navmem demo: training [{time.perf_counter() - t0:.1f} s]", file=sys.stderr, flush=True)
+        specs.append(AgentSpec("hiermem", checkpoint=str(latest.resolve())))
     rows = []
-    for agent in agents:
+    for spec in specs:
+        agent = spec.name
         t0 = time.perf_counter()
         config = EvalConfig(
-            agent=agent, seed=args.seed, max_steps=args.max_steps, sim=SimConfig(width=args.size, height=args.size)
+            agent=spec, seed=args.seed, max_steps=args.max_steps, sim=SimConfig(width=args.size, height=args.size)
         )
         set_aside_stale_run(out / agent, config, digest, len(episodes))
         metrics = evaluate(episodes_path, out / agent, config, workers=args.workers,
@@ -172,6 +216,11 @@ def run(args: argparse.Namespace) -> int:
         *comparison_lines(rows),
         "",
     ]
+    if (out / "train" / "report.md").is_file():
+        lines += ["## Training (hiermem-cpu)", "",
+                  f"A {args.train_minutes:g}-minute `hiermem-cpu` run on train-split houses 0-{args.train_houses - 1}: "
+                  "[train/report.md](train/report.md).", ""]
+        lines += [f"![loss curves](train/{png.name})" for png in sorted((out / "train").glob("*.png"))] + [""]
     for r in rows:
         lines += [f"## {r['agent']}", "", f"Full report: [{r['agent']}/report.md]({r['agent']}/report.md)", ""]
         images = sorted((out / r["agent"] / "report").glob("*_map.png"))
