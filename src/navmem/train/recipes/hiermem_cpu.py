@@ -67,10 +67,10 @@ def build_data(data: HierMemDataConfig, policy: HierMemTrainConfig, data_dir: Pa
 
 
 def _drop_noisy(samples: Any) -> None:
-    """Keep only the follower's own rollouts (noisy ones have ids ``<episode>_<source>_n<k>``)."""
+    """Keep only the follower's own rollouts (perturbed ones have ids ending ``_n<k>`` or ``_p<k>``)."""
     import re
 
-    samples.rows = [r for r in samples.rows if not re.search(r"_n\d+$", r["episode_id"])]
+    samples.rows = [r for r in samples.rows if not re.search(r"_[np]\d+$", r["episode_id"])]
     if not samples.rows:
         raise NavmemError("data.serve_noisy=false leaves no training sample")
 

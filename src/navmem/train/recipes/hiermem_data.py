@@ -50,11 +50,13 @@ class HierMemDataConfig:
     cross_validate: bool = True
     noisy_rollouts: int = 1  # extra rollouts per episode with random actions mixed in
     noise: float = 0.25  # probability that a random move replaces the follower's in those
+    push_rollouts: int = 0  # extra rollouts per episode with a forward-pushing mover mixed in
+    push_noise: float = 0.5  # probability that the pusher replaces the follower's move in those
     chunk: int = 16  # samples per dataset item (one rollout, consecutive steps)
     max_history: int = 0  # frames a sample keeps (0: all); the long-term memory compresses them anyway
     inflection_weight: float = 1.0  # 1 = off; VLN-CE weighting of samples where the label changes
     sources: str = "all"  # instruction sources served: all (what was generated), rnav or vlmb
-    serve_noisy: bool = True  # serve the noise-injected rollouts (False: the follower's own only)
+    serve_noisy: bool = True  # serve the perturbed rollouts (False: the follower's own only)
     seed: int = 0
     workers: int = 2  # generation processes (one simulator each); the data does not depend on it
     # the closed-loop evaluation at the end of the run (navmem.eval on val_unseen houses)
@@ -90,7 +92,7 @@ class HierMemDataConfig:
     def generation_record(self, image_size: int) -> dict[str, Any]:
         """The fields that decide the cached data (the serving and evaluation ones do not)."""
         keep = ("houses", "episodes_per_house", "render_size", "min_target_pixels", "instructions",
-                "cross_validate", "noisy_rollouts", "noise", "seed")
+                "cross_validate", "noisy_rollouts", "noise", "push_rollouts", "push_noise", "seed")
         return {"format": FORMAT, "image_size": int(image_size), **{k: getattr(self, k) for k in keep}}
 
 
@@ -103,6 +105,36 @@ def _random_mover(episode_id: str, seed: int) -> Any:
         return int(NON_STOP[int(rng.integers(len(NON_STOP)))])
 
     return act
+
+
+def _forward_pusher(episode_id: str, seed: int) -> Any:
+    """`make_policy` result: MOVE_FORWARD 85% of the time, else a random turn (seeded by the episode id).
+
+    Mixed into the follower's rollouts it drives the agent past its goal and into walls, the states
+    a behaviour-cloned policy reaches and the follower's own rollouts never show (a trained policy
+    pushed on against walls for hundreds of steps; docs/hiermem_runs.md, run 6).
+    """
+    rng = np.random.default_rng([int(seed), zlib.crc32(episode_id.encode()), 1])
+
+    def act(_obs: Any) -> int:
+        return 1 if rng.random() < 0.85 else int(rng.choice((2, 3)))
+
+    return act
+
+
+def _perturbed_shard(scene: str, episodes: list[Any], bc: Any, sim: Any, mover: Any, noise: float,
+                     suffix: str) -> Any:
+    """One perturbed rollout per episode, `mover` replacing the follower with probability `noise`; ids end `suffix`."""
+    from navmem.data.imitation import dagger_shard
+
+    shard = dagger_shard(scene, episodes, bc, sim, lambda ep: mover(ep.episode_id, bc.seed), round_index=1,
+                         p=1.0 - noise)
+    for row in shard.episodes + shard.samples + shard.steps:
+        row["episode_id"] = row["episode_id"].replace("_r1", suffix)
+    for row in shard.samples:
+        row["sample_id"] = row["sample_id"].replace("_r1_", suffix + "_")
+    shard.frames = {k.replace("_r1", suffix): v for k, v in shard.frames.items()}
+    return shard
 
 
 def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:
@@ -119,7 +151,7 @@ def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:
 
 def house_shard(house: int, config: HierMemDataConfig, image_size: int, sim: Any) -> dict[str, Any]:
     """One house's rows and frames: the follower's rollouts and the noisy ones (module doc)."""
-    from navmem.data.imitation import bc_episodes, dagger_shard, generate_shard
+    from navmem.data.imitation import bc_episodes, generate_shard
     from navmem.data.imitation_loader import ShardReader
     from navmem.scene.house import scene_id_for_seed
 
@@ -127,22 +159,16 @@ def house_shard(house: int, config: HierMemDataConfig, image_size: int, sim: Any
     bc = config.bc()
     shards = [generate_shard(scene, bc, sim)]
     episodes = bc_episodes(ShardReader(shards), scene) if shards[0].episodes else []
-    for r in range(config.noisy_rollouts):
+    perturbed = [("n", r, config.noise, _random_mover) for r in range(config.noisy_rollouts)]
+    perturbed += [("p", r, config.push_noise, _forward_pusher) for r in range(config.push_rollouts)]
+    for tag, r, noise, mover in perturbed:
         if not episodes:
             break
         # DAgger's round r + 1 with p = 1 - noise draws beta = (1 - noise) ** (r + 1); one round at
-        # beta = 1 - noise each is what we want, so every noisy round is "round 1" of its own seed.
-        noisy = dataclasses.replace(bc, seed=bc.seed + 1000 * (r + 1))
-        shard = dagger_shard(scene, episodes, noisy, sim, lambda ep: _random_mover(ep.episode_id, noisy.seed),
-                             round_index=1, p=1.0 - config.noise)
-        for row in shard.episodes:
-            row["episode_id"] = row["episode_id"].replace("_r1", f"_n{r + 1}")
-        for row in shard.samples + shard.steps:
-            row["episode_id"] = row["episode_id"].replace("_r1", f"_n{r + 1}")
-        for row in shard.samples:
-            row["sample_id"] = row["sample_id"].replace("_r1_", f"_n{r + 1}_")
-        shard.frames = {k.replace("_r1", f"_n{r + 1}"): v for k, v in shard.frames.items()}
-        shards.append(shard)
+        # beta = 1 - noise each is what we want, so every perturbed round is "round 1" of its own seed.
+        offset = 1000 * (r + 1) + (500 if tag == "p" else 0)
+        shards.append(_perturbed_shard(scene, episodes, dataclasses.replace(bc, seed=bc.seed + offset), sim,
+                                       mover, noise, f"_{tag}{r + 1}"))
     samples = [r for s in shards for r in s.samples]
     rows = [r for s in shards for r in s.episodes]
     frames = {k: resize_frames(np.asarray(v), image_size) for s in shards for k, v in s.frames.items()}
