@@ -171,3 +171,34 @@ def test_bad_settings_are_refused():
         HierMemDataConfig(noise=1.5)
     with pytest.raises(NavmemError, match="selects no house"):
         HierMemDataConfig(houses="5:5")
+
+
+def test_pushed_rollouts_reach_states_the_follower_avoids_and_the_follower_labels_them(tmp_path):
+    from navmem.data.imitation import semantic_classes
+    from navmem.data.imitation_loader import ImitationDataset
+    from navmem.train.recipes.hiermem_cpu import _drop_noisy
+    from navmem.train.recipes.hiermem_data import CachedReader, HierMemDataConfig, _forward_pusher, generate_cache
+
+    act = _forward_pusher("e", 0)
+    moves = [act(None) for _ in range(400)]
+    again = _forward_pusher("e", 0)
+    assert [again(None) for _ in range(400)] == moves  # seeded by the episode id
+    assert 0.78 < moves.count(1) / 400 < 0.92 and set(moves) <= {1, 2, 3}
+    config = HierMemDataConfig(**{**DATA, "houses": "3:4", "noisy_rollouts": 0, "push_rollouts": 1})
+    reader = CachedReader(generate_cache(config, 32, tmp_path / "data"))
+    ids = {r["episode_id"] for r in reader.episodes}
+    pushed = {i for i in ids if i.endswith("_p1")}
+    # pushed rollouts (one per episode and instruction source) of every follower rollout
+    assert pushed and {i.rsplit("_", 2)[0] for i in pushed} == ids - pushed
+    info = {r["episode_id"]: json.loads(r["info_json"]) for r in reader.episodes}
+    # the pusher drives about half the steps (beta = 1 - push_noise), the follower labels every one
+    driven = [1 - info[e]["expert_steps"] / r["num_steps"] for e in pushed for r in reader.episodes
+              if r["episode_id"] == e]
+    assert 0.3 < float(np.mean(driven)) < 0.7
+    assert all(info[e]["beta"] == 0.5 for e in pushed)
+    samples = ImitationDataset(reader, splits=["train"])
+    assert {r["episode_id"] for r in samples.rows} & pushed
+    assert all(r["category_grid"] and len(bytes.fromhex(r["category_grid"])) == 144 for r in samples.rows)
+    assert max(max(bytes.fromhex(r["category_grid"])) for r in samples.rows) < len(semantic_classes())
+    _drop_noisy(samples)  # data.serve_noisy=false keeps the follower's own rollouts only
+    assert not {r["episode_id"] for r in samples.rows} & pushed
