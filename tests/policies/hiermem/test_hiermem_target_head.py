@@ -163,7 +163,27 @@ def test_the_semantic_head_is_trained_on_the_current_frames_tokens(frames) -> No
     with torch.no_grad():
         _, features = policy._last_hidden_and_features(batch)
         current = torch.stack([ix[-1] for ix in batch["frame_index"]])
-        logits = policy.semantic_head(features[current])
+        logits = policy.semantic_head(features[current], policy.llava.get_input_embeddings())
         expected = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), batch["semantic_grids"].reshape(-1))
         plain = policy.loss(batch)
     assert float(loss) == pytest.approx(float(plain) + float(expected), rel=1e-5)
+
+
+def test_the_tied_semantic_head_scores_tokens_against_the_class_names_word_embeddings(frames) -> None:
+    from navmem.data.imitation import semantic_classes
+
+    config = HierMemConfig(window=2, long_term=2, frame_size=32, aux_semantic_weight=1.0, aux_semantic_tied=True)
+    policy = tiny_policy(config, seed=0)
+    head, embed = policy.semantic_head, policy.llava.get_input_embeddings()
+    tok = policy.processor.tokenizer
+    features = torch.randn(3, policy.hidden_size)
+    with torch.no_grad():
+        logits = head(features, embed)
+        for c, name in enumerate(semantic_classes()):
+            ids = tok(" " + name, add_special_tokens=False)["input_ids"]
+            word = embed.weight[ids].mean(0)
+            cos = F.cosine_similarity(features, word[None], dim=-1)
+            assert torch.allclose(logits[:, c], head.log_scale.exp() * cos + head.bias[c], atol=1e-5)
+    # training the head moves the word embeddings too: that is the point of tying them
+    head(features, embed).sum().backward()
+    assert embed.weight.grad is not None and float(embed.weight.grad.abs().sum()) > 0

@@ -8,7 +8,9 @@ slower (docs/hiermem_runs.md, run 1).
 
 Data (`navmem.train.recipes.hiermem_data`): behaviour cloning from the shortest-path follower on the
 VLMB move-to episodes of the train houses of ``data.houses``, R-Nav and VLMB instructions, plus
-noise-injected rollouts labelled by the follower; cached under RUN/data. ``--data DIR`` takes
+rollouts with random moves and with forward pushes mixed in, labelled by the follower; cached under
+RUN/data. The policy trains two auxiliary heads beside its actions (where the goal is in the frame,
+and each visual token's semantic class), from the simulator's instance masks. ``--data DIR`` takes
 another hiermem run's RUN/data (runs of one data config share it), or a finished `bc` dataset made
 by `navmem generate`.
 
@@ -144,12 +146,15 @@ RECIPE = Recipe(
     summary="the hierarchical-memory policy, tiny configs, <= 15 min on 2 CPU cores",
     policy_name=POLICY_NAME,
     build_policy=TrainableHierMem,
-    # the best of docs/hiermem_runs.md (run 3): 48 px, a prompt without fixed words, R-Nav instructions
-    # and the follower's own rollouts served, 4000 steps of 2 chunks (~15 min at one thread)
-    policy=HierMemTrainConfig(system_prompt="", task_text="", question_text=""),
+    # docs/hiermem_runs.md: 48 px, a prompt without fixed words, R-Nav instructions (runs 2-3); the
+    # auxiliary target and tied semantic heads, which are what made the random tower learn (runs 4-5)
+    policy=HierMemTrainConfig(system_prompt="", task_text="", question_text="", aux_target_bins=5, aux_weight=0.5,
+                              aux_semantic_weight=1.0, aux_semantic_tied=True),
     build_data=build_data,
-    data=HierMemDataConfig(sources="rnav", serve_noisy=False),
-    train=TrainConfig(steps=4000, batch_size=2, lr=1e-3, weight_decay=0.01, warmup_steps=100, min_lr_ratio=0.05,
+    # 400 houses x 12 episodes, each rolled out by the follower, with random moves and with forward
+    # pushes mixed in (run 6): about 8 minutes of generation on 2 cores, before the training's 15
+    data=HierMemDataConfig(houses="0:400", episodes_per_house=12, sources="rnav", noisy_rollouts=1, push_rollouts=1),
+    train=TrainConfig(steps=5500, batch_size=2, lr=1e-3, weight_decay=0.01, warmup_steps=100, min_lr_ratio=0.05,
                       clip_norm=1.0, checkpoint_every=500, keep_checkpoints=2, eval_every=500, eval_batches=8),
     evaluate=evaluate,
 )
