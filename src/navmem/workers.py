@@ -126,9 +126,24 @@ def _die_with_parent(parent_pid: int) -> None:
         os._exit(1)
 
 
-def _local_worker(conn: Any, factory: SimulatorFactory, fn: TaskFn, parent_pid: int) -> None:
+def _share_cores(workers: int) -> None:
+    """Give this worker its share of the cores for torch's intra-op threads (at least one).
+
+    Each process's torch defaults to one thread per core, so N workers would run N x cores threads;
+    on a busy core OpenMP's threads spin at every barrier, and a 2-worker evaluation of a torch
+    policy on 2 cores ran several times slower than with one thread each.
+    """
+    threads = max(1, (os.cpu_count() or 1) // max(1, workers))
+    os.environ.setdefault("OMP_NUM_THREADS", str(threads))  # for a torch imported later
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(threads)
+
+
+def _local_worker(conn: Any, factory: SimulatorFactory, fn: TaskFn, parent_pid: int, workers: int = 1) -> None:
     """A spawned worker: (index, scene, payload) messages in, (index, status, value) out, None ends."""
     _die_with_parent(parent_pid)
+    _share_cores(workers)
     state = _WorkerState(factory, fn)
     try:
         while True:
@@ -335,7 +350,7 @@ def _run_local(tasks: list[Task], fn: TaskFn, factory: SimulatorFactory, workers
 
     def spawn() -> _Slot:
         parent, child = ctx.Pipe()
-        proc = ctx.Process(target=_local_worker, args=(child, factory, fn, os.getpid()), daemon=True)
+        proc = ctx.Process(target=_local_worker, args=(child, factory, fn, os.getpid(), workers), daemon=True)
         proc.start()
         child.close()
         return _Slot(proc, parent)

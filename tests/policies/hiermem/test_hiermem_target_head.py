@@ -65,7 +65,7 @@ def test_the_loss_adds_the_weighted_target_cross_entropy(frames) -> None:
         hidden = policy.last_hidden(batch)
         target_ce = F.cross_entropy(policy.target_head(hidden), batch["target_bins"])
         plain = policy.loss(batch)  # no grad: the auxiliary term is a training signal only
-    assert float(total) == pytest.approx(float(plain) + 0.5 * float(target_ce), rel=1e-5)
+    assert float(total.detach()) == pytest.approx(float(plain) + 0.5 * float(target_ce), rel=1e-5)
     total.backward()
     assert policy.target_head.weight.grad is not None and float(policy.target_head.weight.grad.abs().sum()) > 0
 
@@ -166,7 +166,7 @@ def test_the_semantic_head_is_trained_on_the_current_frames_tokens(frames) -> No
         logits = policy.semantic_head(features[current], policy.llava.get_input_embeddings())
         expected = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), batch["semantic_grids"].reshape(-1))
         plain = policy.loss(batch)
-    assert float(loss) == pytest.approx(float(plain) + float(expected), rel=1e-5)
+    assert float(loss.detach()) == pytest.approx(float(plain) + float(expected), rel=1e-5)
 
 
 def test_the_tied_semantic_head_scores_tokens_against_the_class_names_word_embeddings(frames) -> None:
