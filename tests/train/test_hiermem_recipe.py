@@ -174,8 +174,8 @@ def test_bad_settings_are_refused():
 
 
 def test_pushed_rollouts_reach_states_the_follower_avoids_and_the_follower_labels_them(tmp_path):
-    from navmem.data.imitation import semantic_classes
     from navmem.data.imitation_loader import ImitationDataset
+    from navmem.data.semantic_labels import semantic_classes
     from navmem.train.recipes.hiermem_cpu import _drop_noisy
     from navmem.train.recipes.hiermem_data import CachedReader, HierMemDataConfig, _forward_pusher, generate_cache
 

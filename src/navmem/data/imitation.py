@@ -50,6 +50,7 @@ from navmem.data import vlmb
 from navmem.data.chat import ChatSettings
 from navmem.data.moveto import FOLLOWER_STEP_CAP, split_of
 from navmem.data.shard import EPISODE_COLUMNS, Shard
+from navmem.data.semantic_labels import category_grid, instance_classes, target_view
 from navmem.data.validate import FILTERS
 from navmem.errors import NavmemError
 from navmem.scene.house import seed_from_scene_id
@@ -94,7 +95,7 @@ class Rollout:
     frames: list[np.ndarray] = field(default_factory=list)
     labels: list[Action] = field(default_factory=list)  # the follower's action from states[t]
     executed: list[Action] = field(default_factory=list)  # what the agent did at step t
-    # where the goal object is in frame t (training-only auxiliary targets, `target_view`)
+    # where the goal object is in frame t, and what its cells show (navmem.data.semantic_labels)
     target_fraction: list[float] = field(default_factory=list)  # of the frame's pixels
     target_x: list[float | None] = field(default_factory=list)  # mean column in [-1, 1]; None when unseen
     category_grids: list[np.ndarray] = field(default_factory=list)  # (GRID, GRID) semantic classes per frame
@@ -186,73 +187,6 @@ def dagger_rollout(
     rollout.final_state = obs.state
     rollout.final_distance = float(sim.geodesic_distance(obs.state.position, goal.position))
     return rollout
-
-
-def target_view(semantic: Any, object_id: int | None) -> tuple[float, float | None]:
-    """The fraction of `semantic` that shows `object_id`, and its mean column in [-1, 1] (None if unseen).
-
-    The simulator's instance ids are privileged: they never reach the policy's input, only the
-    auxiliary "where is the target" labels a recipe may train on.
-    """
-    if object_id is None or semantic is None:
-        return 0.0, None
-    mask = np.asarray(semantic) == int(object_id)
-    pixels = int(mask.sum())
-    if pixels == 0:
-        return 0.0, None
-    columns = np.nonzero(mask)[1]
-    width = mask.shape[1]
-    return pixels / mask.size, float((columns.mean() + 0.5) / width * 2.0 - 1.0)
-
-
-# Semantic classes of the auxiliary dense labels: 0 nothing, then the furniture categories, then structure.
-STRUCTURE_CLASSES = ("wall", "door", "floor", "ceiling")
-GRID = 12  # cells a side of `category_grid` (pools evenly to token grids of 1, 2, 3, 4, 6 and 12)
-FURNITURE_MIN_FRACTION = 1 / 32  # of a cell: fewer furniture pixels let the structure's class win
-
-
-def semantic_classes() -> tuple[str, ...]:
-    """Class names of `category_grid`, index 0 = nothing hit."""
-    from navmem.scene.categories import CATEGORIES
-
-    return ("nothing", *CATEGORIES, *STRUCTURE_CLASSES)
-
-
-def instance_classes(sim: Any) -> dict[int, int]:
-    """Instance id -> semantic class of the loaded scene (categories outside `semantic_classes` -> 0)."""
-    index = {name: i for i, name in enumerate(semantic_classes())}
-    try:
-        objects = sim.scene_graph().objects
-    except (AttributeError, NotImplementedError):
-        return {}
-    return {int(o.instance_id): index.get(str(o.category), 0) for o in objects}
-
-
-def category_grid(semantic: Any, classes: dict[int, int], cells: int = GRID) -> np.ndarray:
-    """(cells, cells) uint8: each cell's most frequent furniture class, or its most frequent structure.
-
-    Furniture wins a cell when it covers at least FURNITURE_MIN_FRACTION of it, so a small object
-    is not erased by the wall behind it. Privileged (instance masks), for training targets only.
-    """
-    sem = np.asarray(semantic)
-    if sem.ndim != 2 or not classes:
-        return np.zeros((cells, cells), np.uint8)
-    ids = np.array(sorted(classes), dtype=np.int64)
-    lut = np.array([classes[i] for i in ids.tolist()], dtype=np.int64)
-    pos = np.clip(np.searchsorted(ids, sem), 0, len(ids) - 1)
-    cls = np.where(ids[pos] == sem, lut[pos], 0)
-    h, w = sem.shape
-    cell = (np.arange(h)[:, None] * cells // h) * cells + (np.arange(w)[None, :] * cells // w)
-    n = len(semantic_classes())
-    counts = np.zeros((cells * cells, n), np.int64)
-    np.add.at(counts, (cell.ravel(), cls.ravel()), 1)
-    furniture = counts[:, 1 : n - len(STRUCTURE_CLASSES)]
-    structure = counts[:, n - len(STRUCTURE_CLASSES):]
-    per_cell = counts.sum(1)
-    use_furniture = furniture.max(1) >= np.maximum(1, per_cell * FURNITURE_MIN_FRACTION)
-    best = np.where(use_furniture, 1 + furniture.argmax(1),
-                    np.where(structure.max(1) > 0, n - len(STRUCTURE_CLASSES) + structure.argmax(1), 0))
-    return best.reshape(cells, cells).astype(np.uint8)
 
 
 def agent_policy(agent: Any) -> Callable[[Episode], PolicyAct]:

@@ -406,9 +406,9 @@ class HierMemPolicy(nn.Module):
 
 def _class_name_ids(tokenizer: Any) -> Tensor:
     """(classes, L) token ids of " <class name>" per semantic class, right-padded with -1."""
-    from navmem.data.imitation import semantic_classes
+    from navmem.data.semantic_labels import SEMANTIC_CLASSES
 
-    rows = [tokenizer(" " + name, add_special_tokens=False)["input_ids"] for name in semantic_classes()]
+    rows = [tokenizer(" " + name, add_special_tokens=False)["input_ids"] for name in SEMANTIC_CLASSES]
     out = torch.full((len(rows), max(len(r) for r in rows)), -1, dtype=torch.long)
     for i, r in enumerate(rows):
         out[i, : len(r)] = torch.tensor(r, dtype=torch.long)

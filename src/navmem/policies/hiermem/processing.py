@@ -36,6 +36,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from navmem.data.semantic_labels import pool_category_grid
 from navmem.errors import NavmemError
 from navmem.policies.hiermem.configuration import HierMemConfig
 from navmem.policies.hiermem.layout import HistoryLayout, history_layout, pooled_side, tokens_per_frame
@@ -260,30 +261,6 @@ def target_bin(fraction: float | None, x: float | None, bins: int) -> int:
     if float(fraction) < TARGET_MIN_FRACTION or x is None:
         return 0
     return 1 + min(bins - 1, max(0, int((float(x) + 1.0) / 2.0 * bins)))
-
-
-def pool_category_grid(grid_hex: str | None, side: int) -> np.ndarray:
-    """A sample's `category_grid` (hex of GRID² classes) pooled to the token grid: (side, side) int64.
-
-    Each token's class is the most frequent furniture class among its cells, else the most frequent
-    structure class (as `category_grid` decides a cell). -1 everywhere (ignored) without a grid.
-    """
-    from navmem.data.imitation import GRID, STRUCTURE_CLASSES, semantic_classes
-
-    if not grid_hex:
-        return np.full((side, side), -1, np.int64)
-    if GRID % side:
-        raise NavmemError(f"aux_semantic_weight: the token grid side {side} does not divide the label grid {GRID}")
-    cells = np.frombuffer(bytes.fromhex(grid_hex), np.uint8).astype(np.int64).reshape(GRID, GRID)
-    n, k = len(semantic_classes()), GRID // side
-    blocks = cells.reshape(side, k, side, k).transpose(0, 2, 1, 3).reshape(side * side, k * k)
-    counts = np.zeros((side * side, n), np.int64)
-    np.add.at(counts, (np.repeat(np.arange(side * side), k * k), blocks.ravel()), 1)
-    first_structure = n - len(STRUCTURE_CLASSES)
-    furniture, structure = counts[:, 1:first_structure], counts[:, first_structure:]
-    best = np.where(furniture.max(1) > 0, 1 + furniture.argmax(1),
-                    np.where(structure.max(1) > 0, first_structure + structure.argmax(1), 0))
-    return best.reshape(side, side)
 
 
 def _frame_key(frame: Any) -> bytes:

@@ -180,6 +180,11 @@ def _plain(row: dict[str, Any]) -> dict[str, Any]:
     return {k: (v.item() if hasattr(v, "item") else v) for k, v in row.items()}
 
 
+def _house_path(root: Path, house: int) -> Path:
+    """Where the cache under `root` keeps house `house`."""
+    return root / "houses" / f"house_{house:05d}.npz"
+
+
 def _write_house(path: Path, shard: dict[str, Any]) -> None:
     """One npz (frames + the rows as JSON), written under a temporary name and renamed."""
     arrays = {f"frames/{k}": v for k, v in shard["frames"].items()}
@@ -222,11 +227,11 @@ def generate_cache(config: HierMemDataConfig, image_size: int, root: Path, log: 
         raise NavmemError(f"{root}: a half-made cache of another data config; choose a new --out")
     atomic_write_json(gen, record)
     counts = {"episodes": 0, "samples": 0, "frames": 0}
-    todo = [h for h in houses if not (root / "houses" / f"house_{h:05d}.npz").is_file()]
+    todo = [h for h in houses if not _house_path(root, h).is_file()]
     done = [len(houses) - len(todo)]
 
     def write(task: Task, shard: dict[str, Any]) -> bool:
-        _write_house(root / "houses" / f"house_{task.payload[0]:05d}.npz", shard)
+        _write_house(_house_path(root, task.payload[0]), shard)
         done[0] += 1
         if log is not None and done[0] % 25 == 0:
             log(f"hiermem data: {done[0]}/{len(houses)} houses")
@@ -236,7 +241,7 @@ def generate_cache(config: HierMemDataConfig, image_size: int, root: Path, log: 
     engine = EngineConfig(workers=max(1, min(int(config.workers), len(tasks))))
     run_tasks(tasks, _house_task, embedded_factory(config.bc().sim_config()), engine, write)
     for house in houses:
-        shard = _read_house(root / "houses" / f"house_{house:05d}.npz")
+        shard = _read_house(_house_path(root, house))
         counts["episodes"] += len(shard["episodes"])
         counts["samples"] += len(shard["samples"])
         counts["frames"] += sum(len(v) for v in shard["frames"].values())
@@ -271,7 +276,7 @@ class CachedReader:
         self.episodes: list[dict[str, Any]] = []
         self._frames: dict[str, np.ndarray] = {}
         for house in info["houses"]:
-            shard = _read_house(Path(root) / "houses" / f"house_{int(house):05d}.npz")
+            shard = _read_house(_house_path(Path(root), int(house)))
             self.samples.extend(shard["samples"])
             self.episodes.extend(shard["episodes"])
             if image_size is not None and int(image_size) != stored:
