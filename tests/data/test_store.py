@@ -222,3 +222,23 @@ def test_scene_ids_that_cannot_name_a_directory_are_refused(tmp_path: Path, scen
     with pytest.raises(NavmemError, match="cannot name a shard"):
         write_shard(tmp_path, shard)
     assert not (tmp_path / "data").exists() or not list((tmp_path / "data").iterdir())
+
+
+def test_the_dataset_card_loads_every_table_by_name_and_decodes_frames(
+        dataset: tuple[Path, dict[int, Shard]], tmp_path_factory, monkeypatch) -> None:
+    monkeypatch.setenv("HF_DATASETS_OFFLINE", "1")
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    datasets = pytest.importorskip("datasets")
+    root, shards = dataset
+    assert (root / "README.md").read_text().startswith("---\nconfigs:")
+    cache = str(tmp_path_factory.mktemp("hfcard"))
+    samples = datasets.load_dataset(str(root), "samples", split="train", cache_dir=cache)
+    assert sorted(samples["sample_id"]) == sorted(s["sample_id"] for sh in shards.values() for s in sh.samples)
+    assert datasets.load_dataset(str(root), "episodes", split="train", cache_dir=cache).num_rows == 4
+    steps = datasets.load_dataset(str(root), "steps", split="train", cache_dir=cache)
+    assert steps.num_rows == sum(len(sh.steps) for sh in shards.values())
+    frames = datasets.load_dataset(str(root), "frames", split="train", cache_dir=cache)
+    assert isinstance(frames.features["png"], datasets.Image)
+    row = frames[0]
+    expected = open_dataset(root).frame(row["episode_id"], row["frame_index"])
+    assert np.array_equal(np.asarray(row["png"].convert("RGB")), expected)

@@ -115,3 +115,14 @@ def test_saving_a_nan_is_refused_and_leaves_nothing(tmp_path):
     with pytest.raises(NavmemError, match="non-finite number"):
         save_episodes(tmp_path / "e.json.gz", [bad])
     assert list(tmp_path.iterdir()) == []
+
+
+def test_goal_view_points_round_trip_and_are_left_out_when_empty() -> None:
+    from navmem.tasks.episode import Episode, Goal
+
+    goal = Goal((1.0, 0.0, 1.0), radius=1.0, category="chair", view_points=((2.0, 0.0, 1.0), (0.0, 0.0, 1.5)))
+    episode = Episode("e", "s", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), (goal, Goal((3.0, 0.0, 3.0))), "go")
+    d = episode.to_dict()
+    assert "view_points" not in d["goals"][1] and len(d["goals"][0]["view_points"]) == 2
+    back = Episode.from_dict(d)
+    assert back == episode and back.goals[0].targets == goal.view_points and back.goals[1].targets == ((3.0, 0.0, 3.0),)

@@ -38,6 +38,8 @@ VERBS: dict[str, str] = {
     "generate": "navmem.cli.generate",
     "primitives": "navmem.cli.primitives",
     "train": "navmem.cli.train",
+    "convert": "navmem.cli.convert",
+    "scene": "navmem.cli.scene",
 }
 
 EXIT_BAD_INPUT = 2

@@ -79,7 +79,7 @@ from navmem.data.shard import (
     shard_table,
 )
 from navmem.errors import NavmemError
-from navmem.files import atomic_target, atomic_write_bytes, atomic_write_json, decode_png, encode_png, seal_directory
+from navmem.files import atomic_target, atomic_write_bytes, atomic_write_json, atomic_write_text, decode_png, encode_png, seal_directory
 
 FORMAT_NAME = "navmem-dataset"
 FORMAT_VERSION = 2  # 2: shards named and keyed by scene id (no house_seed column), file hashes in shard.json
@@ -342,6 +342,9 @@ def finalise_dataset(root: str | Path, scene_ids: list[str], generation: dict) -
                   **{t: f"data/shard-*/{t}.parquet" for t in ("steps", "samples", "frames")}},
         "schema": {name: {f.name: str(f.type) for f in schema} for name, schema in TABLE_SCHEMAS.items()},
     }
+    from navmem.data.card import dataset_card
+
+    atomic_write_text(root / "README.md", dataset_card(info))  # before the manifest, which marks the end
     atomic_write_json(info_path(root), info)
     return info
 

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from navmem.agents.base import Agent, GoalSpec
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, Observation, Simulator
-from navmem.tasks.episode import Episode
+from navmem.tasks.episode import Episode, Goal
 from navmem.tasks.metrics import EpisodeResult, SubgoalResult
 
 Vec3 = tuple[float, float, float]
@@ -48,6 +48,11 @@ def shortest_path_length(sim: Simulator, episode: Episode) -> float:
     return total
 
 
+def goal_distance(sim: Simulator, position: Vec3, goal: Goal) -> float:
+    """Geodesic distance from `position` to the nearest of the goal's targets (its view points, or its position)."""
+    return min(float(sim.geodesic_distance(position, _vec(t))) for t in goal.targets)
+
+
 def _annotate(obs: Observation, episode: Episode, index: int, chain: list[str]) -> Observation:
     """Tell the agent which sub-goal is active (the simulator leaves these fields empty)."""
     goal = episode.goals[index]
@@ -75,8 +80,7 @@ def run_episode(sim: Simulator, agent: Agent, episode: Episode, max_steps: int =
     subgoals: list[SubgoalResult] = []
 
     for index, goal in enumerate(episode.goals):
-        goal_pos = _vec(goal.position)
-        distance = float(sim.geodesic_distance(position, goal_pos))
+        distance = goal_distance(sim, position, goal)
         if steps >= max_steps:
             subgoals.append(
                 SubgoalResult(index, float(goal.radius), position, distance, distance, False, 0.0, 0, attempted=False)
@@ -105,7 +109,7 @@ def run_episode(sim: Simulator, agent: Agent, episode: Episode, max_steps: int =
             position = new_position
             trajectory.append(position)
             headings.append(float(obs.state.heading))
-            distance = float(sim.geodesic_distance(position, goal_pos))
+            distance = goal_distance(sim, position, goal)
             closest = min(closest, distance)
         subgoals.append(
             SubgoalResult(index, float(goal.radius), position, distance, closest, stopped, sub_length, sub_steps)

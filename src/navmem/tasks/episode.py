@@ -41,6 +41,14 @@ class Goal:
     object_id: int | None = None
     category: str | None = None
     geodesic_distance: float | None = None  # from this segment's start, when known
+    # where success is measured when the goal is an object seen from several places (ObjectNav's
+    # view points): the distance to the nearest; empty means `position` alone
+    view_points: tuple[Vec3, ...] = ()
+
+    @property
+    def targets(self) -> tuple[Vec3, ...]:
+        """The points the success distance is measured to (the nearest counts)."""
+        return self.view_points or (self.position,)
 
 
 @dataclass(frozen=True)
@@ -63,8 +71,12 @@ class Episode:
         return len(self.goals) > 1
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-ready dict."""
-        return asdict(self)
+        """Plain JSON-ready dict (a goal without view points leaves the field out, as files before it had)."""
+        d = asdict(self)
+        for g in d["goals"]:
+            if not g["view_points"]:
+                del g["view_points"]
+        return d
 
     @staticmethod
     def from_dict(d: dict[str, Any], source: str = "<episode>") -> Episode:
@@ -169,6 +181,8 @@ def _goal(g: Any, name: str) -> Goal:
         object_id=object_id,
         category=category,
         geodesic_distance=geodesic,
+        view_points=tuple(_vec3(p, f"{name}.view_points[{k}]")
+                          for k, p in enumerate(_list(g.get("view_points", []), f"{name}.view_points"))),
     )
 
 
