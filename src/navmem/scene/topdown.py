@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from PIL import Image, ImageDraw
@@ -101,14 +102,27 @@ def render_topdown(house: House, *, paths: Sequence[Path] = (), markers: Sequenc
             x0, z0, x1, z1 = room.bounds
             col, row = world_to_pixel(house, ((x0 + x1) / 2, 0, (z0 + z1) / 2), ppm)
             draw.text((col, row), room.kind, fill=(20, 20, 20), anchor="mm")
+    _draw_paths_and_markers(draw, lambda p: world_to_pixel(house, p, ppm), paths, markers)
+    return np.asarray(img, dtype=np.uint8).copy()
+
+
+def _draw_paths_and_markers(draw: ImageDraw.ImageDraw, to_pixel: Any, paths: Sequence[Path],
+                            markers: Sequence[Marker]) -> None:
     for points, color, width in paths:
-        pts = [world_to_pixel(house, p, ppm) for p in points]
+        pts = [to_pixel(p) for p in points]
         if len(pts) == 1:
             pts = pts * 2
         if pts:
             draw.line(pts, fill=tuple(color), width=int(width), joint="curve")
     for point, color, radius, shape in markers:
-        _marker(draw, world_to_pixel(house, point, ppm), tuple(color), int(radius), shape)
+        _marker(draw, to_pixel(point), tuple(color), int(radius), shape)
+
+
+def draw_overlays(image: np.ndarray, to_pixel: Any, paths: Sequence[Path] = (),
+                  markers: Sequence[Marker] = ()) -> np.ndarray:
+    """`image` with `paths` and `markers` drawn as `render_topdown` draws them; `to_pixel(x, z)` -> (col, row)."""
+    img = Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8))
+    _draw_paths_and_markers(ImageDraw.Draw(img), lambda p: to_pixel(float(p[0]), float(p[2])), paths, markers)
     return np.asarray(img, dtype=np.uint8).copy()
 
 

@@ -154,3 +154,27 @@ def scene_far(house: House, config: SimConfig) -> float:
 def shade(normals: np.ndarray) -> np.ndarray:
     """Lambert factor AMBIENT + DIFFUSE * max(0, n . L) for outward unit normals (..., 3)."""
     return AMBIENT + DIFFUSE * np.maximum(0.0, normals @ LIGHT_DIR)
+
+
+def egl_context(cam: Camera):  # noqa: ANN201 - a moderngl.Context
+    """A standalone moderngl context on EGL for a renderer of `cam`'s size; RendererUnavailableError if none.
+
+    llvmpipe's rasteriser threads cost more in hand-offs than they save on frames this small
+    (measured 128x128: ~1.6x faster single-threaded); the user's own setting always wins, and GPU
+    drivers ignore the variable. Mesa reads it when the first context is created.
+    """
+    import os
+
+    try:
+        import moderngl
+    except ImportError as exc:
+        raise RendererUnavailableError(f"moderngl is not installed ({exc})") from exc
+    if cam.width * cam.height <= 256 * 256:
+        os.environ.setdefault("LP_NUM_THREADS", "0")
+    try:
+        return moderngl.create_standalone_context(backend="egl")
+    except Exception as exc:  # moderngl raises a bare Exception when no EGL display/device exists
+        raise RendererUnavailableError(
+            f"cannot create an EGL OpenGL context ({exc}); install libegl1 libegl-mesa0 libgl1-mesa-dri"
+        ) from exc
+

@@ -12,7 +12,6 @@ the motion model (sliding along walls, counting collisions) and renders.
 from __future__ import annotations
 
 import functools
-import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -22,9 +21,7 @@ from navmem.scene.house import House, seed_from_scene_id
 from navmem.sim.base import (
     Action,
     AgentState,
-    Island,
     Observation,
-    Rect,
     SceneGraph,
     SimConfig,
     SimulatorFactory,
@@ -32,6 +29,7 @@ from navmem.sim.base import (
     wrap_heading,
 )
 from navmem.sim.follower import ShortestPathFollower
+from navmem.sim.grid_navigable import GridNavigable
 from navmem.sim.motion import MotionModel
 from navmem.sim.navgrid import NavGrid
 from navmem.sim.renderer import Renderer
@@ -49,7 +47,7 @@ def _default_renderer(house: House, config: SimConfig) -> Renderer:
     return make_renderer(house, config)
 
 
-class EmbeddedSimulator:
+class EmbeddedSimulator(GridNavigable):
     """A `Simulator` over navmem's generated houses (see module doc)."""
 
     def __init__(
@@ -68,8 +66,6 @@ class EmbeddedSimulator:
         self._motion: MotionModel | None = None
         self._follower: ShortestPathFollower | None = None
         self._graph: SceneGraph | None = None
-        self._island_labels: list[int] = []  # grid island id of each protocol island index
-        self._islands: list[Island] | None = None
         self._state: AgentState | None = None
         self.collisions = 0  # collisions since the last reset
         self.steps = 0  # actions since the last reset
@@ -88,8 +84,6 @@ class EmbeddedSimulator:
         self._motion = MotionModel(self._navgrid, self.config.forward_step, self.config.turn_deg)
         self._follower = ShortestPathFollower(self)
         self._graph = None
-        self._islands = None
-        self._island_labels = self._navgrid.island_order()
         self._renderer = self._make_renderer(house, self.config)
 
     def load_scene(self, scene_id: str) -> House:
@@ -148,74 +142,6 @@ class EmbeddedSimulator:
         """The current agent state."""
         return self._require_state()
 
-    def geodesic_distance(self, a: Vec3, b: Vec3 | Sequence[Vec3]) -> float:
-        """Shortest walkable distance from a to b (or the nearest of several b); inf if unreachable."""
-        return self.navgrid.geodesic_distance(a, b)
-
-    def geodesic_distances(self, points: Sequence[Vec3] | np.ndarray, b: Vec3 | Sequence[Vec3]) -> np.ndarray:
-        """Distances (N,) from each navigable point to b (or the nearest of several); inf off the map."""
-        pts = np.asarray(points, dtype=float).reshape(-1, 3)
-        if not len(pts):
-            return np.zeros(0)
-        return self.navgrid.distances(b, pts[:, 0], pts[:, 2])
-
-    def snap(self, p: Vec3, max_distance: float = 1.5) -> Vec3 | None:
-        """The nearest navigable point to p, or None when none lies within max_distance."""
-        return self.navgrid.snap(p, max_distance)
-
-    def is_navigable(self, p: Vec3) -> bool:
-        """Whether the grid cell containing p is navigable."""
-        return self.navgrid.is_navigable(p)
-
-    def sample_navigable(self, rng: np.random.Generator, island: int | None = None,
-                         within: Rect | None = None) -> Vec3:
-        """A uniform navigable point (of one island, inside a floor rectangle); NavmemError when there is none."""
-        label = self._label(island)
-        if within is None:
-            return self.navgrid.sample_navigable(rng, label)
-        return self.navgrid.sample_within(rng, within, label)
-
-    def navigable_points(self, within: Rect | None = None, island: int | None = None) -> np.ndarray:
-        """Centres of the navigable grid cells (of one island, inside a rectangle), row-major (z, then x)."""
-        return self.navgrid.cell_centres(self.navgrid.cells_within(within, self._label(island)))
-
-    def islands(self) -> list[Island]:
-        """The grid's 4-connected navigable regions, largest first."""
-        if self._islands is None:
-            grid, out = self.navgrid, []
-            for index, label in enumerate(self._island_labels):
-                cells = grid.cells_within(None, label)
-                centres = grid.cell_centres(cells)
-                mid = (centres.min(axis=0) + centres.max(axis=0)) / 2.0
-                radius = float(np.hypot(centres[:, 0] - mid[0], centres[:, 2] - mid[2]).max()) + grid.cell / math.sqrt(2)
-                point = tuple(float(v) for v in centres[0])
-                out.append(Island(index, grid.island_area(label), radius, point))  # type: ignore[arg-type]
-            self._islands = out
-        return list(self._islands)
-
-    def island_of(self, p: Vec3) -> int | None:
-        """Index into `islands()` of the region p stands on; None off the navigable map."""
-        label = self.navgrid.island_of(p)
-        return None if label is None else self._island_labels.index(label)
-
-    def floor_heights(self) -> list[float]:
-        """One floor: a generated house's grid height."""
-        return [self.navgrid.floor_y]
-
-    def floor_of(self, p: Vec3) -> int:
-        """Always 0: generated houses have one floor."""
-        return 0
-
-    def bounds(self) -> tuple[Vec3, Vec3]:
-        """Corners of the navigable cells' extent (both at the floor's height)."""
-        centres = self.navgrid.cell_centres(self.navgrid.cells_within())
-        if not len(centres):
-            raise NavmemError(f"scene {self.house.scene_id}: no navigable space")
-        half = self.navgrid.cell / 2.0
-        lo, hi = centres.min(axis=0) - half, centres.max(axis=0) + half
-        y = self.navgrid.floor_y
-        return (float(lo[0]), y, float(lo[2])), (float(hi[0]), y, float(hi[2]))
-
     def scene_graph(self) -> SceneGraph:
         """The loaded house's objects, rooms and doors."""
         if self._graph is None:
@@ -234,16 +160,8 @@ class EmbeddedSimulator:
         return render_topdown(self.house, paths=list(paths), markers=list(markers), px_per_m=px_per_m,
                               navigable=navigable, labels=labels)
 
-    def preview_forward(self, position: Vec3, headings: Sequence[float] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Ends (N, 3) and collision flags (N,) of one forward step per heading under the motion model."""
-        ends, collided = self.motion.forward_many(float(position[0]), float(position[2]), np.asarray(headings, dtype=float))
-        out = np.empty((len(ends), 3))
-        out[:, 0], out[:, 1], out[:, 2] = ends[:, 0], float(position[1]), ends[:, 1]
-        return out, collided
-
-    def shortest_path(self, a: Vec3, b: Vec3) -> list[Vec3]:
-        """Corner points of a shortest path from a to b; [] if unreachable."""
-        return self.navgrid.shortest_path(a, b)
+    def _scene_name(self) -> str:
+        return f"scene {self._house.scene_id}" if self._house is not None else "the scene"
 
     def close(self) -> None:
         """Release the renderer (safe to call twice)."""
@@ -281,15 +199,6 @@ class EmbeddedSimulator:
         return self._motion
 
     # ----------------------------------------------------------------- internals
-    def _label(self, island: int | None) -> int | None:
-        """Grid island id of a protocol island index (None: every island)."""
-        if island is None:
-            return None
-        labels = self._island_labels if self._navgrid is not None else self.navgrid.island_order()
-        if not 0 <= int(island) < len(labels):
-            raise NavmemError(f"island {island} out of range: the scene has {len(labels)} island(s)")
-        return labels[int(island)]
-
     def _require_state(self) -> AgentState:
         if self._state is None:
             raise NavmemError("the simulator has no agent yet: call reset(episode) first")

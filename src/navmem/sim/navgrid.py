@@ -111,6 +111,50 @@ class NavGrid:
         navigable = free & (clearance > agent_radius)
         return NavGrid(navigable, (ox, oz), cell, agent_radius, occupied=occupied | ~inside)
 
+    @staticmethod
+    def from_occupancy(
+        navigable: np.ndarray, cell: float, origin: tuple[float, float] = (0.0, 0.0), agent_radius: float = 0.18,
+        floor_y: float = 0.0, min_island_area: float = 0.1,
+    ) -> NavGrid:
+        """A grid from a top-down map whose True cells are already navigable (habitat's ``get_topdown_view``).
+
+        Rows run along +z and columns along +x from `origin` (x, z), the lower corner of cell (0, 0),
+        as habitat rasterises its navmesh. No inflation: the map was made for the agent's radius.
+        Islands smaller than `min_island_area` m² are dropped: a cell that touches the floor only
+        at a corner is a rasterisation fragment, unreachable along the grid's 4 neighbours.
+        """
+        mask = np.asarray(navigable)
+        if mask.ndim != 2 or mask.size == 0:
+            raise NavmemError(f"an occupancy map must be a non-empty 2-D array, got shape {mask.shape}")
+        if mask.dtype != bool:
+            if not np.issubdtype(mask.dtype, np.number) or not np.isin(mask, (0, 1)).all():
+                raise NavmemError(f"an occupancy map must hold booleans or 0/1, got {mask.dtype} values")
+            mask = mask.astype(bool)
+        if not (math.isfinite(cell) and cell > 0):
+            raise NavmemError(f"cell size must be a positive number of metres, got {cell}")
+        padded = np.pad(mask, _PAD_CELLS, constant_values=False)
+        labels, count = ndimage.label(padded)
+        sizes = np.bincount(labels.ravel(), minlength=count + 1) * cell**2
+        keep = sizes >= float(min_island_area)
+        keep[0] = False
+        padded = keep[labels]
+        ox, oz = float(origin[0]) - _PAD_CELLS * cell, float(origin[1]) - _PAD_CELLS * cell
+        return NavGrid(padded, (ox, oz), cell, agent_radius, floor_y=floor_y)
+
+    def island_list(self) -> list[tuple[int, float, float, Vec3]]:
+        """(grid label, area m², radius m, a point on it) per island, largest first.
+
+        The radius is that of the circle around the island's bounding box centre that holds every
+        cell (habitat's ``island_radius`` measures its navmesh the same way, from its own polygons).
+        """
+        out = []
+        for label in self.island_order():
+            centres = self.cell_centres(self.cells_within(None, label))
+            mid = (centres.min(axis=0) + centres.max(axis=0)) / 2.0
+            radius = float(np.hypot(centres[:, 0] - mid[0], centres[:, 2] - mid[2]).max()) + self.cell / math.sqrt(2)
+            out.append((label, self.island_area(label), radius, tuple(float(v) for v in centres[0])))
+        return out  # type: ignore[return-value]
+
     # ----------------------------------------------------------------- coordinates
     def world_to_cell(self, p: Sequence[float]) -> tuple[int, int]:
         """(row, col) of the cell containing world point p = (x, y, z); may lie outside the grid."""

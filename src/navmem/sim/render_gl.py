@@ -19,8 +19,6 @@ Camera, clipping and shading conventions are those of `navmem.sim.renderer`.
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 
 from navmem.scene.house import House
@@ -34,6 +32,7 @@ from navmem.sim.camera import (
     ConeCuller,
     Frame,
     RendererUnavailableError,
+    egl_context,
     house_boxes,
     scene_far,
 )
@@ -122,21 +121,8 @@ class GLRenderer:
     def __init__(self, house: House, config: SimConfig) -> None:
         """Create the EGL context and upload the house; RendererUnavailableError if EGL fails."""
         self.camera = cam = Camera.from_config(config)
-        try:
-            import moderngl
-        except ImportError as exc:
-            raise RendererUnavailableError(f"moderngl is not installed ({exc})") from exc
-        # llvmpipe's rasteriser threads cost more in hand-offs than they save on frames this small
-        # (measured 128x128: ~1.6x faster single-threaded); the user's own setting always wins, and
-        # GPU drivers ignore the variable. Mesa reads it when the first context is created.
-        if cam.width * cam.height <= 256 * 256:
-            os.environ.setdefault("LP_NUM_THREADS", "0")
-        try:
-            self._ctx = moderngl.create_standalone_context(backend="egl")
-        except Exception as exc:  # moderngl raises a bare Exception when no EGL display/device exists
-            raise RendererUnavailableError(
-                f"cannot create an EGL OpenGL context ({exc}); install libegl1 libegl-mesa0 libgl1-mesa-dri"
-            ) from exc
+        self._ctx = egl_context(cam)
+        import moderngl  # importable: egl_context checked
         self._closed = False
         self.device: str = "unknown"  # the GL_RENDERER string, for benchmark reports
         try:
