@@ -1,7 +1,10 @@
 """A gymnasium environment over the embedded simulator, for RL libraries.
 
-Actions are `Discrete(4)` numbered as `Action`. Observations are a dict of the three images plus
-the agent's position (x, y, z) and heading (radians in [-pi, pi]). The reward is the decrease of
+Actions are `Discrete(4)` numbered as `Action`. Observations are a dict of the three images, the
+agent's position (x, y, z) and heading (radians in [-pi, pi]), and the goal specification: the
+current sub-goal's instruction (`Text`, printable ASCII; other characters read as "?") and a goal
+image with a flag saying whether the goal is given as one (zeros otherwise). Every space is
+bounded (positions within `MAX_COORDINATE` metres), so gymnasium's checker has nothing to warn of. The reward is the decrease of
 the geodesic distance to the current goal, plus `success_bonus` when STOP is called inside the
 goal's radius. STOP ends a single-goal episode; in a chained episode a successful STOP moves on
 to the next sub-goal and only the last one (or an unsuccessful STOP) ends it. Episodes are
@@ -23,7 +26,10 @@ from gymnasium import spaces
 
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, Observation, SimConfig, Simulator
-from navmem.tasks.episode import Episode
+from navmem.tasks.episode import MAX_COORDINATE, Episode
+
+MAX_INSTRUCTION = 2048  # characters of instruction in an observation
+CHARSET = frozenset(chr(c) for c in range(32, 127))  # printable ASCII: what every policy tokenizer reads
 
 
 class NavmemEnv(gym.Env):
@@ -63,9 +69,13 @@ class NavmemEnv(gym.Env):
             "rgb": spaces.Box(0, 255, (h, w, 3), dtype=np.uint8),
             "depth": spaces.Box(0.0, float(self.config.max_depth), (h, w), dtype=np.float32),
             "semantic": spaces.Box(-1, np.iinfo(np.int32).max, (h, w), dtype=np.int32),
-            "position": spaces.Box(-np.inf, np.inf, (3,), dtype=np.float32),
+            "position": spaces.Box(-MAX_COORDINATE, MAX_COORDINATE, (3,), dtype=np.float32),
             "heading": spaces.Box(-np.pi, np.pi, (1,), dtype=np.float32),
+            "instruction": spaces.Text(MAX_INSTRUCTION, min_length=0, charset="".join(sorted(CHARSET))),
+            "goal_image": spaces.Box(0, 255, (h, w, 3), dtype=np.uint8),
+            "has_goal_image": spaces.Discrete(2),
         })
+        self._no_goal_image = np.zeros((h, w, 3), np.uint8)
         self.episode: Episode | None = None
         self._subgoal = 0
         self._steps = 0
@@ -145,7 +155,17 @@ class NavmemEnv(gym.Env):
             "semantic": obs.semantic.astype(np.int32, copy=False),
             "position": np.asarray(obs.state.position, dtype=np.float32),
             "heading": np.array([math.remainder(obs.state.heading, 2 * math.pi)], dtype=np.float32),
+            "instruction": self._instruction(),
+            "goal_image": self._no_goal_image.copy(),
+            "has_goal_image": 0,
         }
+
+    def _instruction(self) -> str:
+        """The current sub-goal's instruction (the episode's for a single goal), as the observation space allows."""
+        assert self.episode is not None
+        goal = self.episode.goals[self._subgoal]
+        text = goal.instruction or (self.episode.instruction if len(self.episode.goals) == 1 else "")
+        return "".join(c if c in CHARSET else "?" for c in text)[:MAX_INSTRUCTION]
 
     def _info(self, success: bool, collided: bool = False) -> dict[str, Any]:
         assert self.episode is not None
