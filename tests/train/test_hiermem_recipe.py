@@ -202,3 +202,72 @@ def test_pushed_rollouts_reach_states_the_follower_avoids_and_the_follower_label
     assert max(max(bytes.fromhex(r["category_grid"])) for r in samples.rows) < len(semantic_classes())
     _drop_noisy(samples)  # data.serve_noisy=false keeps the follower's own rollouts only
     assert not {r["episode_id"] for r in samples.rows} & pushed
+
+
+def test_dagger_rolls_out_the_checkpoint_and_the_follower_labels_every_state(trained, tmp_path):
+    from navmem.data.imitation import make_expert
+    from navmem.sim.base import SimConfig
+    from navmem.sim.embedded import EmbeddedSimulator
+    from navmem.tasks.episode import Episode
+    from navmem.train.recipes.hiermem_dagger import generate_dagger_cache, repeat_for_share
+    from navmem.train.recipes.hiermem_data import CachedReader, HierMemDataConfig
+
+    checkpoint = str(trained / "checkpoints" / "latest")
+    config = HierMemDataConfig(**{**DATA, "houses": "3:4", "dagger_checkpoint": checkpoint, "dagger_houses": "3:5",
+                                  "dagger_episodes": 2, "dagger_beta": 0.0, "dagger_step_cap": 12, "workers": 1})
+    root = generate_dagger_cache(config, 32, tmp_path / "dagger")
+    info = json.loads((root / "meta" / "info.json").read_text())
+    assert info["houses"] == [3]  # house 4 is val_unseen: never rolled out for training
+    assert info["generation"]["checkpoint"] == str(Path(checkpoint).resolve())
+    reader = CachedReader(root)
+    assert reader.episodes and all(r["episode_id"].endswith("_d1") for r in reader.episodes)
+    # beta = 0: the policy drove every step; replaying its actions, each label is the follower's
+    # action at the state reached (a fresh follower sees the same calls as generation did)
+    sim = EmbeddedSimulator(SimConfig(width=32, height=32))
+    checked = 0
+    for row in reader.episodes:
+        meta = json.loads(row["info_json"])
+        assert meta["beta"] == 0.0 and row["num_steps"] <= 12
+        episode = Episode.from_dict(meta["episode"])
+        goal = episode.goals[0]
+        expert = make_expert(sim)
+        obs = sim.reset(episode)
+        samples = sorted((s for s in reader.samples if s["episode_id"] == row["episode_id"]),
+                         key=lambda s: json.loads(s["extra_json"])["step"])
+        for s in samples:
+            extra = json.loads(s["extra_json"])
+            assert s["target_action"] == int(expert.next_action(obs.state, goal.position, goal.radius))
+            assert extra["beta"] == 0.0
+            checked += 1
+            if extra["executed_action"] != 0:
+                obs = sim.step(extra["executed_action"])
+    sim.close()
+    assert checked == len(reader.samples)
+    assert generate_dagger_cache(config, 32, tmp_path / "dagger") == root  # finished: reused as is
+    other = dataclasses.replace(config, dagger_beta=0.5)
+    with pytest.raises(NavmemError, match="another checkpoint or config"):
+        generate_dagger_cache(other, 32, tmp_path / "dagger")
+    items = [[0], [1], [2], [3], [4], [5]]
+    mixed = repeat_for_share(items, [False, False, False, False, True, True], 0.5)
+    assert mixed.count([4]) == 2 and len(mixed) == 8
+
+
+def test_init_from_starts_a_fresh_run_from_the_checkpoints_weights(trained, tmp_path):
+    from safetensors.torch import load_file
+
+    from navmem.train.loop import train
+
+    s = small_recipe().sections()
+    s["train"] = dataclasses.replace(s["train"], steps=1, checkpoint_every=1, lr=1e-9, warmup_steps=0,
+                                     init_from=str(trained))
+    result = train(small_recipe().with_sections(s), tmp_path / "ft", data_dir=trained / "data", progress=False)
+    assert result.step == 1
+    start = load_file(str(next((trained / "checkpoints" / "latest").glob("*.safetensors"))))
+    after = load_file(str(next((tmp_path / "ft" / "checkpoints" / "latest").glob("*.safetensors"))))
+    # one step at lr 1e-9 from the checkpoint's weights: equal to them within the step's size
+    assert start.keys() == after.keys()
+    assert max(float((start[k].float() - after[k].float()).abs().max()) for k in start) < 1e-6
+    bad = dict(s)
+    bad["train"] = dataclasses.replace(s["train"], init_from=str(tmp_path / "nowhere"))
+    with pytest.raises(NavmemError, match="init_from"):
+        train(small_recipe().with_sections(bad), tmp_path / "ft2", data_dir=trained / "data", progress=False)

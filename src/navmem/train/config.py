@@ -51,6 +51,8 @@ class TrainConfig:
     keep_checkpoints: int = field(default=3, metadata={"help": "the last K checkpoints are kept"})
     eval_every: int = field(default=50, metadata={"help": "steps between held-out losses; 0 = never"})
     eval_batches: int = field(default=4, metadata={"help": "held-out batches per held-out loss"})
+    init_from: str = field(default="", metadata={
+        "help": "a checkpoint (or run) whose trainable weights start a fresh run: fine-tuning; \"\" = the policy's init"})
     deterministic: bool = field(default=True, metadata={"help": "deterministic torch algorithms"})
     find_unused_parameters: bool = field(default=False, metadata={
         "help": "DDP: allow trainable parameters that a step's loss does not use (slower)"})

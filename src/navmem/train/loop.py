@@ -92,12 +92,22 @@ def check_resume(recipe: Recipe, out: Path, config: dict) -> ckpt.CheckpointInfo
     return info
 
 
+def init_checkpoint(path: str) -> Path:
+    """The checkpoint directory ``train.init_from`` names (a run's ``checkpoints/latest`` resolved)."""
+    p = Path(path)
+    if (p / "checkpoints" / "latest").exists():
+        p = p / "checkpoints" / "latest"
+    p = p.resolve()
+    if not p.is_dir():
+        raise NavmemError(f"train.init_from {path}: not a checkpoint directory (nor a run with checkpoints/latest)")
+    return p
+
+
 def _build_data(recipe: Recipe, data_dir: Path | None, out: Path, accelerator: Any) -> DataBundle:
-    if data_dir is not None:
-        bundle = recipe.build_data(recipe.data, recipe.policy, Path(data_dir), out / "data")
-    else:
-        with accelerator.main_process_first():  # the main process generates, the others then open it
-            bundle = recipe.build_data(recipe.data, recipe.policy, None, out / "data")
+    # the main process generates (the data, or the DAgger rollouts beside a --data), the others then open it
+    with accelerator.main_process_first():
+        bundle = recipe.build_data(recipe.data, recipe.policy, Path(data_dir) if data_dir is not None else None,
+                                   out / "data")
     if len(bundle.train) == 0:  # type: ignore[arg-type]
         raise NavmemError(f"{bundle.source or data_dir}: no training samples for recipe {recipe.name}")
     epoch_batches(len(bundle.train), recipe.train.batch_size, 0, 0)  # type: ignore[arg-type]
@@ -111,8 +121,16 @@ def data_fingerprint(bundle: DataBundle) -> str:
     """
     import hashlib
 
-    info = Path(bundle.source) / "meta" / "info.json" if bundle.source else None
-    return hashlib.sha256(info.read_bytes()).hexdigest() if info is not None and info.is_file() else ""
+    if not bundle.source:
+        return ""
+    # a source may chain datasets ("A + B": the bc data and its DAgger rollouts)
+    infos = [Path(part) / "meta" / "info.json" for part in bundle.source.split(" + ")]
+    if not all(info.is_file() for info in infos):
+        return ""
+    h = hashlib.sha256(infos[0].read_bytes())
+    for info in infos[1:]:
+        h.update(info.read_bytes())
+    return h.hexdigest()
 
 
 def _held_out_loss(policy: Any, bundle: DataBundle, config: TrainConfig, accelerator: Any) -> float | None:
@@ -182,6 +200,8 @@ def train(recipe: Recipe, out: str | Path, data_dir: str | Path | None = None, m
         set_seed(cfg.seed)  # the same initial weights on every process
         policy = recipe.build_policy(recipe.policy)
         check_policy(policy, recipe.policy_name)
+        if resume is None and cfg.init_from:
+            policy.load_trainable(init_checkpoint(cfg.init_from))  # fine-tuning: a resume has its own weights
         if cfg.lora_rank > 0:
             apply_lora(policy, cfg.lora_rank, cfg.lora_alpha, cfg.lora_dropout, recipe.policy_name)
         if cfg.gradient_checkpointing:

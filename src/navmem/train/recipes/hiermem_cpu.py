@@ -52,6 +52,8 @@ def build_data(data: HierMemDataConfig, policy: HierMemTrainConfig, data_dir: Pa
         root = generate_cache(data, policy.image_size, Path(cache_dir),
                               log=lambda m: print(m, file=sys.stderr, flush=True))
         reader, source = CachedReader(root), str(root)
+    if data.dagger_checkpoint:
+        reader, source = _with_dagger(reader, source, data, policy.image_size, Path(cache_dir).parent)
     kw: dict[str, Any] = {"inflection_weight": data.inflection_weight, "max_history": data.max_history or None,
                           "sources": None if data.sources == "all" else [data.sources]}
     try:
@@ -64,8 +66,28 @@ def build_data(data: HierMemDataConfig, policy: HierMemTrainConfig, data_dir: Pa
         val = ImitationDataset(reader, splits=["val_unseen"], **kw)
     except NavmemError:
         val = None  # no val_unseen house in the range: no held-out loss
-    return DataBundle(train=EpisodeChunks(train, data.chunk), collate=ChunkCollator(processor),
+    chunks = EpisodeChunks(train, data.chunk)
+    if data.dagger_checkpoint:
+        from navmem.train.recipes.hiermem_dagger import is_dagger_rollout, repeat_for_share
+
+        flags = [is_dagger_rollout(train.rows[c[0]]["episode_id"]) for c in chunks.items]
+        chunks.items = repeat_for_share(chunks.items, flags, data.dagger_share)
+    return DataBundle(train=chunks, collate=ChunkCollator(processor),
                       val=EpisodeChunks(val, data.chunk) if val is not None else None, source=source)
+
+
+def _with_dagger(reader: Any, source: str, data: HierMemDataConfig, image_size: int, run_dir: Path) -> tuple[Any, str]:
+    """`reader` chained with every DAgger round of ``data.dagger_checkpoint`` (generated under `run_dir` if needed)."""
+    from navmem.train.recipes.hiermem_dagger import dagger_checkpoints, dagger_root, generate_dagger_cache
+    from navmem.train.recipes.hiermem_data import CachedReader, ChainedReader
+
+    readers, sources = [reader], [source]
+    for k, checkpoint in enumerate(dagger_checkpoints(data), start=1):
+        root = generate_dagger_cache(data, image_size, dagger_root(run_dir, k), checkpoint=checkpoint, round_index=k,
+                                     log=lambda m: print(m, file=sys.stderr, flush=True))
+        readers.append(CachedReader(root, image_size))
+        sources.append(str(root))
+    return ChainedReader(readers), " + ".join(sources)
 
 
 def _drop_noisy(samples: Any) -> None:

@@ -59,6 +59,13 @@ class HierMemDataConfig:
     serve_noisy: bool = True  # serve the perturbed rollouts (False: the follower's own only)
     seed: int = 0
     workers: int = 2  # generation processes (one simulator each); the data does not depend on it
+    # DAgger (navmem.train.recipes.hiermem_dagger): rollouts driven by this checkpoint, labelled by the follower
+    dagger_checkpoint: str = ""  # "" = off
+    dagger_houses: str = "0:400"  # its train houses are rolled out
+    dagger_episodes: int = 2  # fresh episodes sampled per house
+    dagger_beta: float = 0.25  # probability that the follower's action replaces the policy's
+    dagger_step_cap: int = 150
+    dagger_share: float = 0.5  # about this share of the served chunks are DAgger ones
     # the closed-loop evaluation at the end of the run (navmem.eval on val_unseen houses)
     eval_houses: str = "0:100"
     eval_per_house: int = 2
@@ -78,8 +85,16 @@ class HierMemDataConfig:
             raise NavmemError("data.noisy_rollouts, data.eval_per_house and data.max_history must be >= 0")
         if self.sources not in ("all", "rnav", "vlmb"):
             raise NavmemError(f"data.sources must be all, rnav or vlmb, got {self.sources!r}")
-        if not 0.0 <= self.noise <= 1.0:
-            raise NavmemError(f"data.noise must lie in [0, 1], got {self.noise!r}")
+        for name in ("noise", "push_noise", "dagger_beta"):
+            if not 0.0 <= float(getattr(self, name)) <= 1.0:
+                raise NavmemError(f"data.{name} must lie in [0, 1], got {getattr(self, name)!r}")
+        if not 0.0 <= self.dagger_share < 1.0:
+            raise NavmemError(f"data.dagger_share must lie in [0, 1), got {self.dagger_share!r}")
+        if self.dagger_checkpoint:
+            if int(self.dagger_episodes) < 1 or int(self.dagger_step_cap) < 1:
+                raise NavmemError("data.dagger_episodes and data.dagger_step_cap must be >= 1")
+            if len(parse_house_range(self.dagger_houses)) == 0:
+                raise NavmemError(f"data.dagger_houses {self.dagger_houses!r} selects no house")
 
     def bc(self) -> Any:
         """The bc pipeline's config."""
@@ -207,46 +222,63 @@ def _read_house(path: Path) -> dict[str, Any]:
 def generate_cache(config: HierMemDataConfig, image_size: int, root: Path, log: Any = None) -> Path:
     """Generate (or finish) the cached data of `config` under `root`; returns `root`."""
     from navmem.cli.episodes import parse_house_range
-    from navmem.scene.house import scene_id_for_seed
-    from navmem.sim.embedded import embedded_factory
-    from navmem.workers import EngineConfig, Task, run_tasks
 
     root = Path(root)
     record = config.generation_record(image_size)
-    info = root / "meta" / "info.json"
-    if info.is_file():
-        saved = json.loads(info.read_text())
-        if saved.get("generation") != record:
-            raise NavmemError(f"{root}: cached data of another data config; choose a new --out")
+    if finished_record(root, record, "cached data of another data config"):
         return root
     houses = list(parse_house_range(config.houses))
-    (root / "houses").mkdir(parents=True, exist_ok=True)
-    (root / "meta").mkdir(parents=True, exist_ok=True)
-    gen = root / "meta" / "generation.json"
-    if gen.is_file() and json.loads(gen.read_text()) != record:
-        raise NavmemError(f"{root}: a half-made cache of another data config; choose a new --out")
-    atomic_write_json(gen, record)
+    cache_houses(root, record, houses, _house_task, lambda h: (h, config, int(image_size)), config, log, "hiermem data")
     counts = {"episodes": 0, "samples": 0, "frames": 0}
-    todo = [h for h in houses if not _house_path(root, h).is_file()]
-    done = [len(houses) - len(todo)]
-
-    def write(task: Task, shard: dict[str, Any]) -> bool:
-        _write_house(_house_path(root, task.payload[0]), shard)
-        done[0] += 1
-        if log is not None and done[0] % 25 == 0:
-            log(f"hiermem data: {done[0]}/{len(houses)} houses")
-        return True
-
-    tasks = [Task(f"house_{h:05d}", scene_id_for_seed(h), (h, config, int(image_size))) for h in todo]
-    engine = EngineConfig(workers=max(1, min(int(config.workers), len(tasks))))
-    run_tasks(tasks, _house_task, embedded_factory(config.bc().sim_config()), engine, write)
     for house in houses:
         shard = _read_house(_house_path(root, house))
         counts["episodes"] += len(shard["episodes"])
         counts["samples"] += len(shard["samples"])
         counts["frames"] += sum(len(v) for v in shard["frames"].values())
-    atomic_write_json(info, {"generation": record, "houses": houses, "counts": counts})
+    atomic_write_json(root / "meta" / "info.json", {"generation": record, "houses": houses, "counts": counts})
     return root
+
+
+def finished_record(root: Path, record: dict[str, Any], other: str) -> bool:
+    """Whether `root` holds a finished cache of `record`; NavmemError (saying `other`) for a cache of another."""
+    info = Path(root) / "meta" / "info.json"
+    if not info.is_file():
+        return False
+    if json.loads(info.read_text()).get("generation") != record:
+        raise NavmemError(f"{root}: {other}; choose a new --out")
+    return True
+
+
+def cache_houses(root: Path, record: dict[str, Any], houses: Sequence[int], task_fn: Any, payload: Any,
+                 config: HierMemDataConfig, log: Any, label: str) -> None:
+    """Write every house of `houses` not cached yet under `root` (``task_fn(sim, payload(house))`` in workers).
+
+    ``meta/generation.json`` is written first and checked on a rerun, so a half-made cache of another
+    record is refused instead of being finished with other data.
+    """
+    from navmem.scene.house import scene_id_for_seed
+    from navmem.sim.embedded import embedded_factory
+    from navmem.workers import EngineConfig, Task, run_tasks
+
+    for sub in ("houses", "meta"):
+        (root / sub).mkdir(parents=True, exist_ok=True)
+    gen = root / "meta" / "generation.json"
+    if gen.is_file() and json.loads(gen.read_text()) != record:
+        raise NavmemError(f"{root}: a half-made cache of another config; choose a new --out")
+    atomic_write_json(gen, record)
+    todo = [h for h in houses if not _house_path(root, h).is_file()]
+    done = [len(houses) - len(todo)]
+
+    def write(task: Any, shard: dict[str, Any]) -> bool:
+        _write_house(_house_path(root, task.payload[0]), shard)
+        done[0] += 1
+        if log is not None and done[0] % 25 == 0:
+            log(f"{label}: {done[0]}/{len(houses)} houses")
+        return True
+
+    tasks = [Task(f"house_{h:05d}", scene_id_for_seed(h), payload(h)) for h in todo]
+    engine = EngineConfig(workers=max(1, min(int(config.workers), len(tasks))))
+    run_tasks(tasks, task_fn, embedded_factory(config.bc().sim_config()), engine, write)
 
 
 def _house_task(sim: Any, payload: tuple[int, HierMemDataConfig, int]) -> dict[str, Any]:
@@ -262,6 +294,28 @@ def is_cache(root: Path) -> bool:
         return info.is_file() and "generation" in json.loads(info.read_text()) and (Path(root) / "houses").is_dir()
     except (OSError, ValueError):
         return False
+
+
+class ChainedReader:
+    """Several readers as one: their samples and episodes concatenated, frames from whichever holds the rollout."""
+
+    def __init__(self, readers: Sequence[Any]) -> None:
+        """`readers` with disjoint rollout ids (`CachedReader`s of the bc and the DAgger caches)."""
+        self.readers = list(readers)
+        self.samples = [r for reader in self.readers for r in reader.samples]
+        self.episodes = [r for reader in self.readers for r in reader.episodes]
+        self._owner: dict[str, Any] = {}
+        for reader in self.readers:
+            for row in reader.episodes:
+                if row["episode_id"] in self._owner:
+                    raise NavmemError(f"rollout {row['episode_id']!r} is in two of the chained datasets")
+                self._owner[row["episode_id"]] = reader
+
+    def frames(self, episode_id: str, indices: Sequence[int]) -> np.ndarray:
+        """Frames `indices` of one rollout."""
+        if episode_id not in self._owner:
+            raise NavmemError(f"no frames for episode {episode_id!r}")
+        return self._owner[episode_id].frames(episode_id, indices)
 
 
 class CachedReader:
