@@ -7,12 +7,13 @@ import gzip
 import json
 from pathlib import Path
 
+import interop_fixtures as fixtures
+import interop_readers as readers
 import pytest
 
 from navmem.errors import NavmemError
 from navmem.interop.convert import convert, read, write
 from navmem.tasks.episode import load_episodes
-from tests.interop import fixtures, readers
 
 REF = Path(__file__).resolve().parents[2] / ".." / "shared" / "ref" / "r2r_vlnce_sample.json.gz"
 

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import math
-import sys
 from pathlib import Path
 
+import habitat_standin
 import numpy as np
 import pytest
 
@@ -13,9 +13,6 @@ from navmem.errors import NavmemError
 from navmem.sim.base import Action, AgentState, SimConfig, heading_to_quaternion
 from navmem.sim.habitat import HabitatSimulator
 from navmem.tasks.episode import Episode, Goal
-
-sys.path.insert(0, str(Path(__file__).parent))
-import habitat_standin  # noqa: E402
 
 MAP = Path(__file__).resolve().parents[2] / ".." / "shared" / "ref" / "habitat-sim-test-assets" / \
     "skokloster-castle_topdown_binary.npy"
