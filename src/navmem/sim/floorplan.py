@@ -55,11 +55,13 @@ def load_occupancy(path: Path) -> np.ndarray:
 class FloorPlanSimulator(GridNavigable):
     """The `Simulator` protocol on one floor plan (module doc)."""
 
-    def __init__(self, grid: NavGrid, scene_id: str, config: SimConfig = SimConfig(), renderer: Any = None) -> None:
-        """`grid` the floor's navigation grid, `scene_id` what episodes on it name, `renderer` None for blank images."""
+    def __init__(self, grid: NavGrid, scene_id: str, config: SimConfig = SimConfig(), renderer: Any = None,
+                 scene_floors: Sequence[float] = ()) -> None:
+        """`grid` the floor's navigation grid, `scene_id` what episodes on it name, `renderer` None for blank images,
+        `scene_floors` the heights of every walkable floor of the scene file (this one among them; default: it alone)."""
         self.config = config
         self.renderer = renderer
-        self.scene_floors = [grid.floor_y]
+        self.scene_floors = list(scene_floors) or [grid.floor_y]
         self.scene_id = str(scene_id)
         self.navgrid = grid
         self.motion = MotionModel(grid, config.forward_step, config.turn_deg)
@@ -94,9 +96,8 @@ class FloorPlanSimulator(GridNavigable):
             from navmem.sim.render_mesh import MeshRenderer
 
             renderer = MeshRenderer(scene, config)
-        sim = FloorPlanSimulator(floors[int(floor)], scene_id or scene.scene_id, config, renderer)
-        sim.scene_floors = [g.floor_y for g in floors]  # every walkable floor of the file, this one among them
-        return sim
+        return FloorPlanSimulator(floors[int(floor)], scene_id or scene.scene_id, config, renderer,
+                                  scene_floors=[g.floor_y for g in floors])
 
     # ----------------------------------------------------------------- scene
     def load_scene(self, scene_id: str) -> None:

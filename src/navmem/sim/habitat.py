@@ -38,6 +38,7 @@ from navmem.sim.base import (
     quaternion_to_heading,
     wrap_heading,
 )
+from navmem.sim.navgrid import as_points
 from navmem.tasks.episode import Episode
 
 Vec3 = tuple[float, float, float]
@@ -212,7 +213,7 @@ class HabitatSimulator:
 
     def geodesic_distance(self, a: Vec3, b: Vec3 | Sequence[Vec3]) -> float:
         """habitat's (multi-goal) shortest path length; inf when unreachable."""
-        targets = [b] if len(b) == 3 and not hasattr(b[0], "__len__") else list(b)  # type: ignore[arg-type]
+        targets = as_points(b)
         start = self._snapped(a)
         ends = [e for e in (self._snapped(t) for t in targets) if e is not None]
         if start is None or not ends:

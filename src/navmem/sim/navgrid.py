@@ -25,6 +25,7 @@ from scipy import ndimage
 
 from navmem.errors import NavmemError
 from navmem.scene.house import House
+from navmem.sim.grid_paths import descend, pull_string
 
 Vec3 = tuple[float, float, float]
 
@@ -307,7 +308,7 @@ class NavGrid:
     def _field_for(
         self, sources: Sequence[float] | Sequence[Sequence[float]]
     ) -> tuple[tuple[tuple[float, float], ...], np.ndarray]:
-        points = _as_points(sources)
+        points = as_points(sources)
         snapped = [s for s in (self.snap(p) for p in points) if s is not None]
         key = tuple(sorted({(round(s[0], 4), round(s[2], 4)) for s in snapped}))
         cached = self._fields.get(key)
@@ -386,7 +387,7 @@ class NavGrid:
         as Habitat's path finder does; points off the grid or farther away give inf.
         """
         start = self._query_point(a, snap_distance)
-        targets = [p for p in (self._query_point(t, snap_distance) for t in _as_points(b)) if p is not None]
+        targets = [p for p in (self._query_point(t, snap_distance) for t in as_points(b)) if p is not None]
         if start is None or not targets:
             return math.inf
         return float(self.distances(targets, np.array([start[0]]), np.array([start[2]]))[0])
@@ -400,7 +401,7 @@ class NavGrid:
         field = self.distance_field([goal])
         if not math.isfinite(self.distances([goal], np.array([start[0]]), np.array([start[2]]))[0]):
             return []
-        return _pull_string(self, _descend(self, field, start, goal))
+        return pull_string(self, descend(self, field, start, goal))
 
     def _query_point(self, p: Sequence[float], snap_distance: float) -> Vec3 | None:
         row, col = self.world_to_cell(p)
@@ -411,7 +412,7 @@ class NavGrid:
         return self.snap(p, max_distance=snap_distance)
 
 
-def _as_points(value: Sequence[float] | Sequence[Sequence[float]]) -> list[Sequence[float]]:
+def as_points(value: Sequence[float] | Sequence[Sequence[float]]) -> list[Sequence[float]]:
     """One point or several, as a list of points."""
     if len(value) == 3 and all(isinstance(v, (int, float, np.floating, np.integer)) for v in value):
         return [value]  # type: ignore[list-item]
@@ -441,70 +442,3 @@ def _fill_box(
     lz = dx * s + dz * c
     eps = 1e-9
     mask[r_lo:r_hi, c_lo:c_hi] |= (np.abs(lx) <= half[0] + eps) & (np.abs(lz) <= half[1] + eps)
-
-
-_DIAGONAL = math.sqrt(2.0)
-_NEIGHBOURS = ((-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1))
-
-
-def _descend(grid: NavGrid, field: np.ndarray, start: Vec3, goal: Vec3) -> list[tuple[float, float]]:
-    """Cell-centre chain from start down the field to goal (8 neighbours, no corner cutting)."""
-    points = [(start[0], start[2])]
-    row, col = grid.world_to_cell(start)
-    rows, cols = grid.shape
-    for _ in range(rows * cols):
-        here = field[row, col]
-        if here <= 1.5 * grid.cell:  # inside the source circle: the goal is in straight view
-            break
-        # Steepest slope, not lowest value: the lowest neighbour is biased to diagonals (longer
-        # steps) and would drift off the geodesic; the slope follows the gradient within 22.5 degrees.
-        best, best_rc = 0.0, None
-        for dr, dc in _NEIGHBOURS:
-            r, c = row + dr, col + dc
-            if not (0 <= r < rows and 0 <= c < cols) or not grid.navigable[r, c]:
-                continue
-            if dr and dc and not (grid.navigable[row + dr, col] and grid.navigable[row, col + dc]):
-                continue
-            slope = (here - field[r, c]) / (_DIAGONAL if dr and dc else 1.0)
-            if slope > best:
-                best, best_rc = slope, (r, c)
-        if best_rc is None:  # a flat spot of the discrete field; the string pull below bridges it
-            break
-        row, col = best_rc
-        centre = grid.cell_to_world(row, col)
-        points.append((centre[0], centre[2]))
-    points.append((goal[0], goal[2]))
-    return points
-
-
-def _pull_string(grid: NavGrid, points: list[tuple[float, float]], lookahead: int = 24) -> list[Vec3]:
-    """Line-of-sight shortcutting of a point chain: keep only the corners.
-
-    From each kept point, jump to the farthest point in view, looking past a blocked one for up to
-    `lookahead` more (a staircase chain can hide a point that is in view behind it). A second pass
-    over the few corners left removes any that an exhaustive check finds redundant.
-    """
-    y = grid.floor_y
-
-    def clear(p: tuple[float, float], q: tuple[float, float]) -> bool:
-        return grid.segment_clear((p[0], y, p[1]), (q[0], y, q[1]))
-
-    corners = [points[0]]
-    i = 0
-    while i < len(points) - 1:
-        best, j, misses = i + 1, i + 1, 0
-        while j + 1 < len(points) and misses <= lookahead:
-            j += 1
-            if clear(points[i], points[j]):
-                best, misses = j, 0
-            else:
-                misses += 1
-        corners.append(points[best])
-        i = best
-    out = [corners[0]]
-    i = 0
-    while i < len(corners) - 1:
-        j = next(k for k in range(len(corners) - 1, i, -1) if k == i + 1 or clear(corners[i], corners[k]))
-        out.append(corners[j])
-        i = j
-    return [(x, y, z) for x, z in out]

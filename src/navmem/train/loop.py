@@ -121,11 +121,9 @@ def data_fingerprint(bundle: DataBundle) -> str:
     """
     import hashlib
 
-    if not bundle.source:
-        return ""
-    # a source may chain datasets ("A + B": the bc data and its DAgger rollouts)
-    infos = [Path(part) / "meta" / "info.json" for part in bundle.source.split(" + ")]
-    if not all(info.is_file() for info in infos):
+    roots = bundle.sources or ((bundle.source,) if bundle.source else ())
+    infos = [Path(root) / "meta" / "info.json" for root in roots]
+    if not infos or not all(info.is_file() for info in infos):
         return ""
     h = hashlib.sha256(infos[0].read_bytes())
     for info in infos[1:]:

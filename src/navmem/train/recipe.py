@@ -41,7 +41,9 @@ class DataBundle:
     train: Dataset
     collate: Callable[[list[Any]], Any]
     val: Dataset | None = None
-    source: str = ""  # the dataset directory (given with --data, or generated under the run)
+    source: str = ""  # the dataset directory (given with --data, or generated under the run), for messages
+    # every dataset directory read (``source``'s alone when empty): their meta/info.json fingerprint the data
+    sources: tuple[str, ...] = ()
 
 
 @dataclass

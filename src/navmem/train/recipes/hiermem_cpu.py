@@ -52,8 +52,9 @@ def build_data(data: HierMemDataConfig, policy: HierMemTrainConfig, data_dir: Pa
         root = generate_cache(data, policy.image_size, Path(cache_dir),
                               log=lambda m: print(m, file=sys.stderr, flush=True))
         reader, source = CachedReader(root), str(root)
+    sources: tuple[str, ...] = (source,)
     if data.dagger_checkpoint:
-        reader, source = _with_dagger(reader, source, data, policy.image_size, Path(cache_dir).parent)
+        reader, sources = _with_dagger(reader, source, data, policy.image_size, Path(cache_dir).parent)
     kw: dict[str, Any] = {"inflection_weight": data.inflection_weight, "max_history": data.max_history or None,
                           "sources": None if data.sources == "all" else [data.sources]}
     try:
@@ -73,10 +74,12 @@ def build_data(data: HierMemDataConfig, policy: HierMemTrainConfig, data_dir: Pa
         flags = [is_dagger_rollout(train.rows[c[0]]["episode_id"]) for c in chunks.items]
         chunks.items = repeat_for_share(chunks.items, flags, data.dagger_share)
     return DataBundle(train=chunks, collate=ChunkCollator(processor),
-                      val=EpisodeChunks(val, data.chunk) if val is not None else None, source=source)
+                      val=EpisodeChunks(val, data.chunk) if val is not None else None, source=" + ".join(sources),
+                      sources=sources)
 
 
-def _with_dagger(reader: Any, source: str, data: HierMemDataConfig, image_size: int, run_dir: Path) -> tuple[Any, str]:
+def _with_dagger(reader: Any, source: str, data: HierMemDataConfig, image_size: int,
+                 run_dir: Path) -> tuple[Any, tuple[str, ...]]:
     """`reader` chained with every DAgger round of ``data.dagger_checkpoint`` (generated under `run_dir` if needed)."""
     from navmem.train.recipes.hiermem_dagger import dagger_checkpoints, dagger_root, generate_dagger_cache
     from navmem.train.recipes.hiermem_data import CachedReader, ChainedReader
@@ -87,7 +90,7 @@ def _with_dagger(reader: Any, source: str, data: HierMemDataConfig, image_size: 
                                      log=lambda m: print(m, file=sys.stderr, flush=True))
         readers.append(CachedReader(root, image_size))
         sources.append(str(root))
-    return ChainedReader(readers), " + ".join(sources)
+    return ChainedReader(readers), tuple(sources)
 
 
 def _drop_noisy(samples: Any) -> None:
