@@ -121,6 +121,12 @@ CLI_CASES = [
     ("episodes-out-is-file", "episodes --houses 0:2 --out {file}", r"exists and is not a directory"),
     ("episodes-float-count", "episodes --houses 0:2 --per-house 1e3 --out {out}", r"invalid int value: '1e3'"),
     ("episodes-bad-range", "episodes --houses abc --out {out}", r"--houses 'abc': expected A:B"),
+    ("episodes-unknown-task", "episodes --task objnav --houses 0:2 --out {out}", r"--task 'objnav': no such task"),
+    ("episodes-no-subtasks", "episodes --task lifelong --subtasks 0:3 --houses 0:2 --out {out}", r"--subtasks '0:3'"),
+    ("episodes-subtasks-reversed", "episodes --task lifelong --subtasks 9:5 --houses 0:2 --out {out}", r"1 <= MIN <= MAX"),
+    ("episodes-subtasks-huge", "episodes --task lifelong --subtasks 5:500 --houses 0:2 --out {out}", r"MAX <= 50"),
+    ("episodes-revisit-share", "episodes --task lifelong --revisit-share 1.5 --houses 0:2 --out {out}", r"--revisit-share must lie in \[0, 1\]"),
+    ("episodes-segments-objectnav", "episodes --task objectnav --segments 2 --houses 0:2 --out {out}", r"--segments is a moveto setting"),
     ("episodes-dev", "episodes --houses 0:2 --out /dev/shm/../null-navmem", r"lies under /dev"),
     # eval
     ("eval-zero-steps", "eval --agent random --episodes {eps} --out {out} --max-steps 0", r"--max-steps: must lie in 1\.\.100000"),

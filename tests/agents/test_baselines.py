@@ -48,7 +48,7 @@ def test_random_is_seeded_per_episode() -> None:
 
 
 def test_factory_names_and_error() -> None:
-    assert AGENT_NAMES == ("random", "oracle", "frontier", "vlm", "hiermem")
+    assert AGENT_NAMES == ("random", "oracle", "frontier", "frontier-memory", "frontier-random", "vlm", "hiermem")
     assert isinstance(build_agent("random", None, 0), RandomAgent)
     with pytest.raises(NavmemError, match="random, oracle, frontier"):
         build_agent("greedy", None, 0)

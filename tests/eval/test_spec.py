@@ -141,19 +141,21 @@ def test_missing_checkpoint_is_refused_before_anything_is_written(episodes_file,
 @pytest.mark.parametrize(
     "spec, message",
     [
-        (AgentSpec("greedy"), "unknown agent 'greedy'; choose one of: random, oracle, frontier, vlm, hiermem"),
+        (AgentSpec("greedy"), "unknown agent 'greedy'; choose one of: random, oracle, frontier, frontier-memory, frontier-random, vlm, hiermem"),
         (AgentSpec("random", "ckpt"), "agent 'random' takes no checkpoint"),
         (AgentSpec("oracle", None, {"x": "1"}), "unknown option.*x; valid options: none"),
         (AgentSpec("random", None, {"p_stop": "abc"}), "p_stop='abc': expected a number"),
         (AgentSpec("random", None, {"p_stop": "nan"}), "p_stop='nan': expected a finite number"),
         (AgentSpec("frontier", None, {"stop_distance": "1e400"}), "expected a finite number"),
         (AgentSpec("frontier", None, {"bogus": "1"}), "valid options: .*goal_search.*stop_distance"),
+        (AgentSpec("frontier", None, {"memory": "all"}), "memory must be one of none, map, objects"),
+        (AgentSpec("frontier-random", None, {"frontier_choice": "best"}), "frontier_choice must be one of nearest"),
         (AgentSpec("frontier", None, {"stuck_window": "2.5"}), "stuck_window='2.5': expected an integer"),
         (AgentSpec("vlm", None, {"planner_typo": "map"}), "valid options: .*decide_every.*rate"),
         (AgentSpec("vlm", None, {"instruction_in_prefix": "maybe"}), "instruction_in_prefix=.maybe. must be true or false"),
     ],
     ids=["unknown-agent", "baseline-checkpoint", "oracle-option", "not-a-number", "nan", "overflow",
-         "frontier-unknown", "float-for-int", "vlm-unknown", "bad-bool"],
+         "frontier-unknown", "frontier-memory-mode", "frontier-choice", "float-for-int", "vlm-unknown", "bad-bool"],
 )
 def test_check_spec_refuses(spec, message):
     with pytest.raises(NavmemError, match=message):

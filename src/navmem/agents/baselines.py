@@ -14,6 +14,14 @@ All three follow the multi-step convention of `agents/base.py`: no reset between
   never reads the goal's position. Perception of *what* it sees is ground truth: the semantic
   observation's instance ids are mapped to categories through the simulator's `scene_graph()`, as a
   perfect object detector would. *Where* things are comes only from depth and pose (`agents/mapping.py`).
+  What it looks for: on move-to episodes the category its instruction names; on the object-goal and
+  lifelong benchmarks the goal's category, or the one instance a description or image goal means
+  (`Goal.object_id`), as a perfect matcher of descriptions and images would. Its memory across the
+  sub-goals of a chain is a setting (`memory`): "none" (a fresh map per sub-goal), "map" (the map
+  is kept, the objects seen are not) or "objects" (the map and every object instance ever seen,
+  with its points, so a goal seen earlier is walked to at once: what perfect memory buys). Frontiers
+  are taken nearest first, or at random (`frontier_choice="random"`, committed to until reached: the
+  random-exploration baseline).
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ import numpy as np
 from navmem.agents.mapping import CostField, MapConfig, OccupancyMap, Plan, backproject
 from navmem.errors import NavmemError
 from navmem.agents.base import GoalSpec
+from navmem.scene.house import STRUCTURAL_CATEGORIES
 from navmem.sim.base import Action, AgentState, Observation, Simulator
 from navmem.sim.follower import ShortestPathFollower
 
@@ -106,9 +115,23 @@ class FrontierAgentConfig:
     goal_search: float = 2.0  # how far from the object's centre estimate to look for a standing cell
     lookahead: float = 0.6  # metres along the planned path to the steering waypoint
     heading_tolerance_deg: float = 9.0  # move forward when the waypoint lies within this angle
+    inflation: float | None = 0.25  # obstacle margin when planning (None: the map's, 0.2); 0.25 collides a third as often
     relaxed_inflation: float = 0.12  # fallback obstacle margin when the normal one leaves no path
     stuck_window: int = 8  # steps over which little progress with collisions counts as stuck
+    memory: str = "map"  # across sub-goals: "none", "map" or "objects" (module doc)
+    frontier_choice: str = "nearest"  # "nearest" or "random"
     map: MapConfig = MapConfig()
+
+    def __post_init__(self) -> None:
+        if self.memory not in MEMORY_MODES:
+            raise NavmemError(f"frontier agent: memory must be one of {', '.join(MEMORY_MODES)}, got {self.memory!r}")
+        if self.frontier_choice not in FRONTIER_CHOICES:
+            raise NavmemError(f"frontier agent: frontier_choice must be one of {', '.join(FRONTIER_CHOICES)}, "
+                              f"got {self.frontier_choice!r}")
+
+
+MEMORY_MODES = ("none", "map", "objects")
+FRONTIER_CHOICES = ("nearest", "random")
 
 
 class FrontierAgent:
@@ -117,7 +140,7 @@ class FrontierAgent:
     Goal estimate: the centre of the bounding box of the object's observed points, then the nearest
     known-free cell of the agent's own map where it could stand with the object in sight (the rule
     that makes a goal out of an object, A.1's snap, on the agent's map). It walks there and stops
-    once its map path is shorter than `stop_distance` (capped by the task's radius): the true goal's
+    once its map path is shorter than `stop_distance` (capped by half the task's radius): the true goal's
     standing point may lie on a side of a large object it has not seen, so it gets close rather than
     stopping at the radius' edge. The true goal position is never read.
     """
@@ -140,6 +163,9 @@ class FrontierAgent:
         self._recent: list[tuple[float, float, bool]] = []
         self._escape: list[Action] = []
         self._settled: tuple[float, float] | None = None  # object centre estimate when last ready to stop
+        self._wanted: set[int] | None = None  # instance ids that count (None: any of `_category`)
+        self._seen: dict[int, np.ndarray] = {}  # memory "objects": instance id -> its observed points
+        self._frontier: tuple[int, int] | None = None  # the committed random frontier cell
         self.stats: dict[str, int] = {"steps": 0, "detections": 0, "no_plan": 0, "escapes": 0}
 
     # --- protocol --------------------------------------------------------------------------------
@@ -154,6 +180,9 @@ class FrontierAgent:
         self._recent = []
         self._escape = []
         self._settled = None
+        self._wanted = None
+        self._seen = {}
+        self._frontier = None
         self.stats = {k: 0 for k in self.stats}
 
     def act(self, obs: Observation) -> Action:
@@ -161,14 +190,8 @@ class FrontierAgent:
         index = _current_goal_index(self.episode, obs)
         assert self.map is not None
         self._refresh_categories()
-        if index != self._subgoal:  # a new sub-goal: keep the map, forget the old target
-            self._subgoal = index
-            goal = self.episode.goals[index]  # type: ignore[union-attr]
-            self._category = category_of_instruction(obs.instruction or goal.instruction)
-            self._radius = float(goal.radius)  # the task's success radius (part of the task, not the answer)
-            self._target_id = None
-            self._points = np.zeros((0, 2))
-            self.stats["no_plan"] = 0
+        if index != self._subgoal:
+            self._new_subgoal(index, obs)
         self.stats["steps"] += 1
         state = obs.state
         self.map.integrate(obs.depth, state)
@@ -189,18 +212,19 @@ class FrontierAgent:
         plan = None
         # Plan with the normal safety margin; if the map boxes the agent in (surface cells seen a
         # cell too close), retry with a thinner one before giving up.
-        for inflation in (None, self.config.relaxed_inflation):
+        for inflation in (self.config.inflation, self.config.relaxed_inflation):
             field = self.map.cost_field(state.position, allow_unknown=True, inflation=inflation)
             if field is None:
                 return Action.STOP  # walked off the map's extent: nothing sensible left to do
             if len(self._points):
                 plan, standing = self._goal_plan(field)
-                if plan is not None and standing and plan.cost <= min(self.config.stop_distance, self._radius):
+                # Stop well inside the success radius: the standing cell is an estimate, the radius exact.
+                if plan is not None and standing and plan.cost <= min(self.config.stop_distance, self._radius / 2.0):
                     return self._look(state) or Action.STOP
                 if plan is not None:
                     self._settled = None
             if plan is None:
-                target = field.nearest(self.map.frontiers())
+                target = self._frontier_target(field)
                 plan = None if target is None else field.plan_to(target, self.config.lookahead)
             if plan is not None:
                 break
@@ -212,6 +236,53 @@ class FrontierAgent:
         return self._steer(state.position, state.heading, plan.waypoint)
 
     # --- parts -----------------------------------------------------------------------------------
+    def _new_subgoal(self, index: int, obs: Observation) -> None:
+        """Forget the old target; what else is forgotten is the `memory` setting."""
+        assert self.episode is not None
+        self._subgoal = index
+        goal = self.episode.goals[index]
+        if self.episode.kind == "moveto":
+            self._category, self._wanted = category_of_instruction(obs.instruction or goal.instruction), None
+        else:  # object-goal and lifelong tasks: the goal's category, or the one instance it means
+            self._category = goal.category or category_of_instruction(obs.instruction or goal.instruction)
+            self._wanted = None if goal.object_id is None else {int(goal.object_id)}
+        self._radius = float(goal.radius)  # the task's success radius (part of the task, not the answer)
+        self._target_id = None
+        self._points = np.zeros((0, 2))
+        self._frontier = None
+        self.stats["no_plan"] = 0
+        if self.config.memory == "none" and index > 0:
+            self.map = OccupancyMap(obs.state.position, self.sim.config, self.config.map)
+        remembered = [i for i in sorted(self._seen) if self._matches(i)]
+        if remembered:  # memory "objects": a target seen before is known at once (the most observed one)
+            self._target_id = max(remembered, key=lambda i: (len(self._seen[i]), -i))
+            self._points = self._seen[self._target_id]
+            self.stats["detections"] += 1
+
+    def _matches(self, instance_id: int) -> bool:
+        """Whether an instance is what the current sub-goal asks for."""
+        if self._wanted is not None:
+            return instance_id in self._wanted
+        return self._categories.get(instance_id) == self._category
+
+    def _frontier_target(self, field: CostField) -> tuple[int, int] | None:
+        """The frontier cell to head for: the nearest, or a random reachable one kept until it is reached."""
+        assert self.map is not None
+        mask = self.map.frontiers()
+        if self.config.frontier_choice == "nearest":
+            return field.nearest(mask)
+        keep = self._frontier
+        if keep is not None and mask[keep] and np.isfinite(field.at(np.array([keep[0]]), np.array([keep[1]])))[0]:
+            return keep
+        rows, cols = np.nonzero(mask)
+        ok = np.isfinite(field.at(rows, cols))
+        if not ok.any():
+            self._frontier = None
+            return None
+        k = int(self.rng.integers(int(ok.sum())))
+        self._frontier = (int(rows[ok][k]), int(cols[ok][k]))
+        return self._frontier
+
     def _refresh_categories(self) -> None:
         graph = self.sim.scene_graph()
         if graph.scene_id != self._scene_id:
@@ -272,28 +343,51 @@ class FrontierAgent:
         return False
 
     def _detect(self, obs: Observation) -> None:
-        """Find the instruction's category in the semantic view; lock onto one instance, collect its points."""
+        """Find what the sub-goal asks for in the semantic view; lock onto one instance, collect its points."""
         sem = obs.semantic
+        if self.config.memory == "objects":
+            self._remember_objects(obs)
         if self._target_id is None:
             ids, counts = np.unique(sem[sem >= 0], return_counts=True)
-            best = [(int(c), int(i)) for i, c in zip(ids, counts) if self._categories.get(int(i)) == self._category]
+            best = [(int(c), int(i)) for i, c in zip(ids, counts) if self._matches(int(i))]
             if not best:
                 return
             # The most visible instance of the category: at the start view it is the only one (A.1).
             self._target_id = max(best)[1]
             self.stats["detections"] += 1
-        mask = sem == self._target_id
-        if not mask.any():
+        if self.config.memory == "objects":
+            self._points = self._seen.get(self._target_id, self._points)
             return
+        mask = sem == self._target_id
+        if mask.any():
+            self._points = self._merge(self._points, self._object_points(obs, mask))
+
+    def _object_points(self, obs: Observation, mask: np.ndarray) -> np.ndarray:
+        """Floor (x, z) of the depth pixels in `mask`, thinned to a sample enough at map resolution."""
         pts = backproject(np.where(mask, obs.depth, np.nan), obs.state, self.sim.config)
         pts = pts[np.isfinite(pts[:, 0])][:, [0, 2]]
-        if len(pts) > 400:  # a thinned sample is enough for distances at map resolution
+        if len(pts) > 400:
             pts = pts[self.rng.choice(len(pts), 400, replace=False)]
-        # One point per map cell: the set stays as small as the object and keeps every view's part.
-        merged = np.concatenate([self._points, pts])
-        row, col = self.map.world_to_cell(merged[:, 0], merged[:, 1])  # type: ignore[union-attr]
-        _, first = np.unique(row * self.map.size + col, return_index=True)  # type: ignore[union-attr]
-        self._points = merged[np.sort(first)]
+        return pts
+
+    def _merge(self, old: np.ndarray, new: np.ndarray) -> np.ndarray:
+        """One point per map cell: the set stays as small as the object and keeps every view's part."""
+        assert self.map is not None
+        merged = np.concatenate([old, new])
+        row, col = self.map.world_to_cell(merged[:, 0], merged[:, 1])
+        _, first = np.unique(row * self.map.size + col, return_index=True)
+        return merged[np.sort(first)]
+
+    def _remember_objects(self, obs: Observation) -> None:
+        """Memory "objects": add the points of every non-structural instance in view to its record."""
+        sem = obs.semantic
+        ids = np.unique(sem[sem >= 0])
+        for i in ids:
+            i = int(i)
+            category = self._categories.get(i)
+            if not category or category in STRUCTURAL_CATEGORIES:
+                continue
+            self._seen[i] = self._merge(self._seen.get(i, np.zeros((0, 2))), self._object_points(obs, sem == i))
 
     def _steer(self, position: tuple[float, float, float], heading: float, waypoint: tuple[float, float]) -> Action:
         """Turn towards the waypoint, or step forward once facing it."""

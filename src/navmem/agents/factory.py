@@ -117,12 +117,24 @@ def _frontier_fields() -> dict[str, Any]:
     return settable_fields(FrontierAgentConfig)
 
 
-def _frontier(sim: Simulator, seed: int, checkpoint: str | None, options: Mapping[str, str]) -> Agent:
-    from navmem.agents.baselines import FrontierAgent, FrontierAgentConfig
+# Named presets of the frontier agent (the benchmarks' baselines); their options still apply on top.
+FRONTIER_PRESETS: dict[str, dict[str, str]] = {
+    "frontier": {},
+    "frontier-memory": {"memory": "objects"},  # remembers every object it has seen: what perfect memory buys
+    "frontier-random": {"frontier_choice": "random"},  # random-frontier exploration
+}
 
-    _no_checkpoint("frontier", checkpoint)
-    config = FrontierAgentConfig(**parse_options("frontier", options, _frontier_fields()))
-    return FrontierAgent(sim, seed=seed, config=config)
+
+def _frontier_builder(name: str) -> Builder:
+    def build(sim: Simulator, seed: int, checkpoint: str | None, options: Mapping[str, str]) -> Agent:
+        from navmem.agents.baselines import FrontierAgent, FrontierAgentConfig
+
+        _no_checkpoint(name, checkpoint)
+        settings = {**FRONTIER_PRESETS[name], **options}
+        config = FrontierAgentConfig(**parse_options(name, settings, _frontier_fields()))
+        return FrontierAgent(sim, seed=seed, config=config)
+
+    return build
 
 
 def _vlm_precheck(spec: AgentSpec) -> None:
@@ -172,7 +184,7 @@ class _Entry:
 _AGENTS: dict[str, _Entry] = {
     "random": _Entry(_random, _random_fields, False),
     "oracle": _Entry(_oracle, dict, False),
-    "frontier": _Entry(_frontier, _frontier_fields, False),
+    **{name: _Entry(_frontier_builder(name), _frontier_fields, False) for name in FRONTIER_PRESETS},
     "vlm": _Entry(_vlm, None, True, _vlm_precheck),
     "hiermem": _Entry(_hiermem, None, True, _hiermem_precheck),
 }
@@ -198,6 +210,11 @@ def check_spec(spec: AgentSpec | str) -> None:
         entry.precheck(spec)
     if entry.fields is not None:
         parse_options(spec.name, spec.options, entry.fields())
+        if spec.name in FRONTIER_PRESETS:  # the choices of its string settings, before any worker starts
+            from navmem.agents.baselines import FrontierAgentConfig
+
+            settings = {**FRONTIER_PRESETS[spec.name], **spec.options}
+            FrontierAgentConfig(**parse_options(spec.name, settings, entry.fields()))
 
 
 def build_agent(spec: AgentSpec | str, sim: Simulator, seed: int = 0) -> Agent:

@@ -1,10 +1,15 @@
-"""`navmem episodes`: sample VLMB Stage-1 move-to episodes (seed 001, A.1) into DIR/episodes.json.gz + frames."""
+"""`navmem episodes`: sample evaluation episodes into DIR/episodes.json.gz (+ DIR/frames/).
+
+Tasks: `moveto` (VLMB Stage-1 move-to, seed 001 A.1; a frame per segment), `objectnav` (find a
+category by name, `tasks/objectnav.py`) and `lifelong` (GOAT-style sub-tasks in a row,
+`tasks/lifelong.py`; a frame per image goal). Distances default per task.
+"""
 
 from __future__ import annotations
 
 import argparse
-
 import math
+from pathlib import Path
 
 from navmem.errors import NavmemError
 
@@ -12,7 +17,10 @@ MAX_HOUSES = 100_000  # houses one command may sample: a longer range is a typo,
 MAX_SEED = 2**31 - 1
 MAX_SEED_ARG = 2**63 - 1  # the sampling seed: any int numpy accepts
 
-HELP = "sample move-to episodes (VLMB Stage 1) into DIR/episodes.json.gz and DIR/frames/"
+HELP = "sample move-to, objectnav or lifelong episodes into DIR/episodes.json.gz and DIR/frames/"
+TASKS = ("moveto", "objectnav", "lifelong")
+# (min, max) geodesic metres per task when the flags are not given
+DEFAULT_DISTANCES = {"moveto": (3.0, 10.0), "objectnav": (5.0, 30.0), "lifelong": (2.0, 30.0)}
 
 
 def parse_house_range(text: str) -> range:
@@ -42,38 +50,62 @@ def parse_house_range(text: str) -> range:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The verb's options."""
+    parser.add_argument("--task", default="moveto",
+                        help=f"the task to sample: {', '.join(TASKS)} (default moveto)")
     parser.add_argument("--houses", required=True, help="house seeds A:B (B excluded), e.g. 0:20")
     parser.add_argument("--per-house", type=int, default=10, help="episodes per house (default 10)")
-    parser.add_argument("--segments", type=int, default=1, help="segments per chained episode (default 1)")
+    parser.add_argument("--segments", type=int, default=1, help="moveto: segments per chained episode (default 1)")
+    parser.add_argument("--subtasks", default="5:10",
+                        help="lifelong: sub-tasks per episode, MIN:MAX inclusive or one number (default 5:10)")
+    parser.add_argument("--revisit-share", type=float, default=0.4,
+                        help="lifelong: share of sub-tasks after the first that return to an object seen earlier "
+                             "(default 0.4)")
     parser.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
     parser.add_argument("--out", required=True, help="output directory")
     parser.add_argument("--split", default="all", choices=("train", "val_unseen", "all"),
                         help="keep only the houses of this split (seed %% 5 == 4 is val_unseen; default all)")
     parser.add_argument("--size", type=int, default=128, help="frame width and height in pixels (default 128)")
-    parser.add_argument("--min-distance", type=float, default=3.0,
-                        help="nearest goal, geodesic metres from the start (default 3, as A.1)")
-    parser.add_argument("--max-distance", type=float, default=10.0,
-                        help="farthest goal, geodesic metres from the start (default 10, as A.1)")
+    parser.add_argument("--min-distance", type=float, default=None,
+                        help="nearest goal, geodesic metres from the start (defaults: moveto 3 as A.1, "
+                             "objectnav 5, lifelong 2 from the previous sub-task's end)")
+    parser.add_argument("--max-distance", type=float, default=None,
+                        help="farthest goal, geodesic metres (defaults: moveto 10 as A.1, objectnav and lifelong 30)")
+
+
+def parse_subtasks(text: str) -> tuple[int, int]:
+    """'MIN:MAX' (inclusive) or 'N' -> (min, max), bounded by the lifelong sampler's limits."""
+    from navmem.tasks.lifelong import MAX_SUBTASKS
+
+    parts = text.split(":")
+    try:
+        lo, hi = (int(parts[0]), int(parts[-1])) if len(parts) in (1, 2) else (0, -1)
+    except ValueError:
+        lo, hi = 0, -1
+    if not 1 <= lo <= hi <= MAX_SUBTASKS:
+        raise NavmemError(f"--subtasks {text!r}: expected MIN:MAX with 1 <= MIN <= MAX <= {MAX_SUBTASKS}, e.g. 5:10")
+    return lo, hi
 
 
 def run(args: argparse.Namespace) -> int:
-    """Sample, write frames then the episodes file, print a per-house summary."""
-    from navmem.data.moveto import (
-        MAX_PER_HOUSE,
-        MAX_SEGMENTS,
-        MoveToConfig,
-        houses_of_split,
-        sample_moveto,
-        write_moveto_dataset,
-    )
+    """Check every flag, then sample the task's episodes and write them."""
+    if args.task not in TASKS:
+        raise NavmemError(f"--task {args.task!r}: no such task; choose one of {', '.join(TASKS)}")
+    lo, hi = DEFAULT_DISTANCES[args.task]
+    args.min_distance = lo if args.min_distance is None else args.min_distance
+    args.max_distance = hi if args.max_distance is None else args.max_distance
+    if args.task != "moveto":
+        return _run_search_task(args)
+    return _run_moveto(args)
+
+
+def _check_common(args: argparse.Namespace, max_per_house: int) -> list[str]:
+    """The flags every task shares, bounded before anything is sampled; the scene ids of the split."""
+    from navmem.data.moveto import houses_of_split
     from navmem.scene.house import scene_id_for_seed
 
-    # Every number is bounded before anything is sampled or allocated.
     houses = parse_house_range(args.houses)
-    if not 1 <= args.per_house <= MAX_PER_HOUSE:
-        raise NavmemError(f"--per-house must lie in 1..{MAX_PER_HOUSE}, got {args.per_house}")
-    if not 1 <= args.segments <= MAX_SEGMENTS:
-        raise NavmemError(f"--segments must lie in 1..{MAX_SEGMENTS}, got {args.segments}")
+    if not 1 <= args.per_house <= max_per_house:
+        raise NavmemError(f"--per-house must lie in 1..{max_per_house}, got {args.per_house}")
     if not 0 <= args.seed <= MAX_SEED_ARG:
         raise NavmemError(f"--seed must lie in 0..{MAX_SEED_ARG}, got {args.seed}")
     if not 16 <= args.size <= 2048:
@@ -84,16 +116,71 @@ def run(args: argparse.Namespace) -> int:
     scene_ids = houses_of_split([scene_id_for_seed(s) for s in houses], args.split)
     if not scene_ids:
         raise NavmemError(f"--houses {args.houses} --split {args.split}: no house to sample from")
-    from pathlib import Path
+    return scene_ids
 
+
+def _print_reports(reports: list) -> None:
+    for r in reports:
+        why = ", ".join(f"{k}: {v}" for k, v in sorted(r.rejected.items())) or "-"
+        print(f"{r.scene_id} ({r.split}): {r.found}/{r.requested} episodes in {r.attempts} attempts"
+              f" (rejected: {why})")
+
+
+def _run_search_task(args: argparse.Namespace) -> int:
+    """objectnav or lifelong: sample (the settings checked first), then frames, then the episodes file."""
+    from navmem.tasks import lifelong, objectnav
+
+    if args.segments != 1:
+        raise NavmemError(f"--segments is a moveto setting; --task {args.task} takes --subtasks for lifelong")
+    module = objectnav if args.task == "objectnav" else lifelong
+    scene_ids = _check_common(args, module.MAX_PER_HOUSE)
+    if args.task == "objectnav":
+        config = objectnav.ObjectNavConfig(size=args.size, min_distance=args.min_distance,
+                                           max_distance=args.max_distance)
+        result = objectnav.sample_objectnav(scene_ids, args.per_house, args.seed, config)
+        _print_reports(result.reports)
+        if not result.episodes:
+            raise NavmemError(f"no valid episode found in houses {args.houses} (split {args.split}); nothing written")
+        from navmem.tasks.episode import save_episodes
+
+        path = Path(args.out) / "episodes.json.gz"
+        save_episodes(path, result.episodes)
+    else:
+        lo, hi = parse_subtasks(args.subtasks)
+        if not (math.isfinite(args.revisit_share) and 0.0 <= args.revisit_share <= 1.0):
+            raise NavmemError(f"--revisit-share must lie in [0, 1], got {args.revisit_share}")
+        config = lifelong.LifelongTaskConfig(size=args.size, min_subtasks=lo, max_subtasks=hi,
+                                             revisit_share=args.revisit_share, min_distance=args.min_distance,
+                                             max_distance=args.max_distance)
+        result = lifelong.sample_lifelong(scene_ids, args.per_house, args.seed, config)
+        _print_reports(result.reports)
+        if not result.episodes:
+            raise NavmemError(f"no valid episode found in houses {args.houses} (split {args.split}); nothing written")
+        path = lifelong.write_lifelong_dataset(args.out, result)
+    print(f"wrote {len(result.episodes)}/{len(scene_ids) * args.per_house} {args.task} episodes from "
+          f"{len(scene_ids)} house(s) to {path}")
+    return 0
+
+
+def _run_moveto(args: argparse.Namespace) -> int:
+    """Sample, write frames then the episodes file, print a per-house summary."""
+    from navmem.data.moveto import (
+        MAX_PER_HOUSE,
+        MAX_SEGMENTS,
+        MoveToConfig,
+        sample_moveto,
+        write_moveto_dataset,
+    )
+
+    # Every number is bounded before anything is sampled or allocated.
+    scene_ids = _check_common(args, MAX_PER_HOUSE)
+    if not 1 <= args.segments <= MAX_SEGMENTS:
+        raise NavmemError(f"--segments must lie in 1..{MAX_SEGMENTS}, got {args.segments}")
     config = MoveToConfig(size=args.size, min_distance=args.min_distance, max_distance=args.max_distance)
     # Frames go to disk house by house (only valid episodes have any); episodes.json.gz comes last.
     result = sample_moveto(scene_ids, args.per_house, args.segments, args.seed, config,
                            frames_dir=Path(args.out) / "frames")
-    for r in result.reports:
-        why = ", ".join(f"{k}: {v}" for k, v in sorted(r.rejected.items())) or "-"
-        print(f"{r.scene_id} ({r.split}): {r.found}/{r.requested} episodes in {r.attempts} attempts"
-              f" (rejected: {why})")
+    _print_reports(result.reports)
     if not result.episodes:
         raise NavmemError(f"no valid episode found in houses {args.houses} (split {args.split}); nothing written")
     path = write_moveto_dataset(args.out, result)

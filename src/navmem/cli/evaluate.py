@@ -14,7 +14,7 @@ HELP = "evaluate an agent on episodes (resumable, parallel); writes results.json
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of the verb."""
-    parser.add_argument("--agent", required=True, help="agent name (random, oracle, frontier, vlm, hiermem)")
+    parser.add_argument("--agent", required=True, help="agent name (random, oracle, frontier, frontier-memory, frontier-random, vlm, hiermem)")
     parser.add_argument("--checkpoint", default=None,
                         help="checkpoint of a trained policy (vlm, hiermem); run.json records it with a content hash")
     parser.add_argument("--set", dest="options", metavar="KEY=VALUE", type=key_value, action="append", default=[],

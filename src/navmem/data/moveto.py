@@ -51,13 +51,13 @@ from navmem.sim.base import (
     Action,
     AgentState,
     SceneGraph,
-    SimConfig,
     Simulator,
     SimulatorFactory,
     heading_to_quaternion,
 )
 from navmem.sim.follower import GOAL_SNAP, ShortestPathFollower
 from navmem.tasks.episode import MOVE_TO_RADIUS, Episode, Goal, save_episodes
+from navmem.tasks.sampling import scenes_with_simulator
 
 if TYPE_CHECKING:
     from navmem.scene.house import SceneObject
@@ -387,24 +387,15 @@ def sample_moveto(
     instead of being kept in `result.frames`, so memory stays flat on long runs.
     """
     _check_counts(per_house, segments)
-    scene_ids = as_scene_ids(scenes)
-    if sim_factory is None:
-        from navmem.sim.embedded import embedded_factory
-
-        sim_factory = embedded_factory(SimConfig(width=config.size, height=config.size))
     result = MoveToResult([], {}, [])
-    sim = sim_factory()
-    try:
-        for scene_id in scene_ids:
-            episodes, frames, report = sample_house(sim, scene_id, per_house, segments, seed, config)
-            result.episodes.extend(episodes)
-            result.reports.append(report)
-            if frames_dir is None:
-                result.frames.update(frames)
-            else:
-                write_frames(frames_dir, frames)
-    finally:
-        sim.close()
+    for scene_id, sim in scenes_with_simulator(as_scene_ids(scenes), config.size, sim_factory):
+        episodes, frames, report = sample_house(sim, scene_id, per_house, segments, seed, config)
+        result.episodes.extend(episodes)
+        result.reports.append(report)
+        if frames_dir is None:
+            result.frames.update(frames)
+        else:
+            write_frames(frames_dir, frames)
     return result
 
 

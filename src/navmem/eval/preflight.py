@@ -68,11 +68,33 @@ def _check_numbers(episode: Episode) -> None:
         raise NavmemError(f"episode {eid}: start_rotation {tuple(episode.start_rotation)} must be finite numbers")
     if not episode.goals:
         raise NavmemError(f"episode {eid}: no goals")
+    _check_subtasks(episode)
     for k, goal in enumerate(episode.goals):
         if len(goal.position) != 3 or not _finite(goal.position):
             raise NavmemError(f"episode {eid}: goal {k} position {tuple(goal.position)} must be 3 finite numbers")
         if not _finite([goal.radius]) or float(goal.radius) <= 0.0:
             raise NavmemError(f"episode {eid}: goal {k} radius {goal.radius} must be a positive number of metres")
+
+
+def _check_subtasks(episode: Episode) -> None:
+    """Lifelong episodes: one sub-task record per goal; an image goal keeps the pose its image is rendered from."""
+    subtasks = episode.info.get("subtasks")
+    if subtasks is None:
+        return
+    eid = episode.episode_id
+    if not isinstance(subtasks, list) or len(subtasks) != len(episode.goals):
+        raise NavmemError(f"episode {eid}: info.subtasks must list one record per goal ({len(episode.goals)})")
+    for k, sub in enumerate(subtasks):
+        if not isinstance(sub, dict):
+            raise NavmemError(f"episode {eid}: info.subtasks[{k}] must be an object")
+        if sub.get("kind") == "description" and not (isinstance(sub.get("facts"), dict) and sub["facts"]):
+            raise NavmemError(f"episode {eid}: sub-task {k} is a description goal without its checked claims "
+                              f"(facts); resample with `navmem episodes`")
+        if sub.get("kind") == "image":
+            pose = sub.get("image_pose")
+            if not (isinstance(pose, list) and len(pose) == 4 and _finite(pose)):
+                raise NavmemError(f"episode {eid}: sub-task {k} is an image goal without its image "
+                                  f"(image_pose must be [x, y, z, heading]); resample with `navmem episodes`")
 
 
 def _check_goals_in_scene(episode: Episode, graph: SceneGraph) -> None:

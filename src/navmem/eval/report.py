@@ -124,6 +124,30 @@ def metrics_table(metrics: Mapping[str, Any]) -> list[str]:
     return lines
 
 
+def subtask_table(metrics: Mapping[str, Any]) -> list[str]:
+    """Markdown section: sub-task success and SPL, all and split by first visit / revisit (lifelong only)."""
+    parts = metrics["aggregate"].get("subtasks")
+    if not parts:
+        return []
+    lines = [
+        "## Sub-tasks: first visits and revisits",
+        "",
+        "A revisit's target was passed or found earlier in the episode (on the sampler's walk).",
+        "",
+        "| sub-tasks | count | success rate | 95% interval | SPL | 95% interval |",
+        "| --- | ---: | ---: | :---: | ---: | :---: |",
+    ]
+    for key, label in (("all", "all"), ("first_visit", "first visit"), ("revisit", "revisit")):
+        p = parts.get(key) or {"count": 0}
+        if not p["count"]:
+            lines.append(f"| {label} | 0 | n/a | | n/a | |")
+            continue
+        s, l = p["success"], p["spl"]
+        lines.append(f"| {label} | {p['count']} | {_fmt(s['mean'])} | [{_fmt(s['ci95'][0])}, {_fmt(s['ci95'][1])}] | "
+                     f"{_fmt(l['mean'])} | [{_fmt(l['ci95'][0])}, {_fmt(l['ci95'][1])}] |")
+    return [*lines, ""]
+
+
 def _range_label(low: float, high: float | None) -> str:
     return f"{low:g} m and more" if high is None else f"{low:g}-{high:g} m"
 
@@ -171,6 +195,7 @@ def write_report(
         *metrics_table(metrics),
         "",
         *distance_table(metrics),
+        *subtask_table(metrics),
     ]
     chosen = select_samples(results, samples)
     if chosen:

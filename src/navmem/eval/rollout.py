@@ -6,16 +6,25 @@ the chain in `obs.info["chain"]`. Its STOP ends the active sub-goal (judged by g
 as VLN-CE does) and the next one starts from where it stopped, on the same observation. The step
 budget covers the whole episode; STOP counts as a step, as in Habitat. Sub-goals the budget never
 reached are recorded as not attempted (failures).
+
+Goals with several targets (an object goal's view points) are scored by the distance to the nearest.
+Lifelong episodes (`tasks/lifelong.py`) say more about each sub-goal in `info["subtasks"]`: its
+revisit flag goes into the sub-goal's result (for the first-visit / revisit split), and an image
+goal's picture is rendered from its stored camera pose when the sub-goal begins and handed to the
+agent in `obs.info["goal_image"]` for as long as it is active.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
 
 from navmem.agents.base import Agent, GoalSpec
 from navmem.errors import NavmemError
-from navmem.sim.base import Action, Observation, Simulator
+from navmem.sim.base import Action, AgentState, Observation, Simulator
 from navmem.tasks.episode import Episode, Goal
 from navmem.tasks.metrics import EpisodeResult, SubgoalResult
 
@@ -50,16 +59,48 @@ def shortest_path_length(sim: Simulator, episode: Episode) -> float:
 
 def goal_distance(sim: Simulator, position: Vec3, goal: Goal) -> float:
     """Geodesic distance from `position` to the nearest of the goal's targets (its view points, or its position)."""
-    return min(float(sim.geodesic_distance(position, _vec(t))) for t in goal.targets)
+    targets = goal.targets
+    if len(targets) == 1:
+        return float(sim.geodesic_distance(position, _vec(targets[0])))
+    return float(sim.geodesic_distance(position, [_vec(t) for t in targets]))  # one field for all of them
 
 
-def _annotate(obs: Observation, episode: Episode, index: int, chain: list[str]) -> Observation:
+def subtask_info(episode: Episode, index: int) -> dict[str, Any]:
+    """What the episode says about sub-goal `index` beyond its Goal (lifelong: kind, revisit, image pose)."""
+    subtasks = episode.info.get("subtasks")
+    if isinstance(subtasks, list) and index < len(subtasks) and isinstance(subtasks[index], dict):
+        return subtasks[index]
+    return {}
+
+
+def goal_image(sim: Simulator, episode: Episode, index: int) -> np.ndarray | None:
+    """The goal image of an image sub-goal, rendered from its stored camera pose (GOAT-Bench does the same).
+
+    The agent is put back where it stood, so rendering it changes nothing about the episode.
+    """
+    pose = subtask_info(episode, index).get("image_pose")
+    if pose is None:
+        return None
+    here = sim.state()
+    image = sim.set_state(AgentState((float(pose[0]), float(pose[1]), float(pose[2])), float(pose[3]))).rgb.copy()
+    sim.set_state(here)
+    return image
+
+
+def _annotate(obs: Observation, episode: Episode, index: int, chain: list[str],
+              image: np.ndarray | None = None) -> Observation:
     """Tell the agent which sub-goal is active (the simulator leaves these fields empty)."""
     goal = episode.goals[index]
     obs.instruction = goal.instruction or (episode.instruction if len(episode.goals) == 1 else "")
     obs.subgoal = index
     obs.info = {**obs.info, "chain": list(chain), "num_subgoals": len(chain)}
+    if image is not None:
+        obs.info["goal_image"] = image
     return obs
+
+
+def _flag(value: Any) -> bool | None:
+    return None if value is None else bool(value)
 
 
 def run_episode(sim: Simulator, agent: Agent, episode: Episode, max_steps: int = 500) -> EpisodeResult:
@@ -83,10 +124,14 @@ def run_episode(sim: Simulator, agent: Agent, episode: Episode, max_steps: int =
         distance = goal_distance(sim, position, goal)
         if steps >= max_steps:
             subgoals.append(
-                SubgoalResult(index, float(goal.radius), position, distance, distance, False, 0.0, 0, attempted=False)
+                SubgoalResult(index, float(goal.radius), position, distance, distance, False, 0.0, 0, attempted=False,
+                              start_distance=distance, revisit=_flag(subtask_info(episode, index).get("revisit")))
             )
             continue
-        obs = _annotate(obs, episode, index, chain)
+        image = goal_image(sim, episode, index)
+        obs = _annotate(obs, episode, index, chain, image)
+        start_distance = distance
+        revisit = subtask_info(episode, index).get("revisit")
         closest = distance
         sub_steps = 0
         sub_length = 0.0
@@ -102,7 +147,7 @@ def run_episode(sim: Simulator, agent: Agent, episode: Episode, max_steps: int =
             if action == Action.STOP:
                 stopped = True
                 break
-            obs = _annotate(sim.step(action), episode, index, chain)
+            obs = _annotate(sim.step(action), episode, index, chain, image)
             collisions += int(bool(obs.collided))
             new_position = _vec(obs.state.position)
             sub_length += _dist(position, new_position)
@@ -112,7 +157,8 @@ def run_episode(sim: Simulator, agent: Agent, episode: Episode, max_steps: int =
             distance = goal_distance(sim, position, goal)
             closest = min(closest, distance)
         subgoals.append(
-            SubgoalResult(index, float(goal.radius), position, distance, closest, stopped, sub_length, sub_steps)
+            SubgoalResult(index, float(goal.radius), position, distance, closest, stopped, sub_length, sub_steps,
+                          start_distance=start_distance, revisit=_flag(revisit))
         )
 
     return EpisodeResult(

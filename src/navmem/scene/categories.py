@@ -182,3 +182,58 @@ def build_parts(name: str, size: Vec3, position: Vec3, yaw: float, color: Vec3) 
         ox, oz = rotate_local(cx, cz, yaw)
         boxes.append(Box((px + ox, py + cy, pz + oz), part.half, yaw, part.color if part.color is not None else color))
     return tuple(boxes)
+
+
+# Other names an open-vocabulary instruction may use for a category (HM3D-OVON asks for objects by
+# names outside the training vocabulary). Each synonym names one category only, so an instruction
+# still points at one set of instances.
+SYNONYMS: dict[str, tuple[str, ...]] = {
+    "sofa": ("couch", "settee"),
+    "armchair": ("easy chair",),
+    "coffee table": ("low table",),
+    "side table": ("end table",),
+    "tv stand": ("media console",),
+    "tv": ("television",),
+    "bookshelf": ("bookcase",),
+    "lamp": ("floor lamp",),
+    "plant": ("potted plant", "houseplant"),
+    "ottoman": ("footstool", "pouf"),
+    "speaker": ("loudspeaker",),
+    "painting": ("picture", "artwork"),
+    "clock": ("wall clock",),
+    "vase": ("flower vase",),
+    "table lamp": ("desk lamp",),
+    "fridge": ("refrigerator",),
+    "oven": ("stove", "cooker"),
+    "counter": ("countertop",),
+    "sink": ("basin",),
+    "microwave": ("microwave oven",),
+    "stool": ("bar stool",),
+    "sideboard": ("buffet",),
+    "trash can": ("garbage bin", "wastebasket"),
+    "washing machine": ("washer",),
+    "nightstand": ("bedside table",),
+    "wardrobe": ("closet", "armoire"),
+    "dresser": ("chest of drawers",),
+    "laundry basket": ("hamper",),
+    "office chair": ("desk chair", "swivel chair"),
+    "monitor": ("computer screen",),
+    "laptop": ("notebook computer",),
+    "filing cabinet": ("file cabinet",),
+    "toilet": ("commode",),
+    "bathtub": ("tub",),
+    "towel rack": ("towel rail",),
+    "coat rack": ("coat stand",),
+    "umbrella stand": ("umbrella holder",),
+}
+
+
+def vocabulary() -> dict[str, str]:
+    """Every name an instruction may use -> the category it means (the category's own name included)."""
+    out = {name: name for name in CATEGORIES}
+    for name, others in SYNONYMS.items():
+        for other in others:
+            if other in out:
+                raise NavmemError(f"synonym {other!r} of {name!r} already names {out[other]!r}")
+            out[other] = name
+    return out

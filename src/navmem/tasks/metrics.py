@@ -58,6 +58,17 @@ class SubgoalResult:
     path_length: float
     steps: int
     attempted: bool = True
+    start_distance: float | None = None  # geodesic, where the sub-goal began (the l of its own SPL)
+    revisit: bool | None = None  # lifelong episodes: the target was passed or found earlier
+
+    @property
+    def spl(self) -> float:
+        """This sub-goal's own SPL, from where it began (GOAT-Bench's per-sub-task SPL); 0 without a start distance."""
+        if not self.success or self.start_distance is None:
+            return 0.0
+        if self.start_distance <= 0.0:
+            return 1.0
+        return float(self.start_distance / max(self.path_length, self.start_distance))
 
     @property
     def success(self) -> bool:
@@ -102,6 +113,8 @@ class EpisodeResult:
                 "steps": s.steps,
                 "attempted": s.attempted,
                 "success": s.success,
+                **({} if s.start_distance is None else {"start_distance": s.start_distance, "spl": s.spl}),
+                **({} if s.revisit is None else {"revisit": s.revisit}),
             }
             for s in self.subgoals
         ]
@@ -122,6 +135,8 @@ class EpisodeResult:
                     path_length=float(s["path_length"]),
                     steps=int(s["steps"]),
                     attempted=bool(s.get("attempted", True)),
+                    start_distance=None if s.get("start_distance") is None else float(s["start_distance"]),
+                    revisit=None if s.get("revisit") is None else bool(s["revisit"]),
                 )
                 for s in record["subgoals"]
             )
@@ -265,7 +280,30 @@ def aggregate(results: Sequence[EpisodeResult]) -> dict[str, Any]:
         ]
         out["num_chain_episodes"] = len(chains)
     out["by_distance"] = by_distance(ordered)
+    subtasks = subtask_summary(ordered)
+    if subtasks:
+        out["subtasks"] = subtasks
     return out
+
+
+def subtask_summary(results: Sequence[EpisodeResult]) -> dict[str, Any] | None:
+    """Success and per-sub-goal SPL over every sub-goal, and split into first visits and revisits.
+
+    Only for episodes whose sub-goals carry the revisit flag (the lifelong benchmark); None otherwise.
+    Each sub-goal counts once, so an episode with more sub-goals weighs more, as in GOAT-Bench.
+    """
+    flagged = [s for r in sorted(results, key=lambda r: r.episode_id) for s in r.subgoals if s.revisit is not None]
+    if not flagged:
+        return None
+
+    def part(items: list[SubgoalResult]) -> dict[str, Any]:
+        if not items:
+            return {"count": 0}
+        return {"count": len(items), "success": _summary([float(s.success) for s in items], rate=True),
+                "spl": _summary([s.spl for s in items], rate=False)}
+
+    return {"all": part(flagged), "first_visit": part([s for s in flagged if not s.revisit]),
+            "revisit": part([s for s in flagged if s.revisit])}
 
 
 def by_distance(results: Sequence[EpisodeResult]) -> list[dict[str, Any]]:
