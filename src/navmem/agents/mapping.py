@@ -266,6 +266,21 @@ class OccupancyMap:
         out[rs, cs] = frontier_mask(self.grid[rs, cs], self.traversable()[rs, cs], self.config.min_frontier_cells)
         return out
 
+    def frontier_centres(self) -> list[tuple[float, float]]:
+        """One world (x, z) per 8-connected frontier cluster: its cell nearest the cluster's centroid.
+
+        The candidate frontiers of a decision (the frontier data pipeline snaps them onto the
+        simulator's grid; an agent with only its map uses them as they are), in label order.
+        """
+        labels, n = ndimage.label(self.frontiers(), structure=np.ones((3, 3), dtype=bool))
+        out: list[tuple[float, float]] = []
+        for k, sl in enumerate(ndimage.find_objects(labels), start=1):
+            rows, cols = np.nonzero(labels[sl] == k)
+            rows, cols = rows + sl[0].start, cols + sl[1].start
+            i = int(np.argmin((rows - rows.mean()) ** 2 + (cols - cols.mean()) ** 2))
+            out.append(self.cell_to_world(int(rows[i]), int(cols[i])))
+        return out
+
     def known_bbox(self, margin: int = 10) -> tuple[slice, slice]:
         """Row and column slices covering every non-UNKNOWN cell plus a margin (the planning crop)."""
         known = self.grid != UNKNOWN

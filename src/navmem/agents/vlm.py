@@ -68,6 +68,10 @@ class VLMAgentConfig:
     heading_tolerance_deg: float = 9.0  # map planner: move forward within this angle of the waypoint
     planner: Planner = Planner.AUTO
     instruction_in_prefix: bool = True  # the seed's layout; False puts it in the question suffix
+    # the decision sample's settings, as the checkpoint was trained (`data.loader` module doc):
+    bank_every: int = 1  # memory keeps every k-th step's frame (and each decision's current one)
+    max_frontiers: int = 0  # candidate frontiers of the agent's own map listed in the question (0: none)
+    min_frontier_distance: float = 0.75  # frontiers nearer than this are not offered (as in the data)
     map: MapConfig = field(default_factory=MapConfig)
 
     def __post_init__(self) -> None:
@@ -77,17 +81,19 @@ class VLMAgentConfig:
         except ValueError:
             valid = ", ".join(repr(p.value) for p in Planner)
             raise NavmemError(f"planner {self.planner!r} is not one of {valid}") from None
-        for name in ("decide_every", "max_new_tokens"):
+        for name in ("decide_every", "max_new_tokens", "bank_every"):
             if getattr(self, name) < 1:
                 raise NavmemError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.max_frames is not None and self.max_frames < 1:
             raise NavmemError(f"max_frames must be >= 1 or none, got {self.max_frames}")
         if self.evict_chunk is not None and not 1 <= self.evict_chunk <= (self.max_frames or self.evict_chunk):
             raise NavmemError(f"evict_chunk must be in [1, max_frames={self.max_frames}], got {self.evict_chunk}")
-        for name in ("reach_radius", "snap_distance", "lookahead", "heading_tolerance_deg"):
+        for name in ("reach_radius", "snap_distance", "lookahead", "heading_tolerance_deg", "min_frontier_distance"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise NavmemError(f"{name} must be a finite number > 0, got {value}")
+        if self.max_frontiers < 0:
+            raise NavmemError(f"max_frontiers must be >= 0, got {self.max_frontiers}")
         if not (math.isfinite(self.stop_margin) and self.stop_margin >= 0):
             raise NavmemError(f"stop_margin must be a finite number >= 0, got {self.stop_margin}")
 
@@ -144,6 +150,8 @@ class VLMAgent:
         self._since_decision = 0
         self._force_decision = True
         self._tpf: int | None = None
+        self._steps = 0  # steps of this episode
+        self._banked_step = -1  # the last step whose frame went into the memory
 
     # ---- protocol ------------------------------------------------------------------------------
     def reset(self, episode: GoalSpec) -> None:
@@ -163,17 +171,23 @@ class VLMAgent:
             raise NavmemError(f"episode {episode.episode_id}: sub-goal {index} out of range ({len(episode.goals)} goals)")
         if index != self._subgoal:
             self._new_subgoal(index, obs.instruction or episode.goals[index].instruction or episode.instruction)
+            image = obs.info.get("goal_image")
+            if image is not None:  # an image goal: its picture joins the memory, as training puts it first
+                self._remember_image(image)
         self.stats["steps"] += 1
+        self._steps += 1
         assert self.map is not None
         self.map.integrate(obs.depth, obs.state)
         if obs.collided:
             reach = self._sim_config().agent_radius + self.config.map.cell
             self.map.mark_occupied(obs.state.position[0] - reach * math.sin(obs.state.heading),
                                    obs.state.position[2] - reach * math.cos(obs.state.heading))  # fmt: skip
-        self._remember(obs)
         self._since_decision += 1
-        if self._force_decision or self._since_decision >= self.config.decide_every or self._target is None:
-            self._decide(obs.state)
+        due = self._force_decision or self._since_decision >= self.config.decide_every or self._target is None
+        if due or self._steps % self.config.bank_every == 0:
+            self._remember(obs)
+        if due:
+            self._decide(obs)
         radius = episode.goals[index].radius - self.config.stop_margin
         for attempt in range(2):
             if self._target is None:
@@ -187,7 +201,9 @@ class VLMAgent:
             # reached (or stuck at) this point: ask again now; explore if the new answer is no better
             self._target = None
             if attempt == 0:
-                self._decide(obs.state)
+                if self._banked_step != self._steps:
+                    self._remember(obs)  # a decision always sees the current frame
+                self._decide(obs)
         self.stats["explore_steps"] += 1
         return self._explore(obs.state)
 
@@ -223,8 +239,30 @@ class VLMAgent:
             self._tpf = int(self.navigator.tokens_per_frame(int(frame.shape[-2]), int(frame.shape[-1])))
         ids = torch.tensor([frame_segment_ids(self.tokenizer, obs.state, self._tpf)])
         self.memory.append(ids, frame)
+        self._banked_step = self._steps
 
-    def _decide(self, state: AgentState) -> None:
+    def _remember_image(self, image: np.ndarray) -> None:
+        import torch
+
+        from navmem.policies.astra.prompt import GOAL_IMAGE_TEXT, frame_segment_ids
+        from navmem.policies.backbone import frames_to_tensor
+
+        frame = frames_to_tensor(image)
+        if self._tpf is None:
+            self._tpf = int(self.navigator.tokens_per_frame(int(frame.shape[-2]), int(frame.shape[-1])))
+        self.memory.append(torch.tensor([frame_segment_ids(self.tokenizer, GOAL_IMAGE_TEXT, self._tpf)]), frame)
+
+    def _candidate_frontiers(self, state: AgentState) -> list[tuple[float, float]] | None:
+        """The frontiers of the agent's own map (map x, y), nearest first, at most `max_frontiers`."""
+        if self.config.max_frontiers <= 0:
+            return None
+        assert self.map is not None
+        x, z = state.position[0], state.position[2]
+        pts = [(math.hypot(px - x, pz - z), px, pz) for px, pz in self.map.frontier_centres()]
+        pts = sorted(p for p in pts if p[0] >= self.config.min_frontier_distance)[: self.config.max_frontiers]
+        return [(px, pz) for _, px, pz in pts]  # map x = world x, map y = world z
+
+    def _decide(self, obs: Observation) -> None:
         import torch
 
         from navmem.policies.astra.prompt import query_suffix_ids
@@ -233,8 +271,10 @@ class VLMAgent:
         self._force_decision = False
         self._since_decision = 0
         self.stats["decisions"] += 1
+        state = obs.state
         instruction = None if self.config.instruction_in_prefix else self._instruction
-        query = torch.tensor([query_suffix_ids(self.tokenizer, instruction=instruction)])
+        frontiers = self._candidate_frontiers(state)
+        query = torch.tensor([query_suffix_ids(self.tokenizer, instruction=instruction, frontiers=frontiers)])
         decision = self.memory.decide(query, max_new_tokens=self.config.max_new_tokens)
         self.last_answer = self.tokenizer.decode(decision.token_ids, skip_special_tokens=False)
         parsed = parse_coordinate(self.last_answer)
@@ -318,6 +358,11 @@ class VLMAgent:
             return Action.MOVE_FORWARD
         return Action.TURN_LEFT if err > 0 else Action.TURN_RIGHT
 
+    def decision_stats(self) -> dict[str, int]:
+        """What the evaluation records of this agent's answers (cumulative since it was built)."""
+        keys = ("decisions", "parsed", "parse_failures", "unreachable", "targets_named")
+        return {k: int(self.stats[k]) for k in keys}
+
     # ---- helpers -------------------------------------------------------------------------------
     def _require_episode(self) -> GoalSpec:
         if self.episode is None:
@@ -368,6 +413,9 @@ _FIELD_PARSERS: dict[str, tuple[Callable[[str], Any], str]] = {
     "heading_tolerance_deg": (_parse_float, "a number"),
     "planner": (Planner, "one of " + ", ".join(p.value for p in Planner)),
     "instruction_in_prefix": (_parse_bool, "true or false"),
+    "bank_every": (_parse_int, "an integer"),
+    "max_frontiers": (_parse_int, "an integer"),
+    "min_frontier_distance": (_parse_float, "a number"),
 }
 VLM_OPTIONS: tuple[str, ...] = (*_FIELD_PARSERS, "rate")
 
@@ -415,9 +463,16 @@ def build_vlm_agent(
 
         navigator = tiny_navigator(rate=DEFAULT_RATE if rate is None else rate, seed=seed)
     else:
-        from navmem.policies.factory import load_checkpoint
+        from navmem.policies.astra.trainable import decision_settings, is_train_checkpoint, load_train_checkpoint
 
-        navigator = load_checkpoint(checkpoint, policy="astra")
+        if is_train_checkpoint(checkpoint):  # RUN/checkpoints/<step> of `navmem train astra-...`
+            navigator = load_train_checkpoint(checkpoint)
+            trained = {k: v for k, v in decision_settings(checkpoint).items() if k not in (options or {})}
+            config = replace(config, **trained)  # prompt as the model was trained unless told otherwise
+        else:
+            from navmem.policies.factory import load_checkpoint
+
+            navigator = load_checkpoint(checkpoint, policy="astra")
         if navigator.tokenizer is None:
             raise NavmemError(f"checkpoint {checkpoint} has no tokenizer; the vlm agent needs one to prompt the model")
     return VLMAgent(navigator, navigator.tokenizer, sim=sim, config=config, seed=seed)

@@ -40,7 +40,6 @@ from collections import Counter
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
-from scipy import ndimage
 
 from navmem.agents.mapping import MapConfig, OccupancyMap
 from navmem.data.goals import GOAL_KINDS, ExplorationGoal, goal_candidates, pick_goal
@@ -49,7 +48,7 @@ from navmem.data.shard import Shard
 from navmem.errors import NavmemError
 from navmem.policies.coordinates import format_answer, world_to_map
 from navmem.scene.house import scene_seed
-from navmem.sim.base import Action, AgentState, Observation, Simulator
+from navmem.sim.base import Action, AgentState, Observation, SimConfig, Simulator
 from navmem.sim.follower import ShortestPathFollower
 
 Vec3 = tuple[float, float, float]
@@ -65,7 +64,7 @@ class FrontierConfig:
     decision_interval: int = 10  # steps walked towards one sub-goal before deciding again
     p_best: float = 0.8  # probability of labelling the least-cost frontier
     max_steps: int = 300  # per episode, the initial spin included
-    size: int = 64  # frame width and height; the simulator must render at this size
+    size: int = 64  # frame width (and height, unless `height` is set); the simulator must render at this size
     goal_kinds: tuple[str, ...] = GOAL_KINDS  # drawn round-robin, episode by episode
     min_distance: float = 3.0  # start to nearest target, geodesic metres
     max_distance: float = 15.0
@@ -77,6 +76,11 @@ class FrontierConfig:
     initial_spin: bool = True
     attempts_per_episode: int = 20  # start poses tried per episode before giving it up
     map_cell: float = 0.05
+    height: int = 0  # frame height when not square (e.g. size=352, height=400: 720x640's aspect); 0 = size
+
+    def sim_config(self) -> SimConfig:
+        """The simulator settings frames are rendered with (`size` wide, `height` or `size` tall)."""
+        return SimConfig(width=self.size, height=self.height or self.size)
 
     def __post_init__(self) -> None:
         check_exploration_settings(self, steps="max_steps", attempts="attempts_per_episode")
@@ -109,9 +113,10 @@ def check_exploration_settings(config: object, steps: str, attempts: str) -> Non
     cell = getattr(config, "map_cell")
     if not (math.isfinite(cell) and 0.0 < cell <= 1.0):
         raise NavmemError(f"{name}: map_cell must lie in (0, 1] metres, got {cell}")
-    size = getattr(config, "size")
-    if not 8 <= size <= 4096:
-        raise NavmemError(f"{name}: size must lie in 8..4096 pixels, got {size}")
+    for field_name in ("size", "height"):
+        size = getattr(config, field_name, 0)
+        if not (8 <= size <= 4096 or (field_name == "height" and size == 0)):
+            raise NavmemError(f"{name}: {field_name} must lie in 8..4096 pixels, got {size}")
 
 
 @dataclass
@@ -144,6 +149,9 @@ class SubgoalDecision:
                      "is_best": self.kind == "frontier" and self.chosen == self.best}
         if self.kind == "target":
             out.update(target_object_id=self.target_id, seen_step=self.seen_step)
+        if self.fallback is not None:  # the frontiers in view when the target was chosen instead
+            out.update(fallback_frontiers=[list(f) for f in self.fallback.frontiers],
+                       fallback_agent_costs=self.fallback.agent_costs)
         return out
 
 
@@ -218,18 +226,10 @@ class Explorer:
 
     def frontier_points(self) -> list[Vec3]:
         """One navigable point per frontier cluster (module doc, rule 2), in a fixed order."""
-        mask = self.map.frontiers()
-        labels, n = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))
-        if n == 0:
-            return []
         sim, y = self.sim, self.state.position[1]  # frontiers lie on the agent's own floor
         island = sim.island_of(self.state.position)
         points: list[Vec3] = []
-        for k, sl in enumerate(ndimage.find_objects(labels), start=1):
-            rows, cols = np.nonzero(labels[sl] == k)
-            rows, cols = rows + sl[0].start, cols + sl[1].start
-            i = int(np.argmin((rows - rows.mean()) ** 2 + (cols - cols.mean()) ** 2))
-            x, z = self.map.cell_to_world(int(rows[i]), int(cols[i]))
+        for x, z in self.map.frontier_centres():
             p = sim.snap((x, y, z), FRONTIER_SNAP)
             if p is not None and sim.island_of(p) == island and not any(
                     math.hypot(p[0] - q[0], p[2] - q[2]) < self.config.subgoal_radius for q in self.refused):
@@ -314,18 +314,21 @@ def sample_start(sim: Simulator, goal: ExplorationGoal, rng: np.random.Generator
     return state
 
 
-def check_simulator(sim: Simulator, size: int) -> None:
-    """NavmemError unless the simulator renders `size` x `size` frames."""
-    if sim.config.width != size or sim.config.height != size:
+def check_simulator(sim: Simulator, width: int, height: int | None = None) -> None:
+    """NavmemError unless the simulator renders frames `width` wide and `height` (default: `width`) tall."""
+    height = width if not height else height
+    if sim.config.width != width or sim.config.height != height:
+        asked = f"size={width}" + (f", height={height}" if height != width else "")
         raise NavmemError(f"the simulator renders {sim.config.width}x{sim.config.height} frames but the config "
-                          f"asks for size={size}: build it with SimConfig(width={size}, height={size})")
+                          f"asks for {asked}: build it with SimConfig(width={width}, height={height})")
 
 
-def start_shard(scene_id: str, seed: int, size: int, sim: Simulator) -> tuple[np.random.Generator, Shard, dict]:
+def start_shard(scene_id: str, seed: int, size: int, sim: Simulator,
+                height: int = 0) -> tuple[np.random.Generator, Shard, dict]:
     """What every exploration pipeline's shard begins with: the simulator checked and on the scene,
     the scene's own RNG (seeded by the config seed and the scene, so shards are independent of each
     other and of the order they run in), an empty shard and the scene's goal candidates."""
-    check_simulator(sim, size)
+    check_simulator(sim, size, height)
     rng = np.random.default_rng([int(seed), scene_seed(scene_id)])
     sim.load_scene(scene_id)
     return rng, Shard(scene_id=scene_id), goal_candidates(sim)
@@ -403,7 +406,7 @@ def step_rows(episode_id: str, explorer: Explorer) -> list[dict]:
 
 def generate_shard(scene_id: str, config: FrontierConfig, sim: Simulator) -> Shard:
     """Frontier-subgoal episodes and samples for one scene (module doc); deterministic in its arguments."""
-    rng, shard, candidates = start_shard(scene_id, config.seed, config.size, sim)
+    rng, shard, candidates = start_shard(scene_id, config.seed, config.size, sim, config.height)
     used: set[int] = set()
     settings = {"name": "frontier", **asdict(config)}
     for k in range(config.episodes_per_house):
@@ -417,7 +420,8 @@ def generate_shard(scene_id: str, config: FrontierConfig, sim: Simulator) -> Sha
         image_frame = -1 if goal.image is None else 0
         if config.initial_spin:
             explorer.spin()
-        decisions, outcome = explore_episode(explorer, goal, rng, config, config.max_steps)
+        # always_frontier: a target decision also records the frontiers in view (listed in prompts)
+        decisions, outcome = explore_episode(explorer, goal, rng, config, config.max_steps, always_frontier=True)
         if not decisions:
             shard.rejected[f"no decision ({outcome})"] += 1
             continue

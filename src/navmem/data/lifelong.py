@@ -52,7 +52,7 @@ from navmem.data.goals import GOAL_KINDS, ExplorationGoal, pick_goal
 from navmem.data.moveto import split_of
 from navmem.data.shard import Shard
 from navmem.errors import NavmemError
-from navmem.sim.base import Action, AgentState, Simulator
+from navmem.sim.base import Action, AgentState, SimConfig, Simulator
 
 MEMORY_LENGTHS: tuple[int, ...] = (50, 100, 200, 500)
 
@@ -70,7 +70,7 @@ class LifelongConfig:
     decision_interval: int = 10
     p_best: float = 0.8
     max_steps_per_subtask: int = 200
-    size: int = 64  # frame width and height; the simulator must render at this size
+    size: int = 64  # frame width (and height, unless `height` is set); the simulator must render at this size
     goal_kinds: tuple[str, ...] = GOAL_KINDS
     min_distance: float = 2.0  # from the previous sub-task's end to the nearest new target
     subgoal_radius: float = 0.5
@@ -81,6 +81,11 @@ class LifelongConfig:
     initial_spin: bool = True
     attempts_per_subtask: int = 20
     map_cell: float = 0.05
+    height: int = 0  # frame height when not square; 0 = size
+
+    def sim_config(self) -> SimConfig:
+        """The simulator settings frames are rendered with (`size` wide, `height` or `size` tall)."""
+        return SimConfig(width=self.size, height=self.height or self.size)
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -93,7 +98,7 @@ class LifelongConfig:
             min_distance=self.min_distance, subgoal_radius=self.subgoal_radius,
             success_radius=self.success_radius, min_frontier_distance=self.min_frontier_distance,
             min_target_fraction=self.min_target_fraction, min_image_fraction=self.min_image_fraction,
-            initial_spin=self.initial_spin, map_cell=self.map_cell,
+            initial_spin=self.initial_spin, map_cell=self.map_cell, height=self.height,
         )
 
 
@@ -196,7 +201,8 @@ def window_label(explorer: Explorer, goal: ExplorationGoal, decision: SubgoalDec
         d = explorer.sim.geodesic_distances(pts, pos)
         k = int(np.argmin(d))
         label = SubgoalDecision(step=decision.step, kind="target", point=pts[k], target_id=ids[k],
-                                seen_step=seen[ids[k]])
+                                seen_step=seen[ids[k]],
+                                fallback=decision if decision.kind == "frontier" else decision.fallback)
         return label, "target in window"
     frontier = decision if decision.kind == "frontier" else decision.fallback
     return frontier, "frontier"
@@ -247,7 +253,7 @@ def slice_samples(episode_id: str, explorer: Explorer, subtasks: list[Subtask], 
 
 def generate_shard(scene_id: str, config: LifelongConfig, sim: Simulator) -> Shard:
     """Lifelong episodes and their memory-length samples for one scene; deterministic in its arguments."""
-    rng, shard, candidates = start_shard(scene_id, config.seed, config.size, sim)
+    rng, shard, candidates = start_shard(scene_id, config.seed, config.size, sim, config.height)
     settings = {"name": "lifelong", **asdict(config)}
     for k in range(config.episodes_per_house):
         explorer, subtasks = run_lifelong(sim, rng, config, candidates, shard.rejected)

@@ -23,6 +23,12 @@ depends only on (seed, epoch, indices), not on worker count or order; `make_data
 `navmem.data.shard`) and `frames(episode_id, indices) -> (N, H, W, 3) uint8`, such as
 `navmem.data.store.open_dataset(root)`.
 
+**Decision-sample settings** (the released code's layout; off by default): `bank_every=k` keeps every
+k-th frame of the history counting back from the current one (memory banked every k steps while
+walking; the current frame always stays); `max_frontiers=N` lists up to N of the decision's
+candidate frontiers (map x, y), nearest to the agent first, always including a chosen frontier,
+in the item's `frontiers` (a target decision lists the frontiers that were in view when it was made).
+
 **Image goals** (GOAT's third kind, `goal_kind == "image"`): with `include_goal_image` the goal frame is
 put first among the frames, and the sample says so (`goal_image: True`); it has no pose.
 """
@@ -177,14 +183,18 @@ class _SampleTable:
         return {n: self.cols[n][i] for n in SAMPLE_FIELDS}
 
     def row_and_memory(
-        self, index: int, seed: int, epoch: int, lengths: Sequence[int] | None, cap: int | None = None
+        self, index: int, seed: int, epoch: int, lengths: Sequence[int] | None, cap: int | None = None,
+        bank_every: int = 1,
     ) -> tuple[dict[str, Any], list[int]]:
-        """Row `index` and its memory: the last L of its frames, L drawn from `lengths` by (seed, epoch, index)."""
+        """Row `index` and its memory: the last L of its frames (every `bank_every`-th counting back from
+        the current one), L drawn from `lengths` by (seed, epoch, index)."""
         if not 0 <= index < len(self.rows):
             raise IndexError(index)
         row = self.row(index)
         rng = np.random.default_rng([seed, epoch, index])
         history = list(row["memory_frames"] or [])
+        if bank_every > 1:
+            history = history[::-1][::bank_every][::-1]
         length = choose_memory_length(lengths, len(history), rng)
         return row, slice_memory(history, length if cap is None else min(length, cap))
 
@@ -210,8 +220,16 @@ class CoordinateDataset(Dataset):
         include_goal_image: bool = True,
         splits: Sequence[str] | None = None,
         pipelines: Sequence[str] | None = None,
+        bank_every: int = 1,
+        max_frontiers: int = 0,
     ) -> None:
-        """`frame_size` (H, W) resizes every frame (None keeps the stored size); see `AnswerStyle`."""
+        """`frame_size` (H, W) resizes every frame (None keeps the stored size); see `AnswerStyle` and
+        the module doc for `bank_every` and `max_frontiers`."""
+        if isinstance(bank_every, bool) or not isinstance(bank_every, int) or bank_every < 1:
+            raise NavmemError(f"bank_every must be an integer >= 1, got {bank_every!r}")
+        if isinstance(max_frontiers, bool) or not isinstance(max_frontiers, int) or max_frontiers < 0:
+            raise NavmemError(f"max_frontiers must be an integer >= 0, got {max_frontiers!r}")
+        self.bank_every, self.max_frontiers = bank_every, max_frontiers
         try:
             self.answer_style = AnswerStyle(answer_style)
         except ValueError:
@@ -240,7 +258,8 @@ class CoordinateDataset(Dataset):
         """sample_id, instruction, answer, answer_kind, frames (N, 3, H, W) in [0, 1], poses, goal_image,
         memory_frames. `poses[i]` is (position, heading) of memory frame i; with `goal_image` the goal
         frame comes first in `frames`, so N = len(poses) + goal_image."""
-        row, memory = self.table.row_and_memory(index, self.seed, self.epoch, self.memory_lengths)
+        row, memory = self.table.row_and_memory(index, self.seed, self.epoch, self.memory_lengths,
+                                                bank_every=self.bank_every)
         eid = row["episode_id"]
         poses = [self.poses.pose(eid, f) for f in memory]
         frame_ids = list(memory)
@@ -262,7 +281,28 @@ class CoordinateDataset(Dataset):
             "poses": poses,
             "goal_image": goal_image,
             "memory_frames": memory,
+            "frontiers": listed_frontiers(row, self.max_frontiers),
+            # which stored frame each of `frames` is, so a batch can encode a frame shared by samples once
+            "frame_keys": [(str(eid), int(f)) for f in frame_ids],
         }
+
+
+def listed_frontiers(row: dict[str, Any], limit: int) -> list[tuple[float, float]]:
+    """Up to `limit` of a sample's candidate frontiers (map x, y), nearest first, a chosen frontier kept."""
+    if limit <= 0 or not row.get("extra_json"):
+        return []
+    extra = json.loads(row["extra_json"])
+    frontiers = extra.get("frontiers") or extra.get("fallback_frontiers") or []
+    costs = extra.get("agent_costs") if extra.get("frontiers") else extra.get("fallback_agent_costs")
+    if not frontiers:
+        return []
+    costs = list(costs) if costs and len(costs) == len(frontiers) else [0.0] * len(frontiers)
+    order = sorted(range(len(frontiers)), key=lambda i: (costs[i], i))[:limit]
+    chosen = int(extra.get("chosen", -1)) if row.get("answer_kind") == "frontier" and extra.get("frontiers") else -1
+    if 0 <= chosen < len(frontiers) and chosen not in order:
+        order[-1] = chosen
+        order.sort(key=lambda i: (costs[i], i))
+    return [(float(frontiers[i][0]), float(frontiers[i][1])) for i in order]
 
 
 def stored_frame_size(reader: SampleReader) -> tuple[int, int]:

@@ -172,6 +172,14 @@ def distance_table(metrics: Mapping[str, Any]) -> list[str]:
     return [*lines, ""]
 
 
+def _answers_line(metrics: Mapping[str, Any]) -> list[str]:
+    answers = metrics.get("answers")
+    if not answers or not answers.get("decisions"):
+        return []
+    return [f"- answers: {answers['parsed']}/{answers['decisions']} parsed ({100 * answers['parse_rate']:.1f}%), "
+            f"{answers['targets_named']} named the target, {answers['unreachable']} pointed off the map"]
+
+
 def write_report(
     run_dir: Path,
     results: Sequence[EpisodeResult],
@@ -191,6 +199,7 @@ def write_report(
         f"frames: {agent['sim']['width']}x{agent['sim']['height']}",
         f"- episode list sha256: `{metrics['episodes_sha256'][:16]}`",
         f"- intervals: rates {metrics['intervals']['rates']}; others {metrics['intervals']['continuous']}",
+        *_answers_line(metrics),
         "",
         *metrics_table(metrics),
         "",

@@ -170,4 +170,11 @@ def run_episode(sim: Simulator, agent: Agent, episode: Episode, max_steps: int =
         collisions=collisions,
         steps=steps,
         shortest_path_length=shortest_path_length(sim, episode),
+        agent_stats=_agent_stats(agent),
     )
+
+
+def _agent_stats(agent: Agent) -> dict[str, int] | None:
+    """The agent's `decision_stats()` (policy agents report their answers), or None."""
+    report = getattr(agent, "decision_stats", None)
+    return None if not callable(report) else {str(k): int(v) for k, v in report().items()}

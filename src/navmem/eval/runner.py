@@ -229,6 +229,8 @@ def metrics_summary(results: Sequence[EpisodeResult], run_config: dict[str, Any]
         out["subgoal_success"] = [s["mean"] for s in agg["subgoal_success"]]
         out["subgoal_success_ci95"] = [s["ci95"] for s in agg["subgoal_success"]]
         out["num_chain_episodes"] = agg["num_chain_episodes"]
+    if "answers" in agg:  # a model's answers: how many parsed
+        out["answers"] = _strict_json(agg["answers"])
     if "subtasks" in agg:  # lifelong episodes: sub-task success and SPL, first visits and revisits apart
         out["subtasks"] = _strict_json(agg["subtasks"])
     return out

@@ -93,6 +93,7 @@ class EpisodeResult:
     collisions: int
     steps: int
     shortest_path_length: float
+    agent_stats: dict[str, int] | None = None  # counts a policy agent reports (answers decided, parsed, ...)
 
     def to_record(self) -> dict[str, Any]:
         """The JSON line of `results.jsonl`: headline metrics first, then the raw record."""
@@ -118,6 +119,8 @@ class EpisodeResult:
             }
             for s in self.subgoals
         ]
+        if self.agent_stats is not None:
+            record["agent_stats"] = dict(sorted(self.agent_stats.items()))
         return record
 
     @staticmethod
@@ -149,6 +152,8 @@ class EpisodeResult:
                 collisions=int(record["collisions"]),
                 steps=int(record["steps"]),
                 shortest_path_length=float(record["shortest_path_length"]),
+                agent_stats=None if record.get("agent_stats") is None
+                else {str(k): int(v) for k, v in record["agent_stats"].items()},
             )
         except KeyError as exc:
             raise NavmemError(f"{source}: result record is missing field {exc.args[0]!r}") from None
@@ -283,6 +288,23 @@ def aggregate(results: Sequence[EpisodeResult]) -> dict[str, Any]:
     subtasks = subtask_summary(ordered)
     if subtasks:
         out["subtasks"] = subtasks
+    answers = answer_summary(ordered)
+    if answers:
+        out["answers"] = answers
+    return out
+
+
+def answer_summary(results: Sequence[EpisodeResult]) -> dict[str, Any] | None:
+    """How a model's answers went, summed over episodes (agents that report `decisions` and `parsed`)."""
+    stats = [r.agent_stats for r in results if r.agent_stats and "decisions" in r.agent_stats]
+    if not stats:
+        return None
+    decisions = sum(s["decisions"] for s in stats)
+    parsed = sum(s.get("parsed", 0) for s in stats)
+    out: dict[str, Any] = {"episodes": len(stats), "decisions": decisions, "parsed": parsed,
+                           "parse_rate": parsed / decisions if decisions else None}
+    for key in ("unreachable", "targets_named"):
+        out[key] = sum(s.get(key, 0) for s in stats)
     return out
 
 

@@ -228,6 +228,28 @@ def check_policy_name(info: CheckpointInfo, policy_name: str) -> None:
         raise NavmemError(f"{info.path}: a checkpoint of policy {found!r}, not of {policy_name!r}")
 
 
+def is_train_checkpoint(directory: str | Path) -> bool:
+    """Whether `directory` is a `navmem train` checkpoint (it has the loop's manifest)."""
+    return (Path(directory) / MANIFEST).is_file()
+
+
+def load_trained_policy(directory: str | Path, policy_name: str, build_policy: Any, config_class: type) -> Any:
+    """`load_policy`, refusing first by name a checkpoint whose saved config has fields `config_class` lacks
+    (a checkpoint of another policy family), so an agent says what it was given instead of a TypeError."""
+    import dataclasses
+
+    path = Path(directory)
+    known = {f.name for f in dataclasses.fields(config_class)}
+    try:
+        saved = json.loads((path / "policy.json").read_text()).get("config", {})
+    except (OSError, ValueError, AttributeError):
+        saved = None
+    if isinstance(saved, dict) and set(saved) - known:
+        raise NavmemError(f"{path / 'policy.json'}: not a {policy_name} policy config (unknown field "
+                          f"{sorted(set(saved) - known)[0]!r})")
+    return load_policy(path, policy_name, build_policy, config_class)
+
+
 def load_policy(path: Path, policy_name: str, build_policy: Any, config_class: type) -> Any:
     """Build the policy a checkpoint holds (its saved config) and load its trainable weights.
 

@@ -27,6 +27,9 @@ RECIPES: dict[str, tuple[str, str]] = {
                 "a small CNN action policy on vlmb move-to steps; trains in seconds on CPU"),
     "hiermem-cpu": ("navmem.train.recipes.hiermem_cpu",
                     "the hierarchical-memory policy, tiny configs, <= 15 min on 2 CPU cores"),
+    "astra-cpu": ("navmem.train.recipes.astra_cpu",
+                  "the compressed-memory navigator, tiny configs, 400x352 frames at 16x (12 tokens), <= 30 min on "
+                  "2 CPU cores"),
     "hiermem-7b": ("navmem.train.recipes.hiermem_7b",
                    "the seed's setting on LLaVA-OneVision-Qwen2-7B (frozen SigLIP, Adam 3e-5, W=8, M=1568); GPUs"),
     "hiermem-0.5b": ("navmem.train.recipes.hiermem_0_5b",

@@ -359,14 +359,19 @@ class QwenNavigator(nn.Module):
         frames: Tensor | None = None,
         labels: LongTensor | None = None,
         attention_mask: Tensor | None = None,
+        frame_index: LongTensor | None = None,
     ) -> CausalLMOutputWithPast:
         """Whole prompts (B, L); `frames` holds every image of the batch in order, all one size.
 
+        With `frame_index`, `frames` holds each distinct frame once and the prompts' images are
+        `frames[frame_index]` in order (each frame is encoded once however many prompts show it).
         Padded positions (attention_mask 0) are skipped when numbering positions, as Qwen does.
         """
         if input_ids.ndim == 1:
             input_ids = input_ids[None]
         vis, grid = (None, (0, 0)) if frames is None else (self.visual_tokens(frames), self._merged_grid(frames))
+        if vis is not None and frame_index is not None:
+            vis = vis[frame_index]
         rows_e, rows_p = [], []
         used = 0
         for b in range(input_ids.shape[0]):

@@ -6,7 +6,9 @@
 (`navmem.policies.astra.prompt`), with as many image placeholders per frame as the navigator spends,
 labels masked to the answer, then right-pads the batch (`input_ids` with the pad id, `labels` with
 -100, `attention_mask` 0) and concatenates every row's frames in row order, which is the order
-`QwenNavigator.forward` consumes them.
+`QwenNavigator.forward` consumes them. Samples that say which stored frame each of theirs is
+(`frame_keys`) share frames: the batch holds each distinct frame once and `frame_index` maps the
+rows' frames onto them, so samples of one episode, whose memories overlap, encode a frame once.
 
 `NavProcessor` checks that a tokenizer speaks Qwen's special tokens, adds the `<coordinate>` tags when
 missing, and saves/loads it inside a checkpoint.
@@ -56,7 +58,8 @@ class AstraCollator:
             raise NavmemError(
                 f"sample {item['sample_id']!r}: {int(item['frames'].shape[0])} frames but {len(poses)} poses/goal images"
             )
-        return build_navigation_prompt(self.tokenizer, item["instruction"], poses, self.tokens_per_frame, item["answer"])
+        return build_navigation_prompt(self.tokenizer, item["instruction"], poses, self.tokens_per_frame, item["answer"],
+                                       frontiers=item.get("frontiers") or None)
 
     def __call__(self, items: Sequence[dict[str, Any]]) -> dict[str, Any]:
         """input_ids, labels, attention_mask (B, L); frames (ΣN, 3, H, W) or None; num_frames (B,); sample_ids."""
@@ -76,14 +79,36 @@ class AstraCollator:
         if chunks and len({tuple(c.shape[-2:]) for c in chunks}) > 1:
             sizes = sorted({tuple(c.shape[-2:]) for c in chunks})
             raise NavmemError(f"frames of one batch must share a size, got {sizes}; set the dataset's frame_size")
+        frames, index = _shared_frames(items) if all("frame_keys" in it for it in items) else (
+            torch.cat(chunks) if chunks else None, None)
         return {
             "input_ids": ids,
             "labels": labels,
             "attention_mask": mask,
-            "frames": torch.cat(chunks) if chunks else None,
+            "frames": frames,
+            "frame_index": index,
             "num_frames": torch.tensor([int(it["frames"].shape[0]) for it in items], dtype=torch.long),
             "sample_ids": [it["sample_id"] for it in items],
         }
+
+
+def _shared_frames(items: Sequence[dict[str, Any]]) -> tuple[Any, Any]:
+    """Each distinct frame of the batch once, and the index of every row's frame among them (row order)."""
+    slot: dict[tuple[str, int], int] = {}
+    unique, index = [], []
+    for it in items:
+        keys = it["frame_keys"]
+        if len(keys) != int(it["frames"].shape[0]):
+            raise NavmemError(f"sample {it['sample_id']!r}: {len(keys)} frame keys for {it['frames'].shape[0]} frames")
+        for k, key in enumerate(keys):
+            key = (str(key[0]), int(key[1]))
+            if key not in slot:
+                slot[key] = len(unique)
+                unique.append(it["frames"][k])
+            index.append(slot[key])
+    if not unique:
+        return None, None
+    return torch.stack(unique), torch.tensor(index, dtype=torch.long)
 
 
 def navigator_frame_size(navigator: Any, reader: Any, frame_size: tuple[int, int] | None = None) -> tuple[int, int]:

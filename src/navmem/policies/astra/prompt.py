@@ -15,6 +15,11 @@ changes, the prefix may omit it and the suffix carry the current one (`query_suf
 Poses are in the map convention of `navmem.policies.coordinates` (x = world x, y = world z) and print
 the heading in whole degrees, the yaw about +y (turning left increases it), as in `navmem.sim.base`.
 The answer format and its parser are model-agnostic and live there too.
+
+**Candidate frontiers** (optional, as the released code prompts a decision): the suffix may list the
+decision's frontiers by their map coordinates, nearest first, before the question; the answer then
+names one of them (or the target). Training samples list the frontiers their pipeline recorded, the
+agent those of its own map (`OccupancyMap.frontier_centres`).
 """
 
 from __future__ import annotations
@@ -71,10 +76,20 @@ def frame_segment_text(pose_text: str, tokens_per_frame: int) -> str:
     return f"{pose_text}<|vision_start|>{'<|image_pad|>' * tokens_per_frame}<|vision_end|>\n"
 
 
-def query_suffix_text(question: str = DEFAULT_QUESTION, instruction: str | None = None) -> str:
-    """The question (optionally preceded by the current instruction) and the assistant turn's start."""
+def frontier_list_text(frontiers: Sequence[Sequence[float]]) -> str:
+    """'Frontiers: (1.25, -3.50); (0.75, 2.00)\n' for map (x, y) points; '' for none."""
+    if not frontiers:
+        return ""
+    items = "; ".join(f"({format_number(float(x))}, {format_number(float(y))})" for x, y in frontiers)
+    return f"Frontiers: {items}\n"
+
+
+def query_suffix_text(question: str = DEFAULT_QUESTION, instruction: str | None = None,
+                      frontiers: Sequence[Sequence[float]] | None = None) -> str:
+    """The question (optionally preceded by the current instruction and the candidate frontiers) and
+    the assistant turn's start."""
     lead = f"Instruction: {instruction}\n" if instruction else ""
-    return f"{lead}{question}<|im_end|>\n<|im_start|>assistant\n"
+    return f"{lead}{frontier_list_text(frontiers or ())}{question}<|im_end|>\n<|im_start|>assistant\n"
 
 
 def prompt_prefix_ids(tokenizer: Any, instruction: str | None, system: str = DEFAULT_SYSTEM) -> list[int]:
@@ -87,9 +102,10 @@ def frame_segment_ids(tokenizer: Any, pose: Pose | str, tokens_per_frame: int) -
     return _encode(tokenizer, frame_segment_text(_pose_text(pose), tokens_per_frame))
 
 
-def query_suffix_ids(tokenizer: Any, question: str = DEFAULT_QUESTION, instruction: str | None = None) -> list[int]:
+def query_suffix_ids(tokenizer: Any, question: str = DEFAULT_QUESTION, instruction: str | None = None,
+                     frontiers: Sequence[Sequence[float]] | None = None) -> list[int]:
     """Token ids of `query_suffix_text`."""
-    return _encode(tokenizer, query_suffix_text(question, instruction))
+    return _encode(tokenizer, query_suffix_text(question, instruction, frontiers))
 
 
 def answer_ids(tokenizer: Any, answer: str) -> list[int]:
@@ -126,6 +142,7 @@ def build_navigation_prompt(
     answer: str | None = None,
     system: str = DEFAULT_SYSTEM,
     question: str = DEFAULT_QUESTION,
+    frontiers: Sequence[Sequence[float]] | None = None,
 ) -> NavPrompt:
     """The seed's sequence for `len(poses)` frames; with `answer`, training labels mask all else."""
     import torch
@@ -133,7 +150,7 @@ def build_navigation_prompt(
     ids = prompt_prefix_ids(tokenizer, instruction, system)
     for pose in poses:
         ids += frame_segment_ids(tokenizer, pose, tokens_per_frame)
-    ids += query_suffix_ids(tokenizer, question)
+    ids += query_suffix_ids(tokenizer, question, frontiers=frontiers)
     labels = None
     if answer is not None:
         ans = answer_ids(tokenizer, answer)

@@ -16,7 +16,7 @@ read from its directory again) and loads the trained weights, so `navmem eval --
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +26,6 @@ from navmem.errors import NavmemError
 from navmem.policies.hiermem.configuration import QUESTION_TEXT, SYSTEM_PROMPT, TASK_TEXT, HierMemConfig
 
 POLICY_NAME = "hiermem"
-TRAIN_MANIFEST = "checkpoint.json"  # what marks a `navmem train` checkpoint directory
 _HIERMEM_FIELDS = ("window", "long_term", "long_term_unit", "slot_grid", "aggregator", "temporal_embedding",
                    "segment_embedding", "train_vision_tower", "train_projector", "train_language_model",
                    "system_prompt", "task_text", "question_text", "aux_target_bins", "aux_weight",
@@ -148,7 +147,9 @@ def build_policy(config: HierMemTrainConfig) -> Any:
 
 def is_train_checkpoint(directory: str | Path) -> bool:
     """Whether `directory` is a `navmem train` checkpoint (it has the loop's manifest)."""
-    return (Path(directory) / TRAIN_MANIFEST).is_file()
+    from navmem.train.checkpoint import is_train_checkpoint as has_manifest
+
+    return has_manifest(directory)
 
 
 def load_train_checkpoint(directory: str | Path, device: str = "cpu") -> Any:
@@ -157,20 +158,9 @@ def load_train_checkpoint(directory: str | Path, device: str = "cpu") -> Any:
     The checkpoint is verified against its manifest (sizes and digests) first; one of another
     policy, or with weights that do not fit its config, is a one-line NavmemError.
     """
-    from navmem.train.checkpoint import load_policy
+    from navmem.train.checkpoint import load_trained_policy
 
-    known = {f.name for f in fields(HierMemTrainConfig)}
-    path = Path(directory)
-    try:
-        import json
-
-        saved = json.loads((path / "policy.json").read_text()).get("config", {})
-    except (OSError, ValueError, AttributeError):
-        saved = None
-    if isinstance(saved, dict) and set(saved) - known:
-        raise NavmemError(f"{path / 'policy.json'}: not a hiermem policy config (unknown field "
-                          f"{sorted(set(saved) - known)[0]!r})")
-    wrapper = load_policy(path, POLICY_NAME, TrainableHierMem, HierMemTrainConfig)
+    wrapper = load_trained_policy(directory, POLICY_NAME, TrainableHierMem, HierMemTrainConfig)
     return wrapper.policy.to(device).eval()
 
 

@@ -1,0 +1,171 @@
+"""`QwenNavigator` behind the training loop's contract (`navmem.train.policy`), and back out of a run's checkpoint.
+
+`TrainableAstra` builds the compressed-memory navigator from one flat dataclass config (every field
+settable with ``--set policy.KEY=VALUE``): the tiny random Qwen2.5-VL and DINOv3 of
+`navmem.policies.astra.tiny` (``base="tiny"``, the CPU recipe), or the stock parts named by ``vlm``
+and ``backbone`` (``base="stock"``, paths or hub ids: the seed's setting). Its loss is the language
+model's cross-entropy on the answer tokens of `AstraCollator` batches (the prompt is masked out).
+What trains is the navigator's own rule (`QwenNavigator.configure_training`): the compressor always,
+the language model per ``lm_training``, Qwen's vision blocks with ``train_vision``, the backbone never.
+
+A training checkpoint (`RUN/checkpoints/<step>/`) holds the trainable weights and this config;
+`load_train_checkpoint` rebuilds the navigator (a tiny base is random from ``init_seed``, a stock
+one is read again) and loads them, so `navmem eval --agent vlm --checkpoint RUN/checkpoints/latest`
+evaluates what `navmem train` wrote.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from torch import Tensor, nn
+
+from navmem.errors import NavmemError
+from navmem.policies.astra.configuration import (DEFAULT_BACKBONE_ID, DEFAULT_RATE, DEFAULT_VLM_ID, LMTraining,
+                                                 parse_enum)
+
+POLICY_NAME = "astra"
+BASES = ("tiny", "stock")
+BACKBONE_PATCH = 16  # DINOv3's patch, tiny and stock alike
+
+
+@dataclass(frozen=True)
+class AstraTrainConfig:
+    """The policy section of an astra recipe: base model, compression, frame size, what trains."""
+
+    base: str = "tiny"  # "tiny" (random init from code) or "stock" (`vlm` and `backbone` below)
+    rate: int = DEFAULT_RATE  # compression 1, 4, 16 or 64
+    frame_height: int = 400  # every frame's size; 400 x 352 keeps 720 x 640's aspect, 12 tokens at 16x
+    frame_width: int = 352
+    lm_training: str = "full"  # "full", "lora" or "frozen"
+    train_vision: bool = True  # Qwen's vision blocks and merger (random in the tiny base: they must learn)
+    init_seed: int = 0  # the tiny base's random weights
+    vlm: str = DEFAULT_VLM_ID  # base="stock"
+    backbone: str = DEFAULT_BACKBONE_ID
+    # the tiny language model
+    hidden_size: int = 64
+    intermediate_size: int = 128
+    num_hidden_layers: int = 2
+    num_attention_heads: int = 4
+    num_key_value_heads: int = 2
+    max_position_embeddings: int = 8192
+
+    def __post_init__(self) -> None:
+        from navmem.policies.astra.configuration import check_rate
+
+        if self.base not in BASES:
+            raise NavmemError(f"policy.base must be one of {', '.join(BASES)}, got {self.base!r}")
+        check_rate(self.rate)
+        parse_enum(LMTraining, self.lm_training, "policy.lm_training")
+        for name in ("frame_height", "frame_width"):
+            value = getattr(self, name)
+            if not 16 <= value <= 4096:
+                raise NavmemError(f"policy.{name} must lie in 16..4096 pixels, got {value}")
+            if self.rate != 1 and value % BACKBONE_PATCH:
+                raise NavmemError(f"policy.{name} {value} does not fit the backbone's {BACKBONE_PATCH}-pixel patch "
+                                  f"(use a multiple of {BACKBONE_PATCH}, e.g. {value // BACKBONE_PATCH * BACKBONE_PATCH})")
+
+    @property
+    def frame_size(self) -> tuple[int, int]:
+        """(height, width) of every frame."""
+        return (self.frame_height, self.frame_width)
+
+
+def build_navigator(config: AstraTrainConfig) -> Any:
+    """The `QwenNavigator` a config describes, with its tokenizer attached."""
+    from navmem.policies.astra.configuration import AstraConfig, BaseWeights
+    from navmem.policies.astra.modeling import QwenNavigator
+    from navmem.policies.astra.tiny import TinyShape, tiny_navigator
+
+    if config.base == "tiny":
+        shape = TinyShape(config.hidden_size, config.intermediate_size, config.num_hidden_layers,
+                          config.num_attention_heads, config.num_key_value_heads, config.max_position_embeddings)
+        navigator = tiny_navigator(rate=config.rate, seed=config.init_seed, lm_training=config.lm_training,
+                                   frame_size=config.frame_size, shape=shape)
+    else:
+        from navmem.policies.astra.processing import NavProcessor
+
+        astra = AstraConfig(rate=config.rate, frame_size=config.frame_size, lm_training=config.lm_training,
+                            train_vision=config.train_vision, base=BaseWeights(vlm=config.vlm, backbone=config.backbone))
+        navigator = QwenNavigator.from_base(astra, seed=config.init_seed)
+        navigator.fit_tokenizer(NavProcessor.from_pretrained(config.vlm).tokenizer)
+    navigator.configure_training(config.lm_training, config.train_vision)
+    return navigator
+
+
+class TrainableAstra(nn.Module):
+    """The navigator (as ``.navigator``) with `loss`, `parameter_groups`, `save_trainable`, `load_trainable`."""
+
+    policy_name = POLICY_NAME
+
+    def __init__(self, config: AstraTrainConfig) -> None:
+        """Build the navigator of `config` (module doc)."""
+        super().__init__()
+        self.config = config
+        self.navigator = build_navigator(config)
+
+    @property
+    def tokenizer(self) -> Any:
+        """The navigator's tokenizer (what the collator prompts with)."""
+        return self.navigator.tokenizer
+
+    def tokens_per_frame(self) -> int:
+        """Visual tokens the navigator spends on one frame of the configured size."""
+        return int(self.navigator.tokens_per_frame(*self.config.frame_size))
+
+    def loss(self, batch: dict[str, Any]) -> Tensor:
+        """Mean cross-entropy over the answer tokens of an `AstraCollator` batch."""
+        out = self.navigator(batch["input_ids"], frames=batch["frames"], labels=batch["labels"],
+                             attention_mask=batch["attention_mask"], frame_index=batch.get("frame_index"))
+        return out.loss
+
+    def parameter_groups(self, lr: float) -> list[dict[str, Any]]:
+        """One group of every trainable parameter (the frozen backbone left out)."""
+        return [{"params": [p for p in self.parameters() if p.requires_grad], "lr": lr, "name": "navigator"}]
+
+    def save_trainable(self, directory: Path) -> None:
+        """The trainable weights as safetensors."""
+        from navmem.train.policy import save_trainable_safetensors
+
+        save_trainable_safetensors(self, directory)
+
+    def load_trainable(self, directory: Path) -> None:
+        """Weights `save_trainable` wrote, refused unless they fit this config exactly."""
+        from navmem.train.policy import load_trainable_safetensors
+
+        load_trainable_safetensors(self, directory)
+
+
+def is_train_checkpoint(directory: str | Path) -> bool:
+    """Whether `directory` is a `navmem train` checkpoint (it has the loop's manifest)."""
+    from navmem.train.checkpoint import is_train_checkpoint as has_manifest
+
+    return has_manifest(directory)
+
+
+def load_train_checkpoint(directory: str | Path) -> Any:
+    """The navigator a `navmem train` checkpoint of an astra recipe holds, in eval mode.
+
+    Verified against the manifest first; a checkpoint of another policy, or weights that do not fit
+    its config, is a one-line NavmemError.
+    """
+    from navmem.train.checkpoint import load_trained_policy
+
+    return load_trained_policy(directory, POLICY_NAME, TrainableAstra, AstraTrainConfig).navigator.eval()
+
+
+def decision_settings(directory: str | Path) -> dict[str, Any]:
+    """The decision-sample settings a train checkpoint's data section used (``bank_every``,
+    ``max_frontiers``), so the agent prompts as the model was trained; {} when none are recorded."""
+    import json
+
+    try:
+        config = json.loads((Path(directory) / "config.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    data = config.get("data") if isinstance(config, dict) else None
+    if not isinstance(data, dict):
+        return {}
+    return {k: data[k] for k in ("bank_every", "max_frontiers") if isinstance(data.get(k), int)}

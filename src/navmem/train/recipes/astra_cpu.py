@@ -1,0 +1,323 @@
+"""`astra-cpu`: the compressed-memory navigator on tiny random configs, trained on 2 CPU cores (seed 000).
+
+No weights can be downloaded here, so the navigator starts from the tiny random Qwen2.5-VL and
+DINOv3 (`navmem.policies.astra.tiny`); the backbone stays frozen (as the seed's DINOv3), the
+compressor, Qwen's vision blocks and the language model train. Frames are 400 x 352 (height x width:
+720 x 640's aspect), which the 16x compressor turns into 12 tokens a frame (4x: 42, 64x: 4).
+
+Data (`data` section), generated on the train houses of ``data.houses`` into RUN/data with
+`navmem.data.generation` (resumable), or read from ``--data DIR`` (a directory holding ``frontier/``
+and/or ``lifelong/`` datasets, as RUN/data does, or one such dataset):
+
+- the frontier pipeline (OVON-style object search, `data/frontier.py`) and the lifelong pipeline
+  (GOAT-style memories, `data/lifelong.py`), mixed as the seed mixes them;
+- the decision sample as the released code builds it (`data.loader`): memory frames banked every
+  ``bank_every`` steps (the current one always kept), at most ``memory`` of them, the pose text before
+  each, and the decision's candidate frontiers listed with their coordinates (``max_frontiers``);
+  the answer names a frontier or the target. (The released code's four current views are not
+  generated yet: the current frame is the last memory frame.)
+
+Evaluation at the end: the held-out answer loss and exact-answer accuracy on val_unseen samples, and
+closed loop `navmem eval --agent vlm --checkpoint RUN/checkpoints/latest --set planner=map` on
+``data.eval_per_house`` object-goal episodes (`tasks/objectnav.py`) of each val_unseen house of
+``data.eval_houses``, at the recipe's frame size; SR and SPL with their 95% intervals and the share
+of answers that parsed go to RUN/eval.json (the full run under RUN/eval/closed_loop_<step>).
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from torch.utils.data import Dataset
+
+from navmem.errors import NavmemError
+from navmem.policies.astra.trainable import POLICY_NAME, AstraTrainConfig, TrainableAstra
+from navmem.train.config import TrainConfig
+from navmem.train.recipe import DataBundle, EvalContext, Recipe, open_data_dir
+
+PIPELINES = ("frontier", "lifelong")
+
+
+@dataclass(frozen=True)
+class AstraDataConfig:
+    """What the astra recipes train on and how a decision sample is built (module doc)."""
+
+    houses: str = "0:150"  # house seeds A:B; val_unseen ones (seed % 5 == 4) give the held-out loss
+    frontier_episodes_per_house: int = 4
+    lifelong_houses: str = "0:60"  # the lifelong pipeline's houses (its episodes are long)
+    lifelong_episodes_per_house: int = 1
+    lifelong_memory_lengths: str = "50,100"  # steps per lifelong sample (GOAT-1M-50L/100L)
+    memory: int = 50  # memory frames per sample, at most (after banking)
+    chunk: int = 4  # consecutive decisions of one episode per batch item (their frames are encoded once)
+    bank_every: int = 4  # one memory frame every k steps
+    max_frontiers: int = 6  # candidate frontiers listed in the question (0: none)
+    workers: int = 2  # generation workers
+    seed: int = 0
+    eval_houses: str = "0:100"
+    eval_per_house: int = 2  # object-goal episodes per val_unseen house (0: no closed-loop evaluation)
+    eval_workers: int = 2
+    eval_max_steps: int = 500
+
+    def __post_init__(self) -> None:
+        from navmem.cli.episodes import parse_house_range
+
+        for name in ("houses", "lifelong_houses", "eval_houses"):
+            parse_house_range(getattr(self, name))
+        if self.memory < 1 or self.bank_every < 1 or self.max_frontiers < 0 or self.workers < 1:
+            raise NavmemError("data: memory, bank_every and workers must be >= 1, max_frontiers >= 0")
+        self.memory_lengths()
+
+    def memory_lengths(self) -> tuple[int, ...]:
+        """The lifelong pipeline's memory lengths, parsed."""
+        try:
+            lengths = tuple(int(v) for v in self.lifelong_memory_lengths.split(","))
+        except ValueError:
+            lengths = ()
+        if not lengths or min(lengths) < 1:
+            raise NavmemError(f"data.lifelong_memory_lengths {self.lifelong_memory_lengths!r}: expected lengths "
+                              f"like 50,100")
+        return lengths
+
+
+class MixedSamples(Dataset):
+    """Several coordinate datasets served as one, epochs passed on to each."""
+
+    def __init__(self, parts: list[Any]) -> None:
+        """`parts`: `CoordinateDataset`s (empty ones allowed)."""
+        self.parts = [p for p in parts if len(p)]
+        self.offsets = [0]
+        for p in self.parts:
+            self.offsets.append(self.offsets[-1] + len(p))
+
+    def set_epoch(self, epoch: int) -> None:
+        """Every part draws its memory lengths for `epoch`."""
+        for p in self.parts:
+            p.set_epoch(epoch)
+
+    def __len__(self) -> int:
+        """Samples over every part."""
+        return self.offsets[-1]
+
+    def _locate(self, index: int) -> tuple[Any, int]:
+        if not 0 <= index < len(self):
+            raise IndexError(index)
+        k = max(i for i, o in enumerate(self.offsets[:-1]) if o <= index)
+        return self.parts[k], index - self.offsets[k]
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        """Sample `index` of the concatenation."""
+        part, i = self._locate(index)
+        return part[i]
+
+    def key_of(self, index: int) -> tuple[str, str]:
+        """(episode id, sample id) of sample `index`, without loading its frames."""
+        part, i = self._locate(index)
+        row = part.table.row(i)
+        return str(row["episode_id"]), str(row["sample_id"])
+
+
+class EpisodeChunks(Dataset):
+    """Items = up to `chunk` consecutive decision samples of one episode: their memories overlap, so a
+    batch of them encodes each shared frame once (`AstraCollator`'s frame sharing)."""
+
+    def __init__(self, samples: MixedSamples, chunk: int) -> None:
+        """Group `samples` by episode, in sample-id order (the decision order), and cut into chunks."""
+        if chunk < 1:
+            raise NavmemError(f"data.chunk must be >= 1, got {chunk}")
+        self.samples = samples
+        groups: dict[str, list[tuple[str, int]]] = {}
+        for i in range(len(samples)):
+            episode, sample = samples.key_of(i)
+            groups.setdefault(episode, []).append((sample, i))
+        self.items = [[i for _, i in rows[s:s + chunk]]
+                      for _, rows in sorted((e, sorted(r)) for e, r in groups.items())
+                      for s in range(0, len(rows), chunk)]
+
+    def set_epoch(self, epoch: int) -> None:
+        """Passed on to the samples (their memory draws follow the epoch)."""
+        self.samples.set_epoch(epoch)
+
+    def __len__(self) -> int:
+        """Chunks served."""
+        return len(self.items)
+
+    def __getitem__(self, index: int) -> list[dict[str, Any]]:
+        """The chunk's samples."""
+        return [self.samples[i] for i in self.items[int(index)]]
+
+
+class ChunkCollator:
+    """Chunks -> one batch of all their samples (frames shared, see `AstraCollator`)."""
+
+    def __init__(self, collator: Any) -> None:
+        """`collator`: an `AstraCollator`."""
+        self.collator = collator
+
+    def __call__(self, chunks: list[list[dict[str, Any]]]) -> dict[str, Any]:
+        """The flattened samples, collated."""
+        return self.collator([s for c in chunks for s in c])
+
+
+def generate_data(data: AstraDataConfig, policy: AstraTrainConfig, root: Path) -> dict[str, Path]:
+    """The frontier and lifelong datasets of `data` under `root` (made or finished now), at the policy's frame size."""
+    from navmem.cli.generate import parse_houses
+    from navmem.data.frontier import FrontierConfig
+    from navmem.data.generation import generate_dataset
+    from navmem.data.lifelong import LifelongConfig
+
+    height, width = policy.frame_size
+    made = {}
+    jobs = (
+        ("frontier", data.houses, FrontierConfig(seed=data.seed, episodes_per_house=data.frontier_episodes_per_house,
+                                                  size=width, height=height)),
+        ("lifelong", data.lifelong_houses, LifelongConfig(
+            seed=data.seed, episodes_per_house=data.lifelong_episodes_per_house, size=width, height=height,
+            memory_lengths=data.memory_lengths(), min_subtasks=3, max_subtasks=5)),
+    )
+    for name, houses, config in jobs:
+        out = root / name
+        summary = generate_dataset(name, parse_houses(houses), config, out, workers=data.workers, progress=False,
+                                   log=lambda m: print(m, file=sys.stderr, flush=True))
+        print(f"data {name}: {summary.format().splitlines()[0]}", file=sys.stderr, flush=True)
+        made[name] = out
+    return made
+
+
+def _dataset_dirs(data_dir: Path) -> dict[str, Path]:
+    """``--data``: a directory of frontier/ and lifelong/ datasets, or one dataset."""
+    found = {n: data_dir / n for n in PIPELINES if (data_dir / n / "meta" / "info.json").is_file()}
+    return found or {"given": data_dir}
+
+
+def build_data(data: AstraDataConfig, policy: AstraTrainConfig, data_dir: Path | None, cache_dir: Path) -> DataBundle:
+    """Decision samples of the train split to train on, of val_unseen for the held-out loss."""
+    from navmem.data.loader import CoordinateDataset
+    from navmem.policies.astra.processing import AstraCollator
+
+    dirs = _dataset_dirs(Path(data_dir)) if data_dir is not None else generate_data(data, policy, Path(cache_dir))
+    readers = [open_data_dir(p) for p in dirs.values()]
+    kw = dict(frame_size=policy.frame_size, memory_lengths=[data.memory], seed=data.seed, bank_every=data.bank_every,
+              max_frontiers=data.max_frontiers)
+    train = MixedSamples([CoordinateDataset(r, splits=["train"], **kw) for r in readers])
+    val = MixedSamples([CoordinateDataset(r, splits=["val_unseen"], **kw) for r in readers])
+    if not len(train):
+        raise NavmemError(f"{', '.join(map(str, dirs.values()))}: no train-split decision sample")
+    tokens = _tokens_per_frame(policy)
+    from navmem.policies.astra.tiny import tiny_tokenizer
+
+    tokenizer = tiny_tokenizer() if policy.base == "tiny" else _stock_tokenizer(policy)
+    sources = tuple(str(p) for p in dirs.values())
+    collate = ChunkCollator(AstraCollator(tokenizer, tokens))
+    return DataBundle(train=EpisodeChunks(train, data.chunk), collate=collate,
+                      val=EpisodeChunks(val, data.chunk) if len(val) else None, source=" + ".join(sources),
+                      sources=sources)
+
+
+def _tokens_per_frame(policy: AstraTrainConfig) -> int:
+    from navmem.policies.astra.vision import tokens_per_frame
+
+    # the tiny and the stock parts share the geometry: backbone patch 16, Qwen patch 14, 2 x 2 merger
+    return int(tokens_per_frame(policy.frame_height, policy.frame_width, policy.rate))
+
+
+def _stock_tokenizer(policy: AstraTrainConfig) -> Any:
+    from navmem.policies.astra.processing import NavProcessor
+
+    return NavProcessor.from_pretrained(policy.vlm).tokenizer
+
+
+def answer_accuracy(policy: Any, ctx: EvalContext, batches: int = 8) -> dict[str, Any]:
+    """Held-out answer loss, and the share of val samples whose greedy answer tokens are all right."""
+    import torch
+    from accelerate.utils import send_to_device
+
+    from navmem.train.batches import fixed_batches
+
+    if ctx.data.val is None:
+        return {}
+    losses, right, total = [], 0, 0
+    with torch.no_grad():
+        for batch in fixed_batches(ctx.data.val, ctx.data.collate, 1, batches):
+            batch = send_to_device(batch, ctx.device)
+            out = policy.navigator(batch["input_ids"], frames=batch["frames"], labels=batch["labels"],
+                                   attention_mask=batch["attention_mask"], frame_index=batch.get("frame_index"))
+            losses.append(float(out.loss))
+            pred = out.logits[:, :-1].argmax(-1)
+            gold = batch["labels"][:, 1:]
+            mask = gold != -100
+            right += int(((pred == gold) | ~mask).all(dim=1).sum())
+            total += int(gold.shape[0])
+    return {"val_answer_loss": sum(losses) / max(len(losses), 1), "val_exact_answers": right / max(total, 1),
+            "val_samples": total}
+
+
+def eval_episodes(data: AstraDataConfig, policy: AstraTrainConfig, root: Path) -> Path:
+    """The val_unseen object-goal episodes of the closed-loop evaluation (as `navmem episodes --task objectnav`)."""
+    from navmem.cli.episodes import parse_house_range
+    from navmem.data.moveto import houses_of_split
+    from navmem.scene.house import scene_id_for_seed
+    from navmem.tasks.episode import save_episodes
+    from navmem.tasks.objectnav import ObjectNavConfig, sample_objectnav
+
+    path = root / "episodes.json.gz"
+    if path.is_file():
+        return path
+    scenes = houses_of_split([scene_id_for_seed(s) for s in parse_house_range(data.eval_houses)], "val_unseen")
+    if not scenes:
+        raise NavmemError(f"data.eval_houses {data.eval_houses!r} holds no val_unseen house")
+    result = sample_objectnav(scenes, data.eval_per_house, data.seed, ObjectNavConfig(size=policy.frame_width))
+    save_episodes(path, result.episodes)
+    return path
+
+
+def closed_loop(checkpoint: Path, episodes: Path, out: Path, policy: AstraTrainConfig,
+                data: AstraDataConfig) -> dict[str, Any]:
+    """`navmem eval --agent vlm --checkpoint CHECKPOINT --set planner=map` on `episodes`: the headline metrics."""
+    from navmem.agents.base import AgentSpec
+    from navmem.eval.config import EvalConfig
+    from navmem.eval.runner import evaluate
+    from navmem.sim.base import SimConfig
+
+    config = EvalConfig(agent=AgentSpec("vlm", checkpoint=str(checkpoint.resolve()), options={"planner": "map"}),
+                        max_steps=data.eval_max_steps,
+                        sim=SimConfig(width=policy.frame_width, height=policy.frame_height))
+    metrics = evaluate(episodes, out, config, workers=data.eval_workers, report_samples=2)
+    if metrics is None:
+        raise NavmemError(f"{out}: the closed-loop evaluation did not finish")
+    keep = ("num_episodes", "success_rate", "success_rate_ci95", "spl", "spl_ci95", "oracle_success_rate",
+            "navigation_error", "answers")
+    summary = {k: metrics[k] for k in keep if k in metrics}
+    summary["eval_dir"] = str(out)
+    return summary
+
+
+def evaluate(policy: Any, ctx: EvalContext) -> dict[str, Any]:
+    """Held-out answers, then closed-loop SR/SPL on val_unseen object-goal episodes (module doc)."""
+    out = answer_accuracy(policy, ctx)
+    sections = ctx.config
+    data = AstraDataConfig(**sections["data"]) if isinstance(sections.get("data"), dict) else AstraDataConfig()
+    cfg = AstraTrainConfig(**sections["policy"]) if isinstance(sections.get("policy"), dict) else AstraTrainConfig()
+    latest = ctx.run_dir / "checkpoints" / "latest"
+    if data.eval_per_house == 0 or not latest.exists():
+        return out
+    step = latest.resolve().name
+    episodes = eval_episodes(data, cfg, ctx.run_dir / "eval" / "objectnav")
+    out["closed_loop"] = closed_loop(latest, episodes, ctx.run_dir / "eval" / f"closed_loop_{step}", cfg, data)
+    return out
+
+
+RECIPE = Recipe(
+    name="astra-cpu",
+    summary="the compressed-memory navigator, tiny configs, 400x352 frames at 16x (12 tokens), <= 30 min on 2 CPU cores",
+    policy_name=POLICY_NAME,
+    build_policy=TrainableAstra,
+    policy=AstraTrainConfig(),
+    build_data=build_data,
+    data=AstraDataConfig(),
+    train=TrainConfig(steps=3000, batch_size=1, lr=5e-4, weight_decay=0.01, warmup_steps=100, min_lr_ratio=0.05,
+                      clip_norm=1.0, checkpoint_every=500, keep_checkpoints=2, eval_every=500, eval_batches=8),
+    evaluate=evaluate,
+)

@@ -1,0 +1,118 @@
+"""The astra recipe: astra-cpu generates its mixed data, trains a few steps, checkpoints, and the vlm agent
+plays from the checkpoint with the map planner and the decision settings it was trained with."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+import torch
+
+from navmem.errors import NavmemError
+
+# houses 3 (train) and 4 (val_unseen), 64 x 64 frames (16x: 1 token), short memories: seconds to generate
+DATA = {"houses": "3:5", "frontier_episodes_per_house": 1, "lifelong_houses": "3:5", "lifelong_memory_lengths": "8",
+        "memory": 6, "bank_every": 2, "max_frontiers": 3, "chunk": 3, "workers": 1, "eval_per_house": 0}
+POLICY = {"frame_height": 64, "frame_width": 64}
+TRAIN = {"steps": 3, "batch_size": 1, "warmup_steps": 1, "checkpoint_every": 3, "eval_every": 3, "eval_batches": 1,
+         "keep_checkpoints": 1}
+
+
+def small_recipe(**data):
+    """astra-cpu at test sizes."""
+    from navmem.train.recipes.astra_cpu import RECIPE
+
+    s = RECIPE.sections()
+    s["data"] = dataclasses.replace(s["data"], **{**DATA, **data})
+    s["policy"] = dataclasses.replace(s["policy"], **POLICY)
+    s["train"] = dataclasses.replace(s["train"], **TRAIN)
+    return RECIPE.with_sections(s)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> Path:
+    from navmem.train.loop import train
+
+    run = tmp_path_factory.mktemp("astra-run") / "run"
+    torch.set_num_threads(1)
+    result = train(small_recipe(), run, progress=False)
+    assert result.step == 3 and result.stopped == "finished"
+    return run
+
+
+def test_recipe_states_its_frame_size_and_tokens_per_frame():
+    from navmem.policies.astra.tiny import tiny_navigator
+    from navmem.train.recipe import resolve_recipe
+    from navmem.train.recipes.astra_cpu import _tokens_per_frame
+
+    recipe = resolve_recipe("astra-cpu")
+    assert recipe.policy.frame_size == (400, 352) and recipe.policy.rate == 16
+    # the recipe's count is the navigator's own, and keeps >= 12 tokens a frame at 16x
+    assert _tokens_per_frame(recipe.policy) == tiny_navigator(rate=16).tokens_per_frame(400, 352) == 12
+    for rate, tokens in ((4, 42), (64, 4)):
+        assert _tokens_per_frame(dataclasses.replace(recipe.policy, rate=rate)) == tokens
+
+
+def test_data_mixes_both_pipelines_with_the_decision_settings(trained):
+    from navmem.data.store import open_dataset
+
+    for name in ("frontier", "lifelong"):
+        ds = open_dataset(trained / "data" / name)
+        assert ds.info["frames"]["sizes_hw"] == [[64, 64]]
+    recipe = small_recipe()
+    bundle = recipe.build_data(recipe.data, recipe.policy, trained / "data", trained / "data")
+    chunk = bundle.train[0]
+    episodes = {s["frame_keys"][0][0] for s in chunk}
+    assert len(episodes) == 1 and 1 <= len(chunk) <= DATA["chunk"]  # one episode per chunk
+    for s in chunk:
+        assert len(s["poses"]) <= DATA["memory"] and len(s["frontiers"]) <= DATA["max_frontiers"]
+    batch = bundle.collate([chunk])
+    keys = {k for s in chunk for k in s["frame_keys"]}
+    assert batch["frames"].shape[0] == len(keys)  # each shared frame once
+    assert int(batch["frame_index"].shape[0]) == sum(len(s["frame_keys"]) for s in chunk)
+
+
+def test_checkpoint_drives_the_vlm_agent_with_its_decision_settings(trained, tmp_path):
+    from navmem.agents.base import AgentSpec
+    from navmem.agents.factory import build_agent
+    from navmem.eval.rollout import run_episode
+    from navmem.sim.base import SimConfig
+    from navmem.sim.embedded import EmbeddedSimulator
+    from navmem.tasks.objectnav import ObjectNavConfig, sample_objectnav
+
+    latest = trained / "checkpoints" / "latest"
+    sim = EmbeddedSimulator(config=SimConfig(width=64, height=64))
+    agent = build_agent(AgentSpec("vlm", str(latest), {"planner": "map"}), sim, 0)
+    assert (agent.config.bank_every, agent.config.max_frontiers) == (2, 3)
+    episode = sample_objectnav([4], 1, 0, ObjectNavConfig(size=64)).episodes[0]
+    result = run_episode(sim, agent, episode, max_steps=12)
+    stats = result.agent_stats
+    assert stats["decisions"] >= 1 and stats["decisions"] == stats["parsed"] + stats["parse_failures"]
+    # banking every 2nd step: the memory holds about half the steps (decisions add their current frame)
+    assert agent.memory.num_frames <= result.steps // 2 + 1 + stats["decisions"]
+    sim.close()
+
+
+def test_shared_frames_give_the_same_loss_as_repeated_ones(trained):
+    recipe = small_recipe()
+    bundle = recipe.build_data(recipe.data, recipe.policy, trained / "data", trained / "data")
+    chunk = bundle.train[0]
+    shared = bundle.collate([chunk])
+    plain = dict(shared)
+    plain["frames"], plain["frame_index"] = shared["frames"][shared["frame_index"]], None
+    policy = recipe.build_policy(recipe.policy).eval()
+    with torch.no_grad():
+        assert float(policy.loss(shared)) == pytest.approx(float(policy.loss(plain)), rel=1e-5)
+
+
+def test_bad_frame_sizes_and_settings_are_refused():
+    from navmem.policies.astra.trainable import AstraTrainConfig
+    from navmem.train.recipes.astra_cpu import AstraDataConfig
+
+    with pytest.raises(NavmemError, match="does not fit the backbone's 16-pixel patch"):
+        AstraTrainConfig(frame_height=401)
+    with pytest.raises(NavmemError, match="policy.base must be one of tiny, stock"):
+        AstraTrainConfig(base="huge")
+    with pytest.raises(NavmemError, match="lifelong_memory_lengths"):
+        AstraDataConfig(lifelong_memory_lengths="fifty")
