@@ -25,7 +25,9 @@ def test_every_id_makes_and_passes_the_checker_without_warnings(env_id: str) -> 
         check_env(env.unwrapped, skip_render_check=True)
         obs, info = env.reset(seed=0)
         assert env.observation_space.contains(obs)
-        assert obs["instruction"] and obs["has_goal_image"] == 0
+        episode = env.unwrapped.episode
+        image_first = episode.info.get("subtasks", [{}])[0].get("kind") == "image"
+        assert obs["instruction"] and obs["has_goal_image"] == int(image_first)
         _, _, _, _, info = env.step(1)
         assert "distance_to_goal" in info
         env.close()
@@ -63,3 +65,16 @@ def test_async_vector_env_with_two_envs_runs() -> None:
         assert reward.shape == (2,) and obs["position"].shape == (2, 3)
     finally:
         envs.close()
+
+
+def test_lifelong_env_moves_on_at_every_stop_and_shows_image_goals() -> None:
+    env = gym.make("navmem/Lifelong-v0", houses="4:5", split="val_unseen", min_subtasks=3, max_subtasks=3,
+                   width=48, height=48, max_steps=50)
+    obs, info = env.reset(seed=0)
+    episode = env.unwrapped.episode
+    kinds = [s["kind"] for s in episode.info["subtasks"]]
+    for j, kind in enumerate(kinds):
+        assert info["subgoal"] == j and obs["has_goal_image"] == int(kind == "image")
+        obs, _, terminated, _, info = env.step(0)  # STOP, far from the goal: a failure, but the episode goes on
+        assert terminated == (j == len(kinds) - 1)
+    env.close()

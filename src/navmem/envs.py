@@ -9,6 +9,8 @@ CLI does not pay gymnasium's import for every verb.
 | ``navmem/MoveTo-v0`` | VLMB/R-Nav move-to (seed 001, A.1): "move to the X", 3 m radius |
 | ``navmem/MoveToChain-v0`` | composed move-to chains of ``segments`` sub-goals (3 by default) |
 | ``navmem/PointGoal-v0`` | geodesic point goals on a house, or on a real floor plan (``floor_plan=PATH.npy``) |
+| ``navmem/ObjectNav-v0`` | find a category by name (open vocabulary), 1 m of a view point (`tasks/objectnav.py`) |
+| ``navmem/Lifelong-v0`` | GOAT-style sub-tasks in a row: category, description and image goals (`tasks/lifelong.py`) |
 
 Each takes ``houses`` ("A:B" seeds), ``split`` (train, val_unseen or all), ``per_house``, ``seed``
 and ``width``/``height``/``max_steps``; or ``episodes=PATH`` (a navmem episodes file) for any of
@@ -25,7 +27,8 @@ import gymnasium as gym
 from navmem.errors import NavmemError
 from navmem.sim.base import SimConfig
 
-IDS = ("navmem/MoveTo-v0", "navmem/MoveToChain-v0", "navmem/PointGoal-v0")
+IDS = ("navmem/MoveTo-v0", "navmem/MoveToChain-v0", "navmem/PointGoal-v0", "navmem/ObjectNav-v0",
+       "navmem/Lifelong-v0")
 
 
 def _houses(houses: str, split: str) -> list[int]:
@@ -91,10 +94,39 @@ def make_pointgoal(houses: str = "0:10", split: str = "train", per_house: int = 
     return _env(chosen, config, int(max_steps), int(seed), render_mode)
 
 
+def make_objectnav(houses: str = "0:10", split: str = "train", per_house: int = 2, seed: int = 0,
+                   width: int = 128, height: int = 128, max_steps: int = 500, episodes: str | None = None,
+                   render_mode: str | None = None) -> Any:
+    """A `NavmemEnv` over object-goal episodes (sampled, or read from `episodes`)."""
+    from navmem.tasks.episode import load_episodes
+    from navmem.tasks.objectnav import ObjectNavConfig, sample_objectnav
+
+    config = SimConfig(width=int(width), height=int(height))
+    chosen = load_episodes(Path(episodes)) if episodes is not None else sample_objectnav(
+        _houses(houses, split), int(per_house), int(seed), ObjectNavConfig(size=min(int(width), int(height)))).episodes
+    return _env(chosen, config, int(max_steps), int(seed), render_mode)
+
+
+def make_lifelong(houses: str = "0:10", split: str = "train", per_house: int = 1, seed: int = 0,
+                  min_subtasks: int = 5, max_subtasks: int = 10, width: int = 128, height: int = 128,
+                  max_steps: int = 5000, episodes: str | None = None, render_mode: str | None = None) -> Any:
+    """A `NavmemEnv` over lifelong episodes (sampled, or read from `episodes`); every STOP moves on."""
+    from navmem.tasks.episode import load_episodes
+    from navmem.tasks.lifelong import LifelongTaskConfig, sample_lifelong
+
+    config = SimConfig(width=int(width), height=int(height))
+    task = LifelongTaskConfig(size=min(int(width), int(height)), min_subtasks=int(min_subtasks),
+                              max_subtasks=int(max_subtasks))
+    chosen = load_episodes(Path(episodes)) if episodes is not None else sample_lifelong(
+        _houses(houses, split), int(per_house), int(seed), task).episodes
+    return _env(chosen, config, int(max_steps), int(seed), render_mode)
+
+
 def register() -> None:
     """Register the ids (idempotent)."""
     entries = {"navmem/MoveTo-v0": make_moveto, "navmem/MoveToChain-v0": make_chain,
-               "navmem/PointGoal-v0": make_pointgoal}
+               "navmem/PointGoal-v0": make_pointgoal, "navmem/ObjectNav-v0": make_objectnav,
+               "navmem/Lifelong-v0": make_lifelong}
     for env_id, factory in entries.items():
         if env_id not in gym.registry:
             gym.register(id=env_id, entry_point=f"{__name__}:{factory.__name__}", disable_env_checker=False)

@@ -31,7 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="step budget per episode (default 500)")
     parser.add_argument("--report-samples", type=int_in(0, 1000), default=4, help="episodes pictured in report.md")
     parser.add_argument("--size", type=int_in(16, 2048), default=128,
-                        help="frame width and height in pixels, 16..2048 (default 128)")
+                        help="frame width (and height, without --height) in pixels, 16..2048 (default 128)")
+    parser.add_argument("--height", type=int_in(16, 2048), default=None,
+                        help="frame height when not square, e.g. --size 352 --height 400 (astra-cpu's frames)")
     parser.add_argument("--renderer", default="auto", choices=("auto", "gl", "numpy"), help="renderer backend")
 
 
@@ -52,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
         agent=AgentSpec(args.agent, args.checkpoint, options),
         seed=args.seed,
         max_steps=args.max_steps,
-        sim=SimConfig(width=args.size, height=args.size, renderer=args.renderer),
+        sim=SimConfig(width=args.size, height=args.height or args.size, renderer=args.renderer),
     )
     start = time.perf_counter()
     metrics = evaluate(

@@ -7,8 +7,10 @@ image with a flag saying whether the goal is given as one (zeros otherwise). Eve
 bounded (positions within `MAX_COORDINATE` metres), so gymnasium's checker has nothing to warn of. The reward is the decrease of
 the geodesic distance to the current goal, plus `success_bonus` when STOP is called inside the
 goal's radius. STOP ends a single-goal episode; in a chained episode a successful STOP moves on
-to the next sub-goal and only the last one (or an unsuccessful STOP) ends it. Episodes are
-truncated after `max_steps` actions.
+to the next sub-goal and only the last one (or an unsuccessful STOP) ends it; in a lifelong episode
+every STOP moves on, as the evaluation harness does. Distances are to a goal's nearest target (an
+object goal's view points); an image sub-goal's picture is rendered from its stored pose when it
+begins (`navmem.eval.rollout.goal_image`). Episodes are truncated after `max_steps` actions.
 
 `reset(seed=...)` picks the episode with the environment's own generator, so one seed gives one
 sequence of episodes; `options={"episode_index": i}` or `{"episode_id": ...}` picks one directly.
@@ -76,6 +78,7 @@ class NavmemEnv(gym.Env):
             "has_goal_image": spaces.Discrete(2),
         })
         self._no_goal_image = np.zeros((h, w, 3), np.uint8)
+        self._goal_image: np.ndarray | None = None
         self.episode: Episode | None = None
         self._subgoal = 0
         self._steps = 0
@@ -105,8 +108,15 @@ class NavmemEnv(gym.Env):
         self._subgoal = 0
         self._steps = 0
         self._last = self.sim.reset(self.episode)
-        self._distance = self._goal_distance()
+        self._begin_subgoal()
         return self._obs(self._last), self._info(success=False)
+
+    def _begin_subgoal(self) -> None:
+        from navmem.eval.rollout import goal_image
+
+        assert self.episode is not None
+        self._goal_image = goal_image(self.sim, self.episode, self._subgoal)
+        self._distance = self._goal_distance()
 
     def step(self, action: int | Action) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         """Apply one action: (observation, reward, terminated, truncated, info)."""
@@ -121,9 +131,10 @@ class NavmemEnv(gym.Env):
             success = self._distance < goal.radius
             if success:
                 reward += self.success_bonus
-            if success and self._subgoal + 1 < len(self.episode.goals):
+            lifelong = self.episode.info.get("task") == "lifelong"
+            if (success or lifelong) and self._subgoal + 1 < len(self.episode.goals):
                 self._subgoal += 1
-                self._distance = self._goal_distance()
+                self._begin_subgoal()
             else:
                 terminated = True
         else:
@@ -145,8 +156,10 @@ class NavmemEnv(gym.Env):
         self.sim.close()
 
     def _goal_distance(self) -> float:
+        from navmem.eval.rollout import goal_distance
+
         assert self.episode is not None
-        return self.sim.geodesic_distance(self.sim.state().position, self.episode.goals[self._subgoal].position)
+        return goal_distance(self.sim, self.sim.state().position, self.episode.goals[self._subgoal])
 
     def _obs(self, obs: Observation) -> dict[str, np.ndarray]:
         return {
@@ -156,8 +169,8 @@ class NavmemEnv(gym.Env):
             "position": np.asarray(obs.state.position, dtype=np.float32),
             "heading": np.array([math.remainder(obs.state.heading, 2 * math.pi)], dtype=np.float32),
             "instruction": self._instruction(),
-            "goal_image": self._no_goal_image.copy(),
-            "has_goal_image": 0,
+            "goal_image": (self._no_goal_image if self._goal_image is None else self._goal_image).copy(),
+            "has_goal_image": int(self._goal_image is not None),
         }
 
     def _instruction(self) -> str:
