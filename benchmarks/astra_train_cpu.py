@@ -44,7 +44,7 @@ def measure(rate: int, frames: int, repeats: int) -> dict[str, Any]:
 
     from navmem.bench.memory import PeakMemory
     from navmem.policies.astra.processing import AstraCollator
-    from navmem.policies.astra.trainable import AstraTrainConfig, TrainableAstra
+    from navmem.policies.astra.trainable import TrainableAstra
     from navmem.train.recipes.astra_cpu import RECIPE
 
     config = replace(RECIPE.policy, rate=rate)
