@@ -116,3 +116,30 @@ def test_bad_frame_sizes_and_settings_are_refused():
         AstraTrainConfig(base="huge")
     with pytest.raises(NavmemError, match="lifelong_memory_lengths"):
         AstraDataConfig(lifelong_memory_lengths="fifty")
+
+
+def test_memory_cleared_per_subgoal_keeps_only_the_current_subgoals_frames(trained):
+    from navmem.agents.base import AgentSpec, GoalSpec
+    from navmem.agents.factory import build_agent
+    from navmem.sim.base import Action, SimConfig
+    from navmem.sim.embedded import EmbeddedSimulator
+    from navmem.tasks.lifelong import LifelongTaskConfig, sample_lifelong
+
+    latest = str(trained / "checkpoints" / "latest")
+    sim = EmbeddedSimulator(config=SimConfig(width=64, height=64))
+    episode = sample_lifelong([4], 1, 0, LifelongTaskConfig(size=64, min_subtasks=2, max_subtasks=2,
+                                                            goal_kinds=("category",))).episodes[0]
+    held = {}
+    for clear in (False, True):
+        agent = build_agent(AgentSpec("vlm", latest, {"planner": "map", "bank_every": "1",
+                                                      "clear_memory_per_subgoal": str(clear).lower()}), sim, 0)
+        obs = sim.reset(episode)
+        agent.reset(GoalSpec.from_episode(episode))
+        for subgoal in (0, 1):  # five steps on each sub-goal, turning in place
+            for _ in range(5):
+                obs.subgoal = subgoal
+                agent.act(obs)
+                obs = sim.step(Action.TURN_LEFT)
+        held[clear] = agent.memory.num_frames
+    assert held[False] == 10 and held[True] == 5  # one frame a step; cleared: only the second sub-goal's
+    sim.close()

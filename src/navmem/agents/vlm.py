@@ -19,7 +19,11 @@ parse falls back to exploration — the nearest frontier of the agent's own map 
 
 Multi-step (lifelong) episodes keep the memory across sub-goals: a new sub-goal replaces the
 instruction in the prompt prefix (one cache rebuild, `StreamingMemory.set_prefix`) and forces a
-decision.
+decision; `clear_memory_per_subgoal` empties it instead (the seed's memory ablation). An image
+goal's picture (`obs.info["goal_image"]`) joins the memory when its sub-goal begins. Training's
+decision settings apply at inference too: `bank_every` (frames kept every k steps, plus each
+decision's current one) and `max_frontiers` (the candidate frontiers of the agent's own map listed
+in the question); with a `navmem train` checkpoint they default to what it was trained with.
 
 `build_vlm_agent(sim, seed, checkpoint, options)` is the builder the agent factory calls: a saved
 navigator (`navmem.policies.factory.load_checkpoint`), or without one the tiny random navigator;
@@ -72,6 +76,7 @@ class VLMAgentConfig:
     bank_every: int = 1  # memory keeps every k-th step's frame (and each decision's current one)
     max_frontiers: int = 0  # candidate frontiers of the agent's own map listed in the question (0: none)
     min_frontier_distance: float = 0.75  # frontiers nearer than this are not offered (as in the data)
+    clear_memory_per_subgoal: bool = False  # the ablation "memory cleared at every sub-task" (lifelong)
     map: MapConfig = field(default_factory=MapConfig)
 
     def __post_init__(self) -> None:
@@ -221,6 +226,12 @@ class VLMAgent:
         self._subgoal = index
         self._target = None
         self._force_decision = True
+        if self.config.clear_memory_per_subgoal and not first:
+            # the ablation: no frame of an earlier sub-goal stays in the model's context (the local
+            # planner's occupancy map is not the model's memory and is kept)
+            self._instruction = instruction
+            self.memory.reset(self._prefix_ids())
+            return
         if instruction != self._instruction:
             self._instruction = instruction
             if self.config.instruction_in_prefix and not first:
@@ -416,6 +427,7 @@ _FIELD_PARSERS: dict[str, tuple[Callable[[str], Any], str]] = {
     "bank_every": (_parse_int, "an integer"),
     "max_frontiers": (_parse_int, "an integer"),
     "min_frontier_distance": (_parse_float, "a number"),
+    "clear_memory_per_subgoal": (_parse_bool, "true or false"),
 }
 VLM_OPTIONS: tuple[str, ...] = (*_FIELD_PARSERS, "rate")
 
