@@ -173,3 +173,35 @@ def test_cli_samples_both_tasks_and_eval_scores_them(tmp_path, capsys) -> None:
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert metrics["success_rate"] == 1.0 and metrics["subtasks"]["all"]["count"] == 3
     assert "first visit" in (tmp_path / "run" / "report.md").read_text()
+
+
+class _Spinner:
+    def reset(self, goal: GoalSpec) -> None:
+        pass
+
+    def act(self, obs) -> Action:
+        return Action.TURN_LEFT
+
+
+def test_a_subgoal_budget_ends_a_lost_subtask_and_the_next_begins(sim, lifelong_episode) -> None:
+    result = run_episode(sim, _Spinner(), lifelong_episode, max_steps=100, max_steps_per_subgoal=7)
+    assert [s.steps for s in result.subgoals] == [7, 7, 7] and result.steps == 21
+    assert not any(s.stopped or s.success for s in result.subgoals)
+    capped = run_episode(sim, _Spinner(), lifelong_episode, max_steps=10, max_steps_per_subgoal=7)
+    assert [s.steps for s in capped.subgoals] == [7, 3, 0] and not capped.subgoals[2].attempted
+
+
+def test_run_keys_of_runs_without_a_subgoal_budget_are_unchanged() -> None:
+    from navmem.eval.config import EvalConfig, run_config_record
+
+    plain = run_config_record(EvalConfig("oracle"), "0" * 64, 1)
+    capped = run_config_record(EvalConfig("oracle", max_steps_per_subgoal=500), "0" * 64, 1)
+    assert "max_steps_per_subgoal" not in plain and capped["max_steps_per_subgoal"] == 500
+    assert plain["run_key"] != capped["run_key"]
+    # the key as it was computed before the field existed: the same fields, the same hash
+    import hashlib
+    import json
+
+    old_fields = ("agent", "checkpoint", "checkpoint_sha256", "options", "seed", "max_steps", "sim", "episodes_sha256")
+    text = json.dumps({k: json.loads(json.dumps(plain))[k] for k in old_fields}, sort_keys=True, separators=(",", ":"))
+    assert plain["run_key"] == hashlib.sha256(text.encode()).hexdigest()[:16]

@@ -29,6 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run seed; each episode's agent seed derives from it")
     parser.add_argument("--max-steps", type=int_in(1, 100_000), default=500,
                         help="step budget per episode (default 500)")
+    parser.add_argument("--max-steps-per-subgoal", type=int_in(1, 100_000), default=None,
+                        help="a sub-goal's own step budget (lifelong episodes: a lost sub-task ends there, failed)")
     parser.add_argument("--report-samples", type=int_in(0, 1000), default=4, help="episodes pictured in report.md")
     parser.add_argument("--size", type=int_in(16, 2048), default=128,
                         help="frame width (and height, without --height) in pixels, 16..2048 (default 128)")
@@ -54,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
         agent=AgentSpec(args.agent, args.checkpoint, options),
         seed=args.seed,
         max_steps=args.max_steps,
+        max_steps_per_subgoal=args.max_steps_per_subgoal,
         sim=SimConfig(width=args.size, height=args.height or args.size, renderer=args.renderer),
     )
     start = time.perf_counter()

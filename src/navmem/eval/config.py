@@ -26,7 +26,11 @@ from navmem.sim.base import SimConfig
 # Fields of run.json that must agree for two invocations to share a results file (in message order).
 COMPARED_FIELDS = (
     "agent", "checkpoint", "checkpoint_sha256", "options", "seed", "max_steps", "sim", "episodes_sha256",
+    "max_steps_per_subgoal",
 )  # fmt: skip
+# Compared fields added later: left out of run.json and of the run key while unset, so runs made
+# before they existed keep their keys and resume.
+OPTIONAL_FIELDS = ("max_steps_per_subgoal",)
 RUN_KEY_FIELD = "run_key"
 RUN_KEY_LENGTH = 16  # hex digits: 64 bits, ample to tell runs apart, short enough for every line
 
@@ -44,6 +48,7 @@ class EvalConfig:
     seed: int = 0
     max_steps: int = 500
     sim: SimConfig = field(default_factory=SimConfig)
+    max_steps_per_subgoal: int | None = None  # a sub-goal's own budget (lifelong); None: only `max_steps`
 
     def __post_init__(self) -> None:
         if isinstance(self.agent, str):
@@ -102,7 +107,8 @@ def spec_record(spec: AgentSpec) -> dict[str, Any]:
 
 def run_key(record: Mapping[str, Any]) -> str:
     """The short key of a run: a hash of its compared run.json fields (canonical JSON)."""
-    compared = {k: record.get(k) for k in COMPARED_FIELDS}
+    compared = {k: record.get(k) for k in COMPARED_FIELDS
+                if k not in OPTIONAL_FIELDS or record.get(k) is not None}
     text = json.dumps(compared, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:RUN_KEY_LENGTH]
 
@@ -118,6 +124,8 @@ def run_config_record(config: EvalConfig, digest: str, num_episodes: int) -> dic
         "num_episodes": num_episodes,
         "navmem_version": __version__,
     }
+    if config.max_steps_per_subgoal is not None:
+        record["max_steps_per_subgoal"] = config.max_steps_per_subgoal
     # JSON turns tuples into lists: the key is computed on what run.json will hold once read back.
     record[RUN_KEY_FIELD] = run_key(json.loads(json.dumps(record)))
     return record

@@ -103,10 +103,18 @@ def _flag(value: Any) -> bool | None:
     return None if value is None else bool(value)
 
 
-def run_episode(sim: Simulator, agent: Agent, episode: Episode, max_steps: int = 500) -> EpisodeResult:
-    """Run `agent` on `episode` in `sim` until every sub-goal is stopped or `max_steps` is spent."""
+def run_episode(sim: Simulator, agent: Agent, episode: Episode, max_steps: int = 500,
+                max_steps_per_subgoal: int | None = None) -> EpisodeResult:
+    """Run `agent` on `episode` in `sim` until every sub-goal is stopped or `max_steps` is spent.
+
+    With `max_steps_per_subgoal`, a sub-goal that has used that many steps ends there, unstopped (a
+    failure), and the next one begins: one lost sub-task cannot spend the rest of a lifelong episode.
+    """
     if max_steps < 1:
         raise NavmemError(f"max_steps must be at least 1, got {max_steps}")
+    if max_steps_per_subgoal is not None and max_steps_per_subgoal < 1:
+        raise NavmemError(f"max_steps_per_subgoal must be at least 1, got {max_steps_per_subgoal}")
+    cap = max_steps_per_subgoal or max_steps
     if not episode.goals:
         raise NavmemError(f"episode {episode.episode_id!r} has no goals")
     obs = sim.reset(episode)
@@ -136,7 +144,7 @@ def run_episode(sim: Simulator, agent: Agent, episode: Episode, max_steps: int =
         sub_steps = 0
         sub_length = 0.0
         stopped = False
-        while steps < max_steps:
+        while steps < max_steps and sub_steps < cap:
             raw = agent.act(obs)
             try:
                 action = Action.parse(raw)

@@ -76,7 +76,8 @@ def episode_tasks(episodes: Sequence[Episode]) -> list[Task]:
 def _evaluate_one(backend: Backend, config: EvalConfig, sim: Any, episode: Episode) -> dict[str, Any]:
     """One episode with a freshly seeded agent, as a results.jsonl record (runs in a worker)."""
     agent = backend.agent_factory(config.agent, sim, episode_seed(config.seed, episode.episode_id))
-    return run_episode(sim, agent, episode, max_steps=config.max_steps).to_record()
+    return run_episode(sim, agent, episode, max_steps=config.max_steps,
+                       max_steps_per_subgoal=config.max_steps_per_subgoal).to_record()
 
 
 def _validate(config: EvalConfig, backend: Backend, report_samples: int) -> None:
@@ -86,6 +87,8 @@ def _validate(config: EvalConfig, backend: Backend, report_samples: int) -> None
         backend.spec_check(config.agent)
     if config.max_steps < 1:
         raise NavmemError(f"--max-steps must be at least 1, got {config.max_steps}")
+    if config.max_steps_per_subgoal is not None and config.max_steps_per_subgoal < 1:
+        raise NavmemError(f"--max-steps-per-subgoal must be at least 1, got {config.max_steps_per_subgoal}")
     if report_samples < 0:
         raise NavmemError(f"--report-samples must be >= 0, got {report_samples}")
 
@@ -223,6 +226,8 @@ def metrics_summary(results: Sequence[EpisodeResult], run_config: dict[str, Any]
         "seed": run_config["seed"],
         "episodes_sha256": run_config["episodes_sha256"],
         "agent": {k: run_config[k] for k in SPEC_FIELDS},
+        **({"max_steps_per_subgoal": run_config["max_steps_per_subgoal"]}
+           if "max_steps_per_subgoal" in run_config else {}),
         "navmem_version": __version__,
     }
     if "subgoal_success" in agg:
