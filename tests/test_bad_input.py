@@ -126,6 +126,10 @@ CLI_CASES = [
     ("episodes-subtasks-reversed", "episodes --task lifelong --subtasks 9:5 --houses 0:2 --out {out}", r"1 <= MIN <= MAX"),
     ("episodes-subtasks-huge", "episodes --task lifelong --subtasks 5:500 --houses 0:2 --out {out}", r"MAX <= 50"),
     ("episodes-revisit-share", "episodes --task lifelong --revisit-share 1.5 --houses 0:2 --out {out}", r"--revisit-share must lie in \[0, 1\]"),
+    ("train-astra-frame-off-patch", "train astra-cpu --out {out} --set policy.frame_height=401",
+     r"does not fit the backbone's 16-pixel patch"),
+    ("eval-zero-subgoal-steps", "eval --agent random --episodes {eps} --out {out} --max-steps-per-subgoal 0",
+     r"--max-steps-per-subgoal: must lie in 1\.\.100000"),
     ("episodes-segments-objectnav", "episodes --task objectnav --segments 2 --houses 0:2 --out {out}", r"--segments is a moveto setting"),
     ("episodes-dev", "episodes --houses 0:2 --out /dev/shm/../null-navmem", r"lies under /dev"),
     # eval
