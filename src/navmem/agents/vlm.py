@@ -14,8 +14,9 @@ and walks there with a local planner:
 
 It stops when the latest answer names the target and the agent is inside the goal's radius of that
 point (the radius is part of the task; the goal's position is never read). An answer that does not
-parse falls back to exploration — the nearest frontier of the agent's own map — and is counted in
-`stats["parse_failures"]`; so is a point with no navigable place near it (`stats["unreachable"]`).
+parse falls back to exploration — the nearest frontier of the agent's own map — until the next
+decision is due (`decide_every` steps later), and is counted in `stats["parse_failures"]`; so is a
+point with no navigable place near it (`stats["unreachable"]`).
 
 Multi-step (lifelong) episodes keep the memory across sub-goals: a new sub-goal replaces the
 instruction in the prompt prefix (one cache rebuild, `StreamingMemory.set_prefix`) and forces a
@@ -154,6 +155,7 @@ class VLMAgent:
         self._target: _Target | None = None
         self._since_decision = 0
         self._force_decision = True
+        self._no_answer = False  # the last decision gave no usable point: explore until the next one is due
         self._tpf: int | None = None
         self._steps = 0  # steps of this episode
         self._banked_step = -1  # the last step whose frame went into the memory
@@ -188,7 +190,8 @@ class VLMAgent:
             self.map.mark_occupied(obs.state.position[0] - reach * math.sin(obs.state.heading),
                                    obs.state.position[2] - reach * math.cos(obs.state.heading))  # fmt: skip
         self._since_decision += 1
-        due = self._force_decision or self._since_decision >= self.config.decide_every or self._target is None
+        due = (self._force_decision or self._since_decision >= self.config.decide_every
+               or (self._target is None and not self._no_answer))
         if due or self._steps % self.config.bank_every == 0:
             self._remember(obs)
         if due:
@@ -281,6 +284,7 @@ class VLMAgent:
 
         self._force_decision = False
         self._since_decision = 0
+        self._no_answer = True  # until a usable point is parsed below
         self.stats["decisions"] += 1
         state = obs.state
         instruction = None if self.config.instruction_in_prefix else self._instruction
@@ -301,6 +305,7 @@ class VLMAgent:
             self._target = None
             return
         is_target = parsed.kind is AnswerKind.TARGET
+        self._no_answer = False
         self.stats["targets_named"] += int(is_target)
         self._target = _Target(point=snapped, is_target=is_target)
 
