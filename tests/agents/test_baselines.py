@@ -125,3 +125,15 @@ def test_frontier_reaches_goals_without_the_goal_position(sim, episodes) -> None
     # Measured over 100 val_unseen episodes the rate is ~0.9 (see the report); a handful here only
     # guards against a broken agent without depending on which houses the generator builds.
     assert wins >= len(single) // 2
+
+
+def test_a_kept_map_forgets_the_obstacles_it_guessed_from_collisions() -> None:
+    from navmem.agents.mapping import OCCUPIED, UNKNOWN, OccupancyMap
+    from navmem.sim.base import SimConfig
+
+    omap = OccupancyMap((0.0, 0.0, 0.0), SimConfig())
+    omap.mark_occupied(1.0, 1.0)
+    r, c = omap.world_to_cell(1.0, 1.0)
+    assert omap.grid[int(r), int(c)] == OCCUPIED and omap.blocked()[int(r), int(c)]
+    omap.forget_bumps()
+    assert omap.grid[int(r), int(c)] == UNKNOWN and not omap.blocked()[int(r), int(c)]

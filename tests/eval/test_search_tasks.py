@@ -124,7 +124,7 @@ def test_frontier_memory_knows_a_target_seen_before(sim, memory, remembers) -> N
     away.subgoal = 1
     agent.act(away)
     assert (agent._target_id == obj.instance_id) == remembers
-    assert (agent.map is first_map) == (memory == "map")  # "none" and "objects" start a fresh map per sub-goal
+    assert (agent.map is first_map) == (memory != "none")  # "none" starts a fresh map per sub-goal
 
 
 def test_random_frontier_agent_is_deterministic_per_episode(sim, lifelong_episode) -> None:

@@ -18,10 +18,10 @@ All three follow the multi-step convention of `agents/base.py`: no reset between
   lifelong benchmarks the goal's category, or the one instance a description or image goal means
   (`Goal.object_id`), as a perfect matcher of descriptions and images would. Its memory across the
   sub-goals of a chain is a setting (`memory`): "none" (a fresh map per sub-goal), "map" (the map
-  is kept, the objects seen are not) or "objects" (every object instance ever seen, with its
-  points, so a goal seen earlier is walked to at once: what perfect memory buys; the occupancy map
-  starts afresh per sub-goal, as with "none", because a map kept over a long episode gathers
-  collision marks that close doorways). Frontiers
+  is kept, the objects seen are not) or "objects" (the map and every object instance ever seen,
+  with its points, so a goal seen earlier is walked to at once: what perfect memory buys). A kept
+  map forgets the obstacles it guessed from collisions at each new sub-goal (`forget_bumps`): over a
+  long episode they piled up in doorways. Frontiers
   are taken nearest first, or at random (`frontier_choice="random"`, committed to until reached: the
   random-exploration baseline).
 """
@@ -253,11 +253,12 @@ class FrontierAgent:
         self._points = np.zeros((0, 2))
         self._frontier = None
         self.stats["no_plan"] = 0
-        if self.config.memory in ("none", "objects") and index > 0:
-            # A kept map gathers collision marks and stale surfaces that close doorways over a long
-            # episode (a memory agent on revisits got boxed in and stopped); the objects' points are
-            # what perfect memory keeps, and the plan to one runs through unknown space anyway.
+        if self.config.memory == "none" and index > 0:
             self.map = OccupancyMap(obs.state.position, self.sim.config, self.config.map)
+        elif index > 0:
+            # A kept map keeps what was seen, but the obstacles guessed from collisions would pile up
+            # in doorways over a long episode (a memory agent got boxed in on revisits): forget them.
+            self.map.forget_bumps()
         remembered = [i for i in sorted(self._seen) if self._matches(i)]
         if remembered:  # memory "objects": a target seen before is known at once (the most observed one)
             self._target_id = max(remembered, key=lambda i: (len(self._seen[i]), -i))

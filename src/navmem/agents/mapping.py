@@ -143,6 +143,7 @@ class OccupancyMap:
         # Cells where something taller than the camera was seen (walls, wardrobes): they block sight.
         # The band stops below door headers and ceilings, which hang over free floor.
         self.tall = np.zeros((self.size, self.size), dtype=bool)
+        self._bumps: list[tuple[int, int]] = []  # cells made obstacles by `mark_occupied`
         self._traversable: np.ndarray | None = None  # caches, dropped whenever the grid changes
         self._blocked: dict[float, np.ndarray] = {}
 
@@ -215,8 +216,23 @@ class OccupancyMap:
         self.invalidate()
 
     def mark_occupied(self, x: float, z: float) -> None:
-        """Mark one world point as an obstacle (e.g. where the agent bumped into something)."""
+        """Mark one world point as an obstacle (e.g. where the agent bumped into something).
+
+        The cell is remembered as a bump: `forget_bumps` clears them, so marks of guessed obstacles
+        do not pile up in doorways over a long episode.
+        """
+        row, col = self.world_to_cell(np.array([x]), np.array([z]))
+        if bool(self.inside(row, col)[0]) and self.grid[int(row[0]), int(col[0])] != OCCUPIED:
+            self._bumps.append((int(row[0]), int(col[0])))
         self._mark(np.array([x]), np.array([z]), OCCUPIED)
+        self.invalidate()
+
+    def forget_bumps(self) -> None:
+        """Return every cell `mark_occupied` made an obstacle to unknown (seen surfaces stay)."""
+        for row, col in self._bumps:
+            if self.grid[row, col] == OCCUPIED:
+                self.grid[row, col] = UNKNOWN
+        self._bumps = []
         self.invalidate()
 
     def invalidate(self) -> None:
