@@ -368,13 +368,22 @@ class FrontierAgent:
         if mask.any():
             self._points = self._merge(self._points, self._object_points(obs, mask))
 
-    def _object_points(self, obs: Observation, mask: np.ndarray) -> np.ndarray:
-        """Floor (x, z) of the depth pixels in `mask`, thinned to a sample enough at map resolution."""
-        pts = backproject(np.where(mask, obs.depth, np.nan), obs.state, self.sim.config)
-        pts = pts[np.isfinite(pts[:, 0])][:, [0, 2]]
+    def _object_points(self, obs: Observation, mask: np.ndarray, floor: np.ndarray | None = None) -> np.ndarray:
+        """Floor (x, z) of the depth pixels in `mask`, thinned to a sample enough at map resolution.
+
+        `floor`: the whole frame's backprojected (x, z), row-major, when the caller has it already.
+        """
+        if floor is None:
+            floor = self._floor_points(obs)
+        pts = floor[mask.ravel()]
+        pts = pts[np.isfinite(pts[:, 0])]
         if len(pts) > 400:
             pts = pts[self.rng.choice(len(pts), 400, replace=False)]
         return pts
+
+    def _floor_points(self, obs: Observation) -> np.ndarray:
+        """(x, z) of every pixel of the frame, row-major (one backprojection serves every object in view)."""
+        return backproject(obs.depth, obs.state, self.sim.config)[:, [0, 2]]
 
     def _merge(self, old: np.ndarray, new: np.ndarray) -> np.ndarray:
         """One point per map cell: the set stays as small as the object and keeps every view's part."""
@@ -387,13 +396,15 @@ class FrontierAgent:
     def _remember_objects(self, obs: Observation) -> None:
         """Memory "objects": add the points of every non-structural instance in view to its record."""
         sem = obs.semantic
-        ids = np.unique(sem[sem >= 0])
-        for i in ids:
+        floor: np.ndarray | None = None
+        for i in np.unique(sem[sem >= 0]):
             i = int(i)
             category = self._categories.get(i)
             if not category or category in STRUCTURAL_CATEGORIES:
                 continue
-            self._seen[i] = self._merge(self._seen.get(i, np.zeros((0, 2))), self._object_points(obs, sem == i))
+            floor = self._floor_points(obs) if floor is None else floor
+            points = self._object_points(obs, sem == i, floor)
+            self._seen[i] = self._merge(self._seen.get(i, np.zeros((0, 2))), points)
 
     def _steer(self, position: tuple[float, float, float], heading: float, waypoint: tuple[float, float]) -> Action:
         """Turn towards the waypoint, or step forward once facing it."""

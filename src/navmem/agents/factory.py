@@ -125,14 +125,20 @@ FRONTIER_PRESETS: dict[str, dict[str, str]] = {
 }
 
 
+def _frontier_config(name: str, options: Mapping[str, str]) -> Any:
+    """The `FrontierAgentConfig` of preset `name` with `options` on top (every value checked)."""
+    from navmem.agents.baselines import FrontierAgentConfig
+
+    settings = {**FRONTIER_PRESETS[name], **options}
+    return FrontierAgentConfig(**parse_options(name, settings, _frontier_fields()))
+
+
 def _frontier_builder(name: str) -> Builder:
     def build(sim: Simulator, seed: int, checkpoint: str | None, options: Mapping[str, str]) -> Agent:
-        from navmem.agents.baselines import FrontierAgent, FrontierAgentConfig
+        from navmem.agents.baselines import FrontierAgent
 
         _no_checkpoint(name, checkpoint)
-        settings = {**FRONTIER_PRESETS[name], **options}
-        config = FrontierAgentConfig(**parse_options(name, settings, _frontier_fields()))
-        return FrontierAgent(sim, seed=seed, config=config)
+        return FrontierAgent(sim, seed=seed, config=_frontier_config(name, options))
 
     return build
 
@@ -211,10 +217,7 @@ def check_spec(spec: AgentSpec | str) -> None:
     if entry.fields is not None:
         parse_options(spec.name, spec.options, entry.fields())
         if spec.name in FRONTIER_PRESETS:  # the choices of its string settings, before any worker starts
-            from navmem.agents.baselines import FrontierAgentConfig
-
-            settings = {**FRONTIER_PRESETS[spec.name], **spec.options}
-            FrontierAgentConfig(**parse_options(spec.name, settings, entry.fields()))
+            _frontier_config(spec.name, spec.options)
 
 
 def build_agent(spec: AgentSpec | str, sim: Simulator, seed: int = 0) -> Agent:

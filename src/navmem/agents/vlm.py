@@ -243,28 +243,25 @@ class VLMAgent:
                 self.memory.reset(self._prefix_ids())
 
     def _remember(self, obs: Observation) -> None:
+        self._append(obs.rgb, obs.state)
+        self._banked_step = self._steps
+
+    def _remember_image(self, image: np.ndarray) -> None:
+        from navmem.policies.astra.prompt import GOAL_IMAGE_TEXT
+
+        self._append(image, GOAL_IMAGE_TEXT)
+
+    def _append(self, rgb: np.ndarray, pose: AgentState | str) -> None:
+        """One (pose or label, frame) segment into the memory."""
         import torch
 
         from navmem.policies.astra.prompt import frame_segment_ids
         from navmem.policies.backbone import frames_to_tensor
 
-        frame = frames_to_tensor(obs.rgb)
+        frame = frames_to_tensor(rgb)
         if self._tpf is None:
             self._tpf = int(self.navigator.tokens_per_frame(int(frame.shape[-2]), int(frame.shape[-1])))
-        ids = torch.tensor([frame_segment_ids(self.tokenizer, obs.state, self._tpf)])
-        self.memory.append(ids, frame)
-        self._banked_step = self._steps
-
-    def _remember_image(self, image: np.ndarray) -> None:
-        import torch
-
-        from navmem.policies.astra.prompt import GOAL_IMAGE_TEXT, frame_segment_ids
-        from navmem.policies.backbone import frames_to_tensor
-
-        frame = frames_to_tensor(image)
-        if self._tpf is None:
-            self._tpf = int(self.navigator.tokens_per_frame(int(frame.shape[-2]), int(frame.shape[-1])))
-        self.memory.append(torch.tensor([frame_segment_ids(self.tokenizer, GOAL_IMAGE_TEXT, self._tpf)]), frame)
+        self.memory.append(torch.tensor([frame_segment_ids(self.tokenizer, pose, self._tpf)]), frame)
 
     def _candidate_frontiers(self, state: AgentState) -> list[tuple[float, float]] | None:
         """The frontiers of the agent's own map (map x, y), nearest first, at most `max_frontiers`."""

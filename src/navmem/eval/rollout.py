@@ -78,7 +78,11 @@ def goal_image(sim: Simulator, episode: Episode, index: int) -> np.ndarray | Non
 
     The agent is put back where it stood, so rendering it changes nothing about the episode.
     """
-    pose = subtask_info(episode, index).get("image_pose")
+    return _render_goal_image(sim, subtask_info(episode, index))
+
+
+def _render_goal_image(sim: Simulator, info: dict[str, Any]) -> np.ndarray | None:
+    pose = info.get("image_pose")
     if pose is None:
         return None
     here = sim.state()
@@ -130,16 +134,17 @@ def run_episode(sim: Simulator, agent: Agent, episode: Episode, max_steps: int =
 
     for index, goal in enumerate(episode.goals):
         distance = goal_distance(sim, position, goal)
+        info = subtask_info(episode, index)
+        revisit = _flag(info.get("revisit"))
         if steps >= max_steps:
             subgoals.append(
                 SubgoalResult(index, float(goal.radius), position, distance, distance, False, 0.0, 0, attempted=False,
-                              start_distance=distance, revisit=_flag(subtask_info(episode, index).get("revisit")))
+                              start_distance=distance, revisit=revisit)
             )
             continue
-        image = goal_image(sim, episode, index)
+        image = _render_goal_image(sim, info)
         obs = _annotate(obs, episode, index, chain, image)
         start_distance = distance
-        revisit = subtask_info(episode, index).get("revisit")
         closest = distance
         sub_steps = 0
         sub_length = 0.0
@@ -166,7 +171,7 @@ def run_episode(sim: Simulator, agent: Agent, episode: Episode, max_steps: int =
             closest = min(closest, distance)
         subgoals.append(
             SubgoalResult(index, float(goal.radius), position, distance, closest, stopped, sub_length, sub_steps,
-                          start_distance=start_distance, revisit=_flag(revisit))
+                          start_distance=start_distance, revisit=revisit)
         )
 
     return EpisodeResult(

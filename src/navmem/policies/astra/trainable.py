@@ -115,11 +115,14 @@ class TrainableAstra(nn.Module):
         """Visual tokens the navigator spends on one frame of the configured size."""
         return int(self.navigator.tokens_per_frame(*self.config.frame_size))
 
+    def forward_batch(self, batch: dict[str, Any]) -> Any:
+        """The navigator's output (loss and logits) on an `AstraCollator` batch."""
+        return self.navigator(batch["input_ids"], frames=batch["frames"], labels=batch["labels"],
+                              attention_mask=batch["attention_mask"], frame_index=batch.get("frame_index"))
+
     def loss(self, batch: dict[str, Any]) -> Tensor:
         """Mean cross-entropy over the answer tokens of an `AstraCollator` batch."""
-        out = self.navigator(batch["input_ids"], frames=batch["frames"], labels=batch["labels"],
-                             attention_mask=batch["attention_mask"], frame_index=batch.get("frame_index"))
-        return out.loss
+        return self.forward_batch(batch).loss
 
     def parameter_groups(self, lr: float) -> list[dict[str, Any]]:
         """One group of every trainable parameter (the frozen backbone left out)."""

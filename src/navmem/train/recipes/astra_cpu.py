@@ -242,8 +242,7 @@ def answer_accuracy(policy: Any, ctx: EvalContext, batches: int = 8) -> dict[str
     with torch.no_grad():
         for batch in fixed_batches(ctx.data.val, ctx.data.collate, 1, batches):
             batch = send_to_device(batch, ctx.device)
-            out = policy.navigator(batch["input_ids"], frames=batch["frames"], labels=batch["labels"],
-                                   attention_mask=batch["attention_mask"], frame_index=batch.get("frame_index"))
+            out = policy.forward_batch(batch)
             losses.append(float(out.loss))
             pred = out.logits[:, :-1].argmax(-1)
             gold = batch["labels"][:, 1:]
@@ -299,7 +298,7 @@ def evaluate(policy: Any, ctx: EvalContext) -> dict[str, Any]:
     out = answer_accuracy(policy, ctx)
     sections = ctx.config
     data = AstraDataConfig(**sections["data"]) if isinstance(sections.get("data"), dict) else AstraDataConfig()
-    cfg = AstraTrainConfig(**sections["policy"]) if isinstance(sections.get("policy"), dict) else AstraTrainConfig()
+    cfg = policy.config
     latest = ctx.run_dir / "checkpoints" / "latest"
     if data.eval_per_house == 0 or not latest.exists():
         return out
