@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from navmem.agents.vlm import VLM_OPTIONS, Planner, VLMAgent, VLMAgentConfig, build_vlm_agent, parse_vlm_options
@@ -241,3 +242,51 @@ def test_bad_checkpoints_for_the_agent_are_one_line_errors(tmp_path, checkpoint)
     (other / "config.json").write_text(json.dumps(dict(meta, policy="hiermem")))
     with pytest.raises(NavmemError, match="is a 'hiermem' policy, not 'astra'"):
         build_vlm_agent(None, checkpoint=str(other))
+
+
+def _first_decision(agent: VLMAgent, sim, episode: Episode):
+    obs = sim.reset(episode)
+    agent.reset(GoalSpec.from_episode(episode))
+    obs.instruction, obs.subgoal = episode.goals[0].instruction, 0
+    agent.act(obs)
+    return obs
+
+
+def test_choice_mode_reads_the_likeliest_listed_frontier(sim, episodes) -> None:
+    agent = build_vlm_agent(sim, seed=0, options={"rate": "4", "max_frontiers": "4", "answer_mode": "choice",
+                                                  "min_frontier_distance": "0.3", "planner": "map"})
+    _script(agent, "I am not sure where to go.")
+    scored: list[list[list[int]]] = []
+
+    def score(query, continuations):
+        scored.append([list(c) for c in continuations])
+        return [0.0 if i == len(continuations) - 1 else -5.0 for i in range(len(continuations))]
+
+    agent.memory.score = score  # type: ignore[method-assign]
+    obs = _first_decision(agent, sim, episodes[0])
+    listed = agent._candidate_frontiers(obs.state)
+    assert listed and scored, "the first decision lists frontiers and scores them"
+    want = format_answer("frontier", *listed[-1])
+    assert agent.last_answer == want and agent.stats["chosen"] == 1 and agent.stats["parse_failures"] == 1
+    assert scored[0][-1] == agent.tokenizer(want + "<|im_end|>", add_special_tokens=False)["input_ids"]
+    assert agent._target is not None and not agent._target.is_target
+    assert (agent._target.point[0], agent._target.point[2]) == pytest.approx(listed[-1], abs=0.005)  # 2 decimals
+    # a target answer is the model's own: nothing is scored
+    target = build_vlm_agent(sim, seed=0, options={"rate": "4", "max_frontiers": "4", "answer_mode": "choice"})
+    x, y = world_to_map(episodes[0].goals[0].position)
+    _script(target, format_answer("target", x, y))
+    target.memory.score = score  # type: ignore[method-assign]
+    before = len(scored)
+    _first_decision(target, sim, episodes[0])
+    assert len(scored) == before and target.stats["chosen"] == 0 and target._target.is_target
+
+
+def test_map_planner_walks_to_the_edge_nearest_a_point_beyond_its_map(sim, episodes) -> None:
+    agent = build_vlm_agent(sim, seed=0, options={"rate": "4", "planner": "map"})
+    _script(agent, "no")
+    obs = _first_decision(agent, sim, episodes[0])
+    p = obs.state.position
+    far = (p[0] + 30.0, p[1], p[2] + 30.0)  # far outside anything seen after one step
+    assert agent.map.plan(p, agent.map.disc_targets(np.array([[far[0], far[2]]]), 0.5),
+                          allow_unknown=True) is None
+    assert agent._plan(obs.state, far) is not None and agent.stats["toward_unknown"] == 1

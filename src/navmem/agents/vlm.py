@@ -5,12 +5,15 @@ model's context holds the whole history at ~30 tokens a frame. At a *decision po
 step, every `decide_every` steps, when the last sub-goal was reached, or when the plan to it
 failed — it asks the model (greedy) for the next frontier or target, parses the
 `<coordinate>x, y</coordinate>` (map convention of `navmem.policies.coordinates`: x = world x, y = world z)
-and walks there with a local planner:
+and walks there with a local planner (`answer_mode="choice"` reads a frontier answer as the listed
+candidate frontier the model scores likeliest, `StreamingMemory.score`; the kind, frontier or
+target, and a target's coordinate stay the model's own greedy answer):
 
 - with a simulator (any `Simulator`): the shortest-path follower (`sim/follower.py`) towards the
   snapped point;
 - without one (or with planner="map"): fast marching over the agent's own occupancy map
-  (`navmem.agents.mapping`), from depth and pose only.
+  (`navmem.agents.mapping`), from depth and pose only; a point beyond the mapped area is approached
+  through the map's frontier nearest to it until a path to it exists.
 
 It stops when the latest answer names the target and the agent is inside the goal's radius of that
 point (the radius is part of the task; the goal's position is never read). An answer that does not
@@ -50,6 +53,13 @@ from navmem.sim.follower import ShortestPathFollower
 Vec3 = tuple[float, float, float]
 
 
+class AnswerMode(str, Enum):
+    """How a decision's answer is read from the model."""
+
+    FREE = "free"  # greedy generation, parsed (the seed's)
+    CHOICE = "choice"  # greedy for the kind; a frontier answer is the listed candidate the model scores highest
+
+
 class Planner(str, Enum):
     """The local planner that walks to a named point."""
 
@@ -72,6 +82,7 @@ class VLMAgentConfig:
     lookahead: float = 0.6  # map planner: metres along the path to the steering waypoint
     heading_tolerance_deg: float = 9.0  # map planner: move forward within this angle of the waypoint
     planner: Planner = Planner.AUTO
+    answer_mode: AnswerMode = AnswerMode.FREE
     instruction_in_prefix: bool = True  # the seed's layout; False puts it in the question suffix
     # the decision sample's settings, as the checkpoint was trained (`data.loader` module doc):
     bank_every: int = 1  # memory keeps every k-th step's frame (and each decision's current one)
@@ -82,11 +93,12 @@ class VLMAgentConfig:
 
     def __post_init__(self) -> None:
         """Check every setting now, naming the bad value (and the valid ones for the planner)."""
-        try:
-            object.__setattr__(self, "planner", Planner(self.planner))
-        except ValueError:
-            valid = ", ".join(repr(p.value) for p in Planner)
-            raise NavmemError(f"planner {self.planner!r} is not one of {valid}") from None
+        for name, kind in (("planner", Planner), ("answer_mode", AnswerMode)):
+            try:
+                object.__setattr__(self, name, kind(getattr(self, name)))
+            except ValueError:
+                valid = ", ".join(repr(p.value) for p in kind)
+                raise NavmemError(f"{name} {getattr(self, name)!r} is not one of {valid}") from None
         for name in ("decide_every", "max_new_tokens", "bank_every"):
             if getattr(self, name) < 1:
                 raise NavmemError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -144,7 +156,7 @@ class VLMAgent:
         # cumulative over episodes, as the baselines' stats are
         self.stats: dict[str, int] = {
             "steps": 0, "decisions": 0, "parsed": 0, "parse_failures": 0, "unreachable": 0, "targets_named": 0,
-            "explore_steps": 0, "plan_steps": 0,
+            "explore_steps": 0, "plan_steps": 0, "chosen": 0, "toward_unknown": 0,
         }  # fmt: skip
         self.last_answer = ""
         self._reset_state()
@@ -290,11 +302,13 @@ class VLMAgent:
         decision = self.memory.decide(query, max_new_tokens=self.config.max_new_tokens)
         self.last_answer = self.tokenizer.decode(decision.token_ids, skip_special_tokens=False)
         parsed = parse_coordinate(self.last_answer)
+        self.stats["parsed" if parsed.ok else "parse_failures"] += 1
+        if self.config.answer_mode is AnswerMode.CHOICE and frontiers and not (
+                parsed.ok and parsed.kind is AnswerKind.TARGET):
+            parsed = self._choose_frontier(query, frontiers)
         if not parsed.ok:
-            self.stats["parse_failures"] += 1
             self._target = None
             return
-        self.stats["parsed"] += 1
         point = map_to_world(parsed.x, parsed.y, height=state.position[1])
         snapped = self._snap(point)
         if snapped is None:
@@ -305,6 +319,22 @@ class VLMAgent:
         self._no_answer = False
         self.stats["targets_named"] += int(is_target)
         self._target = _Target(point=snapped, is_target=is_target)
+
+    def _choose_frontier(self, query: Any, frontiers: list[tuple[float, float]]) -> Any:
+        """The listed frontier whose answer the model finds likeliest (answer_mode="choice").
+
+        Why: a small model learns *which* frontier long before it learns to copy its digits, so
+        scoring the listed answers reads the choice it has learned (a multiple-choice read-out).
+        """
+        from navmem.policies.astra.prompt import answer_ids
+        from navmem.policies.coordinates import AnswerKind, format_answer, parse_coordinate
+
+        answers = [format_answer(AnswerKind.FRONTIER, x, y) for x, y in frontiers]
+        scores = self.memory.score(query, [answer_ids(self.tokenizer, a) for a in answers])
+        best = int(np.argmax(scores))
+        self.stats["chosen"] += 1
+        self.last_answer = answers[best]
+        return parse_coordinate(answers[best])
 
     # ---- planning ------------------------------------------------------------------------------
     def _uses_follower(self) -> bool:
@@ -347,7 +377,29 @@ class VLMAgent:
         assert self.map is not None
         targets = self.map.disc_targets(np.array([[point[0], point[2]]]), self.config.reach_radius)
         wp = self._map_waypoint(state, targets, allow_unknown=True)
+        if wp is None:
+            wp = self._toward_unknown(state, point)
         return None if wp is None else self._steer(state, wp)
+
+    def _toward_unknown(self, state: AgentState, point: Vec3) -> tuple[float, float] | None:
+        """Steering point towards the frontier nearest a named point the map cannot plan to yet.
+
+        The planner only searches the known part of the map (plus a thin margin), so a point named
+        further out, which the model may know from memory, has no path; walking to the map's edge
+        nearest it grows the map towards it, and a later step plans the rest.
+        """
+        assert self.map is not None
+        rows, cols = np.nonzero(self.map.frontiers())
+        if rows.size == 0:
+            return None
+        xs, zs = self.map.cell_to_world(rows, cols)
+        k = int(np.argmin((np.asarray(xs) - point[0]) ** 2 + (np.asarray(zs) - point[2]) ** 2))
+        edge = np.array([[float(np.asarray(xs)[k]), float(np.asarray(zs)[k])]])
+        if math.hypot(edge[0, 0] - state.position[0], edge[0, 1] - state.position[2]) <= self.config.reach_radius:
+            return None  # at the edge nearest the point and still no path: give the point up
+        wp = self._map_waypoint(state, self.map.disc_targets(edge, self.config.reach_radius), allow_unknown=True)
+        self.stats["toward_unknown"] += int(wp is not None)
+        return wp
 
     def _explore(self, state: AgentState) -> Action:
         """The nearest frontier of the agent's own map; turn in place when there is none yet."""
@@ -373,7 +425,7 @@ class VLMAgent:
 
     def decision_stats(self) -> dict[str, int]:
         """What the evaluation records of this agent's answers (cumulative since it was built)."""
-        keys = ("decisions", "parsed", "parse_failures", "unreachable", "targets_named")
+        keys = ("decisions", "parsed", "parse_failures", "unreachable", "targets_named", "chosen")
         return {k: int(self.stats[k]) for k in keys}
 
     # ---- helpers -------------------------------------------------------------------------------
@@ -425,6 +477,7 @@ _FIELD_PARSERS: dict[str, tuple[Callable[[str], Any], str]] = {
     "lookahead": (_parse_float, "a number"),
     "heading_tolerance_deg": (_parse_float, "a number"),
     "planner": (Planner, "one of " + ", ".join(p.value for p in Planner)),
+    "answer_mode": (AnswerMode, "one of " + ", ".join(m.value for m in AnswerMode)),
     "instruction_in_prefix": (_parse_bool, "true or false"),
     "bank_every": (_parse_int, "an integer"),
     "max_frontiers": (_parse_int, "an integer"),

@@ -177,7 +177,8 @@ def _answers_line(metrics: Mapping[str, Any]) -> list[str]:
     if not answers or not answers.get("decisions"):
         return []
     return [f"- answers: {answers['parsed']}/{answers['decisions']} parsed ({100 * answers['parse_rate']:.1f}%), "
-            f"{answers['targets_named']} named the target, {answers['unreachable']} pointed off the map"]
+            f"{answers['targets_named']} named the target, {answers['unreachable']} pointed off the map"
+            + (f", {answers['chosen']} frontiers read as the likeliest listed one" if answers.get("chosen") else "")]
 
 
 def write_report(

@@ -303,7 +303,7 @@ def answer_summary(results: Sequence[EpisodeResult]) -> dict[str, Any] | None:
     parsed = sum(s.get("parsed", 0) for s in stats)
     out: dict[str, Any] = {"episodes": len(stats), "decisions": decisions, "parsed": parsed,
                            "parse_rate": parsed / decisions if decisions else None}
-    for key in ("unreachable", "targets_named"):
+    for key in ("unreachable", "targets_named", "chosen"):
         out[key] = sum(s.get(key, 0) for s in stats)
     return out
 

@@ -111,6 +111,33 @@ def test_decide_is_greedy_generation_and_crops_back(nav) -> None:
     assert torch.allclose(got, want, atol=1e-4, rtol=0)
 
 
+def test_score_is_the_teacher_forced_log_probability_and_leaves_the_memory(nav) -> None:
+    s = Script(nav, seed=3)
+    prefix = s.text(5)
+    mem = StreamingMemory(nav, max_frames=None)
+    mem.reset(prefix)
+    pieces, frames = [prefix], []
+    for _ in range(3):
+        ids, frame = s.segment()
+        mem.append(ids, frame)
+        pieces.append(ids)
+        frames.append(frame)
+    query = s.text(4)
+    memory_len = mem.context_tokens
+    candidates = [[50, 90, 110], [70], [50, 90, 120, 60]]  # ordinary ids (see Script)
+    got = mem.score(query, candidates)
+    assert mem.cache.get_seq_length() == memory_len
+    for cand, value in zip(candidates, got):
+        # independent: one full forward over memory + query + the candidate, log-softmax per position
+        tail = torch.tensor([cand], dtype=torch.long)
+        logits = reference_logits(nav, [*pieces, query, tail], frames, keep=len(cand) + 1)[:-1]
+        want = float(torch.log_softmax(logits.float(), -1)[torch.arange(len(cand)), torch.tensor(cand)].sum())
+        assert value == pytest.approx(want, abs=1e-3)
+    assert mem.score(query, candidates) == pytest.approx(got, abs=1e-5)  # the memory is as it was
+    with pytest.raises(NavmemError, match="at least one continuation"):
+        mem.score(query, [])
+
+
 def test_stop_token_ends_the_answer(nav) -> None:
     s = Script(nav, seed=4)
     mem = StreamingMemory(nav, max_frames=None)

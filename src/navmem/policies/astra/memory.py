@@ -28,6 +28,7 @@ agent, one memory.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -415,6 +416,36 @@ class StreamingMemory:
         finally:
             self._crop_to_memory()
         return Decision(token_ids=tokens, logits=torch.stack(step_logits))
+
+    @torch.no_grad()
+    def score(self, query_ids: Tensor, continuations: Sequence[Sequence[int]]) -> list[float]:
+        """Log-probability of each continuation (token ids) after the query, teacher-forced; memory unchanged.
+
+        The query is read once; each continuation runs from the query's cache and is cropped off
+        again, so K candidates cost one query pass plus K short ones (a multiple-choice answer).
+        """
+        if self.prefix is None or self.cache is None:
+            raise NavmemError("the memory has no prefix yet: call reset(prefix_ids) first")
+        if not continuations or any(len(c) == 0 for c in continuations):
+            raise NavmemError("score needs at least one continuation, each of at least one token")
+        device, _ = self._device_dtype()
+        seg, embeds, positions = self._embed(query_ids, None, self.next_position)
+        start = self.next_position + seg.span
+        try:
+            first = torch.log_softmax(self._run(embeds, positions, keep=1)[-1].float(), dim=-1)
+            queried = self.cache.get_seq_length()
+            scores = []
+            for ids in continuations:
+                total = float(first[int(ids[0])])
+                if len(ids) > 1:
+                    _, c_embeds, c_positions = self._embed(torch.tensor([list(ids[:-1])], device=device), None, start)
+                    logp = torch.log_softmax(self._run(c_embeds, c_positions, keep=len(ids) - 1).float(), dim=-1)
+                    total += float(logp[torch.arange(len(ids) - 1), torch.tensor(list(ids[1:]))].sum())
+                    self.cache.crop(queried)
+                scores.append(total)
+            return scores
+        finally:
+            self._crop_to_memory()
 
     @torch.no_grad()
     def recompute_logits(self, query_ids: Tensor) -> Tensor:
