@@ -23,21 +23,6 @@ import sys
 import time
 from typing import Any
 
-QWEN25_VL_3B_TEXT = {
-    "hidden_size": 2048, "intermediate_size": 11008, "num_hidden_layers": 36, "num_attention_heads": 16,
-    "num_key_value_heads": 2, "vocab_size": 151936, "max_position_embeddings": 128000, "rms_norm_eps": 1e-6,
-    "rope_parameters": {"rope_type": "default", "rope_theta": 1_000_000.0, "mrope_section": [16, 24, 24]},
-}  # fmt: skip
-QWEN25_VL_3B_VISION = {
-    "depth": 32, "hidden_size": 1280, "intermediate_size": 3420, "num_heads": 16, "out_hidden_size": 2048,
-    "patch_size": 14, "spatial_merge_size": 2, "temporal_patch_size": 2, "window_size": 112,
-    "fullatt_block_indexes": [7, 15, 23, 31], "tokens_per_second": 2,
-}  # fmt: skip
-DINOV3_VITB16 = {
-    "hidden_size": 768, "intermediate_size": 3072, "num_hidden_layers": 12, "num_attention_heads": 12,
-    "patch_size": 16, "num_register_tokens": 4, "layerscale_value": 1e-5, "image_size": 224,
-}  # fmt: skip
-
 
 def emit(record: dict[str, Any]) -> None:
     """One JSON line, flushed (a run cut short still leaves its finished lines)."""
@@ -46,25 +31,13 @@ def emit(record: dict[str, Any]) -> None:
 
 def build(dry: bool, rate: int, device: Any, dtype: Any) -> Any:
     """The navigator: real-size random weights, or the tiny test configs for a dry run."""
-    import torch
-
     from navmem.policies.astra.tiny import tiny_navigator
 
     if dry:
         return tiny_navigator(rate=rate, seed=0).to(device=device, dtype=dtype)
-    from transformers import DINOv3ViTConfig, Qwen2_5_VLConfig, Qwen2_5_VLForConditionalGeneration
+    from navmem.policies.astra.architectures import real_size_navigator
 
-    from navmem.policies.astra.configuration import AstraConfig
-    from navmem.policies.astra.modeling import QwenNavigator
-    from navmem.policies.backbone import FrozenBackbone
-
-    config = Qwen2_5_VLConfig(text_config=QWEN25_VL_3B_TEXT, vision_config=QWEN25_VL_3B_VISION, tie_word_embeddings=True)
-    torch.manual_seed(0)
-    with torch.device(device):
-        vlm = Qwen2_5_VLForConditionalGeneration._from_config(config, dtype=dtype)
-        backbone = FrozenBackbone.from_config(DINOv3ViTConfig(**DINOV3_VITB16), seed=1)
-    backbone.to(device=device, dtype=dtype)
-    return QwenNavigator.build(vlm, backbone, AstraConfig(rate=rate), seed=2).to(device)
+    return real_size_navigator(rate, device=device, dtype=dtype)
 
 
 class Prompt:

@@ -143,3 +143,69 @@ def test_memory_cleared_per_subgoal_keeps_only_the_current_subgoals_frames(train
         held[clear] = agent.memory.num_frames
     assert held[False] == 10 and held[True] == 5  # one frame a step; cleared: only the second sub-goal's
     sim.close()
+
+
+def test_astra_3b_is_the_seeds_setting_and_estimates_its_hardware():
+    from navmem.train.recipe import resolve_recipe
+    from navmem.train.recipes.astra_3b import describe, resources
+
+    recipe = resolve_recipe("astra-3b")
+    assert (recipe.policy.base, recipe.policy.rate, recipe.policy.frame_size) == ("stock", 16, (720, 640))
+    assert recipe.policy.backbone == "facebook/dinov3-vitb16-pretrain-lvd1689m" and not recipe.policy.train_vision
+    t = recipe.train
+    assert (t.lr, t.warmup_ratio, t.epochs, t.precision, t.gradient_checkpointing) == (1e-5, 0.05, 2.0, "auto", True)
+    r = resources(recipe)
+    parts = r["parameters_by_part"]
+    # trained: the compressor and the language model (embeddings tied to the head); frozen: DINOv3, Qwen's tower
+    assert r["trained_parameters"] == parts["compressor"] + parts["language_model"] + parts["lm_head"]
+    assert r["frozen_parameters"] == parts["backbone"] + parts["qwen_vision"]
+    assert 3.8e9 < r["parameters"] < 4.0e9 and 80e6 < parts["backbone"] < 90e6
+    assert r["tokens_per_frame"] == 30  # the seed's ~30 tokens a 720 x 640 frame at 16x
+    assert "GPUs" in describe(recipe)
+
+
+def test_kill_9_then_the_same_command_resumes_bit_equal(trained, tmp_path):
+    """As the learning issue asks of every policy: kill -9 twice mid-run, the same command finishes it."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from safetensors.torch import load_file
+    from train_helpers import subprocess_env
+
+    from navmem.train.loop import train
+    from navmem.train.report import read_metrics
+
+    data = trained / "data"
+    steps = {**TRAIN, "steps": 10, "checkpoint_every": 2, "eval_every": 0, "keep_checkpoints": 2}
+    sets = [f"data.{k}={v}" for k, v in DATA.items()] + [f"policy.{k}={v}" for k, v in POLICY.items()]
+    sets += [f"train.{k}={v}" for k, v in steps.items()]
+    reference = tmp_path / "reference"
+    recipe = small_recipe()
+    s = recipe.sections()
+    s["train"] = dataclasses.replace(s["train"], **steps)
+    train(recipe.with_sections(s), reference, data_dir=data, progress=False)
+
+    def last(run):
+        rows = [r for r in read_metrics(run / "metrics.jsonl") if "loss" in r] if (run / "metrics.jsonl").exists() else []
+        return rows[-1]["step"] if rows else 0
+
+    command = [sys.executable, "-m", "navmem.cli.main", "train", "astra-cpu", "--out", str(tmp_path / "run"),
+               "--data", str(data), "--quiet", *[a for x in sets for a in ("--set", x)]]
+    run, kills = tmp_path / "run", []
+    for target in (3, 6):
+        proc = subprocess.Popen(command, env=subprocess_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        deadline = time.monotonic() + 240
+        while last(run) < target and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert proc.poll() is None, f"the run ended before its kill: {proc.stderr.read().decode()[-500:]}"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        kills.append(last(run))
+    finish = subprocess.run(command, env=subprocess_env(), capture_output=True, text=True, timeout=300)
+    assert finish.returncode == 0, finish.stderr[-2000:]
+    assert "resumed from step" in finish.stdout and "finished at step 10" in finish.stdout and kills[0] < kills[1] < 10
+    a = load_file(str(reference / "checkpoints" / "latest" / "trainable.safetensors"))
+    b = load_file(str(run / "checkpoints" / "latest" / "trainable.safetensors"))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)

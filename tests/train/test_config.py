@@ -64,3 +64,20 @@ def test_schedule_is_warmup_then_cosine():
     assert lr_factor(110, cfg) == pytest.approx(0.1)
     values = [lr_factor(s, cfg) for s in range(10, 111)]
     assert all(a >= b for a, b in zip(values, values[1:]))  # never rises after warm-up
+
+
+def test_epochs_and_warmup_ratio_resolve_to_steps_and_keep_old_hashes():
+    from navmem.train.config import LATER_DEFAULTS, resolve_schedule
+
+    cfg = TrainConfig(steps=7, warmup_steps=3, batch_size=4, grad_accum=2, epochs=2.0, warmup_ratio=0.05)
+    done = resolve_schedule(cfg, samples=100)
+    assert done.steps == math.ceil(2 * 100 / 8) == 25 and done.warmup_steps == round(0.05 * 25) == 1
+    plain = TrainConfig(steps=7, warmup_steps=3)
+    assert resolve_schedule(plain, samples=100) == plain  # unset: steps stay as given
+    # a run written before these keys existed hashes as it did then
+    config = run_config(RECIPE.sections())
+    old = {**config, "train": {k: v for k, v in config["train"].items() if k not in LATER_DEFAULTS["train"]}}
+    assert config_hash(old) == config_hash(config)
+    assert config_hash(run_config(_apply("train.epochs=1"))) != config_hash(config)
+    with pytest.raises(NavmemError, match="warmup_ratio"):
+        TrainConfig(warmup_ratio=1.5)

@@ -168,3 +168,12 @@ def test_bf16_autocast_trains_close_to_fp32(action_data, tmp_path):
     full, half = _losses(tmp_path / "fp32"), _losses(tmp_path / "bf16")
     assert half == pytest.approx(full, rel=2e-2)
     assert half != full  # the matmuls and convolutions really ran in bf16
+
+
+def test_epochs_set_the_number_of_steps_from_the_data(action_data, tmp_path):
+    import math
+
+    recipe = small_recipe({"epochs": 2.0, "warmup_ratio": 0.25, "steps": 1})
+    bundle = recipe.build_data(recipe.data, recipe.policy, action_data, tmp_path / "cache")
+    result = train(recipe, tmp_path / "run", data_dir=action_data, progress=False)
+    assert result.step == math.ceil(2 * len(bundle.train) / 8) > 1

@@ -40,6 +40,9 @@ class TrainConfig:
     beta1: float = 0.9
     beta2: float = 0.999
     warmup_steps: int = field(default=10, metadata={"help": "linear warm-up from lr/warmup to lr"})
+    epochs: float = field(default=0.0, metadata={
+        "help": "> 0: train this many passes over the data instead of `steps` (resolved once the data is built)"})
+    warmup_ratio: float = field(default=0.0, metadata={"help": "> 0: warm up over this share of the steps instead"})
     min_lr_ratio: float = field(default=0.1, metadata={"help": "the cosine ends at lr * min_lr_ratio"})
     clip_norm: float = field(default=1.0, metadata={"help": "gradient-norm clipping; 0 turns it off"})
     precision: str = field(default="auto", metadata={"help": "auto (bf16 where the GPU has it), fp32 or bf16"})
@@ -72,6 +75,9 @@ class TrainConfig:
         if self.clip_norm < 0 or self.weight_decay < 0 or not 0 <= self.min_lr_ratio <= 1:
             raise NavmemError(f"train.clip_norm ({self.clip_norm}) and train.weight_decay ({self.weight_decay}) "
                               f"must be >= 0 and train.min_lr_ratio ({self.min_lr_ratio}) in [0, 1]")
+        if not (self.epochs >= 0 and 0 <= self.warmup_ratio < 1):
+            raise NavmemError(f"train.epochs ({self.epochs}) must be >= 0 and train.warmup_ratio ({self.warmup_ratio}) "
+                              "in [0, 1)")
         if self.precision not in PRECISIONS:
             raise NavmemError(f"train.precision {self.precision!r}: choose one of {', '.join(PRECISIONS)}")
 
@@ -108,9 +114,27 @@ def flat_keys(config: dict) -> dict[str, Any]:
     return out
 
 
+# Keys added after runs were written with this loop: at these values they change nothing, so they
+# are left out of the hash and a run saved before them still resumes.
+LATER_DEFAULTS: dict[str, dict[str, Any]] = {"train": {"epochs": 0.0, "warmup_ratio": 0.0}}
+
+
+def resolve_schedule(config: TrainConfig, samples: int) -> TrainConfig:
+    """`config` with `epochs` and `warmup_ratio` (when set) turned into `steps` and `warmup_steps` for `samples` items."""
+    import math
+
+    steps = config.steps
+    if config.epochs > 0:
+        steps = max(1, math.ceil(config.epochs * samples / (config.batch_size * config.grad_accum)))
+    warmup = round(config.warmup_ratio * steps) if config.warmup_ratio > 0 else config.warmup_steps
+    return dataclasses.replace(config, steps=steps, warmup_steps=warmup)
+
+
 def config_hash(config: dict) -> str:
-    """sha256 of the canonical JSON of a run config (sorted keys, no whitespace)."""
-    text = json.dumps(config, sort_keys=True, separators=(",", ":"))
+    """sha256 of the canonical JSON of a run config (sorted keys, no whitespace; `LATER_DEFAULTS` left out)."""
+    trimmed = {name: ({k: v for k, v in section.items() if LATER_DEFAULTS.get(name, {}).get(k, object()) != v}
+                      if isinstance(section, dict) else section) for name, section in config.items()}
+    text = json.dumps(trimmed, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
 
 

@@ -26,6 +26,7 @@ import os
 import shutil
 import sys
 import time
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,7 +36,7 @@ import torch
 from navmem.errors import NavmemError
 from navmem.train import checkpoint as ckpt
 from navmem.train.batches import Position, batch_stream, epoch_batches, fixed_batches
-from navmem.train.config import TrainConfig, config_diff, config_hash, config_to_json, run_config
+from navmem.train.config import TrainConfig, config_diff, config_hash, config_to_json, resolve_schedule, run_config
 from navmem.train.policy import LossModule, apply_lora, check_policy, optimizer_groups
 from navmem.train.recipe import DataBundle, EvalContext, Recipe
 from navmem.train.report import MetricsLog, read_metrics, write_report
@@ -185,6 +186,9 @@ def train(recipe: Recipe, out: str | Path, data_dir: str | Path | None = None, m
     if cfg.batch_size % world:
         raise NavmemError(f"train.batch_size={cfg.batch_size} must be divisible by the {world} processes")
     bundle = _build_data(recipe, Path(data_dir) if data_dir is not None else None, out, accelerator)
+    if cfg.epochs > 0 or cfg.warmup_ratio > 0:  # the schedule in steps, now that the data's size is known
+        cfg = resolve_schedule(cfg, len(bundle.train))  # type: ignore[arg-type]
+        recipe = dataclasses.replace(recipe, train=cfg)
     fingerprint = data_fingerprint(bundle)
     if resume is not None and resume.manifest.get("data_fingerprint") != fingerprint:
         raise NavmemError(f"{out} was trained on other data than {bundle.source or 'this recipe builds'} "

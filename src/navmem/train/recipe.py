@@ -30,6 +30,8 @@ RECIPES: dict[str, tuple[str, str]] = {
     "astra-cpu": ("navmem.train.recipes.astra_cpu",
                   "the compressed-memory navigator, tiny configs, 400x352 frames at 16x (12 tokens), <= 30 min on "
                   "2 CPU cores"),
+    "astra-3b": ("navmem.train.recipes.astra_3b",
+                 "seed 000's setting: Qwen2.5-VL-3B + frozen DINOv3-ViT-B/16, 16x, 720x640, lr 1e-5, 2 epochs; GPUs"),
     "hiermem-7b": ("navmem.train.recipes.hiermem_7b",
                    "the seed's setting on LLaVA-OneVision-Qwen2-7B (frozen SigLIP, Adam 3e-5, W=8, M=1568); GPUs"),
     "hiermem-0.5b": ("navmem.train.recipes.hiermem_0_5b",

@@ -124,6 +124,10 @@ class TrainableAstra(nn.Module):
         """Mean cross-entropy over the answer tokens of an `AstraCollator` batch."""
         return self.forward_batch(batch).loss
 
+    def enable_gradient_checkpointing(self) -> None:
+        """The language model recomputes its layers' activations in the backward pass (train.gradient_checkpointing)."""
+        self.navigator.vlm.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
+
     def parameter_groups(self, lr: float) -> list[dict[str, Any]]:
         """One group of every trainable parameter (the frozen backbone left out)."""
         return [{"params": [p for p in self.parameters() if p.requires_grad], "lr": lr, "name": "navigator"}]
