@@ -290,3 +290,28 @@ def test_map_planner_walks_to_the_edge_nearest_a_point_beyond_its_map(sim, episo
     assert agent.map.plan(p, agent.map.disc_targets(np.array([[far[0], far[2]]]), 0.5),
                           allow_unknown=True) is None
     assert agent._plan(obs.state, far) is not None and agent.stats["toward_unknown"] == 1
+
+
+def test_current_views_turn_in_place_then_decide_once(sim, episodes) -> None:
+    agent = build_vlm_agent(sim, seed=0, options={"rate": "4", "current_views": "4", "decide_every": "40",
+                                                  "bank_every": "3", "planner": "map"})
+    calls = _script(agent, "no idea")  # unusable: the agent explores until the next decision is due
+    banked: list[float] = []
+    append = agent._append
+    agent._append = lambda rgb, pose: (banked.append(pose.heading), append(rgb, pose))  # type: ignore[method-assign]
+    episode = episodes[0]
+    obs = sim.reset(episode)
+    agent.reset(GoalSpec.from_episode(episode))
+    start = obs.state.heading
+    actions = []
+    for _ in range(19):
+        obs.instruction, obs.subgoal = episode.goals[0].instruction, 0
+        actions.append(agent.act(obs))
+        obs = sim.step(actions[-1])
+    turns = 360 // 4 * 3 // int(sim.config.turn_deg)  # 18: to the last view at 270 degrees
+    assert actions[:turns] == [Action.TURN_LEFT] * turns and agent.stats["look_steps"] == turns
+    assert calls == [4], "one decision, after the four views joined the memory"
+    offsets = [math.degrees(math.remainder(h - start, 2 * math.pi)) % 360 for h in banked[:4]]
+    assert offsets == pytest.approx([0.0, 90.0, 180.0, 270.0], abs=1e-6)
+    with pytest.raises(NavmemError, match="current_views must lie in 0..12"):
+        VLMAgentConfig(current_views=20)

@@ -274,10 +274,36 @@ def test_bad_configs_are_rejected(sim) -> None:
     ("map_cell", 0.0, "map_cell must lie in (0, 1]"),
     ("min_distance", float("inf"), "need 0 <= min_distance <= max_distance"),
     ("goal_kinds", (), "goal_kinds () must be a non-empty subset"),
+    ("current_views", 13, "current_views must lie in 0..12"),
 ], ids=["step-cap-0", "interval-0", "no-attempts", "no-episodes", "nan-p-best", "zero-cell", "inf-distance",
-        "no-goal-kinds"])
+        "no-goal-kinds", "too-many-views"])
 def test_frontier_configs_that_cannot_yield_a_sample_are_refused(field: str, value, expected: str) -> None:
     """Refused at construction, before any house is loaded, naming the setting."""
     with pytest.raises(NavmemError) as info:
         FrontierConfig(**{field: value})
     assert expected in str(info.value) and "\n" not in str(info.value)
+
+
+def test_current_views_are_the_decision_pose_turned_in_place(sim) -> None:
+    """Each decision's views: its own frame, then renders at +90/+180/+270 degrees; the trajectory is unchanged."""
+    plain = FrontierConfig(seed=5, episodes_per_house=2, size=SIZE, max_steps=120)
+    looked = FrontierConfig(seed=5, episodes_per_house=2, size=SIZE, max_steps=120, current_views=4)
+    scene = scene_id_for_seed(9)
+    a, b = generate_shard(scene, plain, sim), generate_shard(scene, looked, sim)
+    pose = lambda rows: [{k: v for k, v in r.items() if k != "frame_index"} for r in rows]  # noqa: E731
+    assert pose(a.steps) == pose(b.steps) and [s["answer"] for s in a.samples] == [s["answer"] for s in b.samples]
+    sim.load_scene(scene)
+    assert b.samples
+    for row in b.samples:
+        extra = json.loads(row["extra_json"])
+        views = extra["current_views"]
+        steps = episode_steps(b, row["episode_id"])
+        step = steps[extra["decision_step"]]
+        assert views[0][0] == row["memory_frames"][-1] == step["frame_index"]
+        frames = b.frames[row["episode_id"]]
+        for k, (frame, heading) in enumerate(views):
+            turned = heading - step["heading"] - k * math.pi / 2
+            assert abs(math.remainder(turned, 2 * math.pi)) < 1e-9
+            pose = AgentState((step["x"], step["y"], step["z"]), heading)
+            assert np.array_equal(frames[frame], sim.set_state(pose).rgb)
+        assert "current_views" not in json.loads(a.samples[0]["extra_json"])

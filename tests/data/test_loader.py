@@ -5,6 +5,7 @@ navigator's forward gives a finite loss."""
 from __future__ import annotations
 
 import json
+import math
 from collections import Counter
 from collections.abc import Sequence
 
@@ -283,3 +284,25 @@ def test_eval_only_samples_are_never_served(tok):
     served = {nav_ds[i]["sample_id"] for i in range(len(nav_ds))} | {act_ds[i]["sample_id"] for i in range(len(act_ds))}
     assert served and not served & marked
     assert len(nav_ds) == 4 and len(act_ds) == 12  # episode 0's samples only
+
+
+def test_current_views_follow_the_memory_with_their_headings(tok):
+    base = make_shard(5)
+    eid = base.episodes[0]["episode_id"]
+    row = next(s for s in base.samples if s["sample_id"] == f"{eid}-f4")
+    views = [[4, 1.2], [9, 1.2 + math.pi / 2], [10, 1.2 + math.pi], [11, 1.2 + 1.5 * math.pi]]
+    row["extra_json"] = json.dumps({"current_views": views})
+    reader = MemoryReader(base)
+    ds = CoordinateDataset(reader, frame_size=NAV_SIZE, splits=["train"], pipelines=["frontier"], current_views=True)
+    index = next(i for i in range(len(ds)) if ds.table.row(i)["sample_id"] == row["sample_id"])
+    item = ds[index]
+    plain = CoordinateDataset(reader, frame_size=NAV_SIZE, splits=["train"], pipelines=["frontier"])[index]
+    assert item["frame_keys"] == plain["frame_keys"] + [(eid, 9), (eid, 10), (eid, 11)]
+    assert item["poses"][: len(plain["poses"])] == plain["poses"]
+    position = plain["poses"][-1][0]  # the decision pose: the current (last memory) frame's
+    assert item["poses"][len(plain["poses"]):] == [(position, h) for _, h in views[1:]]
+    assert item["frames"].shape[0] == plain["frames"].shape[0] + 3
+    assert reader.calls[-2] == (eid, [*[k for _, k in plain["frame_keys"]], 9, 10, 11])  # the views' own frames
+    other = next(i for i in range(len(ds)) if ds.table.row(i)["sample_id"] == f"{eid}-f1")
+    with pytest.raises(NavmemError, match="has no current views: generate the data with current_views=4"):
+        ds[other]

@@ -26,8 +26,11 @@ instruction in the prompt prefix (one cache rebuild, `StreamingMemory.set_prefix
 decision; `clear_memory_per_subgoal` empties it instead (the seed's memory ablation). An image
 goal's picture (`obs.info["goal_image"]`) joins the memory when its sub-goal begins. Training's
 decision settings apply at inference too: `bank_every` (frames kept every k steps, plus each
-decision's current one) and `max_frontiers` (the candidate frontiers of the agent's own map listed
-in the question); with a `navmem train` checkpoint they default to what it was trained with.
+decision's current one), `max_frontiers` (the candidate frontiers of the agent's own map listed
+in the question) and `current_views` (before each decision the agent turns in place and keeps that
+many views all around, as the released code keeps four 90 degrees apart: 18 turns of 15 degrees a
+decision, so raise `decide_every` with it); with a `navmem train` checkpoint they default to what it
+was trained with.
 
 `build_vlm_agent(sim, seed, checkpoint, options)` is the builder the agent factory calls: a saved
 navigator (`navmem.policies.factory.load_checkpoint`), or without one the tiny random navigator;
@@ -88,6 +91,7 @@ class VLMAgentConfig:
     bank_every: int = 1  # memory keeps every k-th step's frame (and each decision's current one)
     max_frontiers: int = 0  # candidate frontiers of the agent's own map listed in the question (0: none)
     min_frontier_distance: float = 0.75  # frontiers nearer than this are not offered (as in the data)
+    current_views: int = 0  # at each decision turn in place, keeping this many views all around (released code: 4)
     clear_memory_per_subgoal: bool = False  # the ablation "memory cleared at every sub-task" (lifelong)
     map: MapConfig = field(default_factory=MapConfig)
 
@@ -112,6 +116,8 @@ class VLMAgentConfig:
                 raise NavmemError(f"{name} must be a finite number > 0, got {value}")
         if self.max_frontiers < 0:
             raise NavmemError(f"max_frontiers must be >= 0, got {self.max_frontiers}")
+        if not 0 <= self.current_views <= 12:
+            raise NavmemError(f"current_views must lie in 0..12 (4: the released code's), got {self.current_views}")
         if not (math.isfinite(self.stop_margin) and self.stop_margin >= 0):
             raise NavmemError(f"stop_margin must be a finite number >= 0, got {self.stop_margin}")
 
@@ -156,7 +162,7 @@ class VLMAgent:
         # cumulative over episodes, as the baselines' stats are
         self.stats: dict[str, int] = {
             "steps": 0, "decisions": 0, "parsed": 0, "parse_failures": 0, "unreachable": 0, "targets_named": 0,
-            "explore_steps": 0, "plan_steps": 0, "chosen": 0, "toward_unknown": 0,
+            "explore_steps": 0, "plan_steps": 0, "chosen": 0, "toward_unknown": 0, "look_steps": 0,
         }  # fmt: skip
         self.last_answer = ""
         self._reset_state()
@@ -171,6 +177,8 @@ class VLMAgent:
         self._tpf: int | None = None
         self._steps = 0  # steps of this episode
         self._banked_step = -1  # the last step whose frame went into the memory
+        self._look: list[float] | None = None  # while turning in place for the views: the offsets still to keep
+        self._look_turned = 0.0  # degrees turned in this look so far
 
     # ---- protocol ------------------------------------------------------------------------------
     def reset(self, episode: GoalSpec) -> None:
@@ -204,10 +212,16 @@ class VLMAgent:
         self._since_decision += 1
         due = (self._force_decision or self._since_decision >= self.config.decide_every
                or (self._target is None and not self._no_answer))
-        if due or self._steps % self.config.bank_every == 0:
-            self._remember(obs)
-        if due:
-            self._decide(obs)
+        if self._look is not None or (due and self.config.current_views):
+            turn = self._look_around(obs)
+            if turn is not None:
+                self.stats["look_steps"] += 1
+                return turn
+        else:
+            if due or self._steps % self.config.bank_every == 0:
+                self._remember(obs)
+            if due:
+                self._decide(obs)
         radius = episode.goals[index].radius - self.config.stop_margin
         for attempt in range(2):
             if self._target is None:
@@ -253,6 +267,27 @@ class VLMAgent:
                 self.memory.set_prefix(self._prefix_ids())
             elif self.config.instruction_in_prefix:
                 self.memory.reset(self._prefix_ids())
+
+    def _look_around(self, obs: Observation) -> Action | None:
+        """One step of the turn in place before a decision (`current_views`); None once the decision is made.
+
+        The current frame is view 0; turning left, the frame at each further 360/n degrees joins the
+        memory (the loader's layout: the views follow the current frame, each with its heading); after
+        the last one the decision is taken. The map integrates every frame on the way.
+        """
+        n = self.config.current_views
+        if self._look is None:
+            self._remember(obs)
+            self._look, self._look_turned = [360.0 * k / n for k in range(1, n)], 0.0
+        elif self._look_turned + 1e-6 >= self._look[0]:
+            self._remember(obs)
+            self._look.pop(0)
+        if not self._look:
+            self._look = None
+            self._decide(obs)
+            return None
+        self._look_turned += self._sim_config().turn_deg
+        return Action.TURN_LEFT
 
     def _remember(self, obs: Observation) -> None:
         self._append(obs.rgb, obs.state)
@@ -483,6 +518,7 @@ _FIELD_PARSERS: dict[str, tuple[Callable[[str], Any], str]] = {
     "max_frontiers": (_parse_int, "an integer"),
     "min_frontier_distance": (_parse_float, "a number"),
     "clear_memory_per_subgoal": (_parse_bool, "true or false"),
+    "current_views": (_parse_int, "an integer"),
 }
 VLM_OPTIONS: tuple[str, ...] = (*_FIELD_PARSERS, "rate")
 

@@ -77,6 +77,7 @@ class FrontierConfig:
     attempts_per_episode: int = 20  # start poses tried per episode before giving it up
     map_cell: float = 0.05
     height: int = 0  # frame height when not square (e.g. size=352, height=400: 720x640's aspect); 0 = size
+    current_views: int = 0  # views all around rendered at each decision (released code: 4, 90 deg apart); 0 = none
 
     def sim_config(self) -> SimConfig:
         """The simulator settings frames are rendered with (`size` wide, `height` or `size` tall)."""
@@ -110,6 +111,9 @@ def check_exploration_settings(config: object, steps: str, attempts: str) -> Non
         value = getattr(config, field_name)
         if value < 1:
             raise NavmemError(f"{name}: {field_name} must be >= 1 ({what}), got {value}")
+    views = getattr(config, "current_views", 0)
+    if not 0 <= views <= 12:
+        raise NavmemError(f"{name}: current_views must lie in 0..12 (4: the released code's 90-degree views), got {views}")
     cell = getattr(config, "map_cell")
     if not (math.isfinite(cell) and 0.0 < cell <= 1.0):
         raise NavmemError(f"{name}: map_cell must lie in (0, 1] metres, got {cell}")
@@ -170,6 +174,7 @@ class Explorer:
         self.step_frames: list[int] = []  # frame index of each step
         self.sightings: dict[int, list[int]] = {}  # instance id -> steps that showed it enough
         self.refused: list[Vec3] = []  # frontier points the follower would not walk to
+        self.views: dict[int, list[tuple[int, float]]] = {}  # decision step -> (frame index, heading) all around
         self._min_px = 1
         for image in images:
             self.add_image(image)
@@ -201,6 +206,28 @@ class Explorer:
         for i, c in zip(ids, counts):
             if c >= self._min_px:
                 self.sightings.setdefault(int(i), []).append(self.t)
+
+    def look_around(self, n: int) -> list[tuple[int, float]]:
+        """The n views all around the current pose, 360/n degrees apart, as (frame index, heading).
+
+        View 0 is the current step's own frame; the others are rendered in place without a step (as
+        the released code's turn in place, without spending the trajectory's steps on it).
+        """
+        if self.t in self.views:
+            return self.views[self.t]
+        here = self.state
+        out = [(self.step_frames[self.t], float(here.heading))]
+        for k in range(1, n):
+            heading = float(math.remainder(here.heading + 2.0 * math.pi * k / n, 2.0 * math.pi))
+            out.append((self.add_image(self.sim.set_state(AgentState(here.position, heading)).rgb.copy()), heading))
+        self.sim.set_state(here)
+        self.views[self.t] = out
+        return out
+
+    def views_extra(self, step: int) -> dict:
+        """A sample's record of the views of its decision step (none when none were rendered)."""
+        views = self.views.get(step)
+        return {} if views is None else {"current_views": [[int(f), h] for f, h in views]}
 
     def act(self, action: Action) -> None:
         """Take `action` from the current step and record the new step."""
@@ -353,6 +380,8 @@ def explore_episode(explorer: Explorer, goal: ExplorationGoal, rng: np.random.Ge
                 decision.fallback = frontier
         if decision is None:
             return decisions, "no frontier"
+        if config.current_views:
+            explorer.look_around(config.current_views)
         budget = min(config.decision_interval, step_limit - explorer.t)
         if decision.kind == "target":
             end = explorer.walk(decision.point, config.success_radius, budget)
@@ -430,7 +459,8 @@ def generate_shard(scene_id: str, config: FrontierConfig, sim: Simulator) -> Sha
         for i, d in enumerate(decisions):
             memory = explorer.step_frames[: d.step + 1]
             shard.samples.append(sample_row(episode_id, i, "frontier", goal, d, memory, explorer.actions[d.step],
-                                            image_frame, {"goal_object_ids": list(goal.object_ids)}))
+                                            image_frame, {"goal_object_ids": list(goal.object_ids),
+                                                          **explorer.views_extra(d.step)}))
         shard.steps.extend(step_rows(episode_id, explorer))
         shard.frames[episode_id] = np.stack(explorer.frames)
         info = {"goal": goal.to_info(), "outcome": outcome, "start": [*start.position, start.heading],

@@ -82,6 +82,7 @@ class LifelongConfig:
     attempts_per_subtask: int = 20
     map_cell: float = 0.05
     height: int = 0  # frame height when not square; 0 = size
+    current_views: int = 0  # views all around rendered at each decision (see FrontierConfig)
 
     def sim_config(self) -> SimConfig:
         """The simulator settings frames are rendered with (`size` wide, `height` or `size` tall)."""
@@ -99,6 +100,7 @@ class LifelongConfig:
             success_radius=self.success_radius, min_frontier_distance=self.min_frontier_distance,
             min_target_fraction=self.min_target_fraction, min_image_fraction=self.min_image_fraction,
             initial_spin=self.initial_spin, map_cell=self.map_cell, height=self.height,
+            current_views=self.current_views,
         )
 
 
@@ -244,7 +246,8 @@ def slice_samples(episode_id: str, explorer: Explorer, subtasks: list[Subtask], 
             memory = explorer.step_frames[step - length + 1: step + 1]
             action = explorer.actions[step] if _same_subgoal(label, d) else -1
             extra = {"memory_length": length, "window_start": step - length + 1, "subtask": j,
-                     "label_source": source, "agent_decision": d.kind, "goal_object_ids": list(sub.goal.object_ids)}
+                     "label_source": source, "agent_decision": d.kind, "goal_object_ids": list(sub.goal.object_ids),
+                     **explorer.views_extra(step)}
             row = sample_row(episode_id, 0, "lifelong", sub.goal, label, memory, action, sub.image_frame, extra)
             row["sample_id"] = f"{episode_id}_L{length}_s{j:02d}_t{step:05d}"
             rows.append(row)

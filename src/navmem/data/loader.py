@@ -27,7 +27,10 @@ depends only on (seed, epoch, indices), not on worker count or order; `make_data
 k-th frame of the history counting back from the current one (memory banked every k steps while
 walking; the current frame always stays); `max_frontiers=N` lists up to N of the decision's
 candidate frontiers (map x, y), nearest to the agent first, always including a chosen frontier,
-in the item's `frontiers` (a target decision lists the frontiers that were in view when it was made).
+in the item's `frontiers` (a target decision lists the frontiers that were in view when it was made);
+`current_views=True` appends the views all around the decision pose that the pipeline rendered
+(`FrontierConfig.current_views`; view 0 is the current frame, already last in the memory, so the
+others follow it, each with its own heading), as the released code's four views after turning in place.
 
 **Image goals** (GOAT's third kind, `goal_kind == "image"`): with `include_goal_image` the goal frame is
 put first among the frames, and the sample says so (`goal_image: True`); it has no pose.
@@ -222,14 +225,15 @@ class CoordinateDataset(Dataset):
         pipelines: Sequence[str] | None = None,
         bank_every: int = 1,
         max_frontiers: int = 0,
+        current_views: bool = False,
     ) -> None:
         """`frame_size` (H, W) resizes every frame (None keeps the stored size); see `AnswerStyle` and
-        the module doc for `bank_every` and `max_frontiers`."""
+        the module doc for `bank_every`, `max_frontiers` and `current_views`."""
         if isinstance(bank_every, bool) or not isinstance(bank_every, int) or bank_every < 1:
             raise NavmemError(f"bank_every must be an integer >= 1, got {bank_every!r}")
         if isinstance(max_frontiers, bool) or not isinstance(max_frontiers, int) or max_frontiers < 0:
             raise NavmemError(f"max_frontiers must be an integer >= 0, got {max_frontiers!r}")
-        self.bank_every, self.max_frontiers = bank_every, max_frontiers
+        self.bank_every, self.max_frontiers, self.current_views = bank_every, max_frontiers, bool(current_views)
         try:
             self.answer_style = AnswerStyle(answer_style)
         except ValueError:
@@ -263,6 +267,10 @@ class CoordinateDataset(Dataset):
         eid = row["episode_id"]
         poses = [self.poses.pose(eid, f) for f in memory]
         frame_ids = list(memory)
+        if self.current_views:
+            for frame, heading in current_views(row)[1:]:  # view 0 is the current frame, last in the memory
+                poses.append((poses[-1][0], float(heading)))
+                frame_ids.append(int(frame))
         goal = int(row["goal_image_frame"] if row["goal_image_frame"] is not None else -1)
         goal_image = self.include_goal_image and row["goal_kind"] == "image" and goal >= 0
         if goal_image:
@@ -285,6 +293,15 @@ class CoordinateDataset(Dataset):
             # which stored frame each of `frames` is, so a batch can encode a frame shared by samples once
             "frame_keys": [(str(eid), int(f)) for f in frame_ids],
         }
+
+
+def current_views(row: dict[str, Any]) -> list[tuple[int, float]]:
+    """The (frame index, heading) views all around a sample's decision pose; NavmemError when it has none."""
+    views = json.loads(row["extra_json"]).get("current_views") if row.get("extra_json") else None
+    if not views:
+        raise NavmemError(f"sample {row['sample_id']!r} has no current views: generate the data with "
+                          "current_views=4 (FrontierConfig / LifelongConfig) or load it with current_views=False")
+    return [(int(f), float(h)) for f, h in views]
 
 
 def listed_frontiers(row: dict[str, Any], limit: int) -> list[tuple[float, float]]:

@@ -175,4 +175,4 @@ def decision_settings(directory: str | Path) -> dict[str, Any]:
     data = config.get("data") if isinstance(config, dict) else None
     if not isinstance(data, dict):
         return {}
-    return {k: data[k] for k in ("bank_every", "max_frontiers") if isinstance(data.get(k), int)}
+    return {k: data[k] for k in ("bank_every", "max_frontiers", "current_views") if isinstance(data.get(k), int)}

@@ -6,7 +6,8 @@ with a 5% warm-up for 2 epochs over the mixed frontier + lifelong data, at 720 x
 tokens a frame at 16x). Here: ``train.epochs=2``, ``train.warmup_ratio=0.05`` (resolved to steps
 once the data is built), bf16 where the GPU has it, gradient checkpointing on the language model,
 AdamW without weight decay; the data as `astra-cpu` builds it, on 1000 train houses, at the seed's
-frame size, memories of up to 100 frames banked every 4 steps. ``policy.vlm`` and ``policy.backbone``
+frame size, memories of up to 100 frames banked every 4 steps, and the released code's four views
+90 degrees apart at each decision pose (``data.current_views=4``). ``policy.vlm`` and ``policy.backbone``
 name the released weights (hub ids or local directories; nothing is downloaded on these machines),
 and the recipe is meant for ``accelerate launch`` on GPUs; the tests build it, they do not run it.
 
@@ -40,8 +41,8 @@ RECIPE = Recipe(
                             train_vision=False),
     build_data=build_data,
     data=AstraDataConfig(houses="0:1000", frontier_episodes_per_house=8, lifelong_houses="0:500",
-                         lifelong_episodes_per_house=2, memory=100, workers=8, eval_houses="0:500", eval_per_house=2,
-                         eval_workers=4),
+                         lifelong_episodes_per_house=2, memory=100, current_views=4, workers=8, eval_houses="0:500",
+                         eval_per_house=2, eval_workers=4),
     train=TrainConfig(steps=1, epochs=2.0, warmup_ratio=0.05, batch_size=8, lr=1e-5, weight_decay=0.0,
                       min_lr_ratio=0.0, clip_norm=1.0, precision="auto", gradient_checkpointing=True,
                       checkpoint_every=500, keep_checkpoints=3, eval_every=500, eval_batches=8),

@@ -14,8 +14,9 @@ and/or ``lifelong/`` datasets, as RUN/data does, or one such dataset):
 - the decision sample as the released code builds it (`data.loader`): memory frames banked every
   ``bank_every`` steps (the current one always kept), at most ``memory`` of them, the pose text before
   each, and the decision's candidate frontiers listed with their coordinates (``max_frontiers``);
-  the answer names a frontier or the target. (The released code's four current views are not
-  generated yet: the current frame is the last memory frame.)
+  the answer names a frontier or the target; with ``current_views=4`` the released code's four views
+  90 degrees apart at the decision pose follow the memory (off here: the current frame is the last
+  memory frame; `astra-3b` turns it on).
 
 Evaluation at the end: the held-out answer loss and exact-answer accuracy on val_unseen samples, and
 closed loop `navmem eval --agent vlm --checkpoint RUN/checkpoints/latest --set planner=map` on
@@ -54,6 +55,7 @@ class AstraDataConfig:
     chunk: int = 4  # consecutive decisions of one episode per batch item (their frames are encoded once)
     bank_every: int = 4  # one memory frame every k steps
     max_frontiers: int = 6  # candidate frontiers listed in the question (0: none)
+    current_views: int = 0  # views all around each decision pose after the memory (released code: 4); 0 = none
     workers: int = 2  # generation workers
     seed: int = 0
     eval_houses: str = "0:100"
@@ -68,6 +70,8 @@ class AstraDataConfig:
             parse_house_range(getattr(self, name))
         if self.memory < 1 or self.bank_every < 1 or self.max_frontiers < 0 or self.workers < 1:
             raise NavmemError("data: memory, bank_every and workers must be >= 1, max_frontiers >= 0")
+        if not 0 <= self.current_views <= 12:
+            raise NavmemError(f"data.current_views must lie in 0..12 (4: the released code's), got {self.current_views}")
         self.memory_lengths()
 
     def memory_lengths(self) -> tuple[int, ...]:
@@ -172,10 +176,10 @@ def generate_data(data: AstraDataConfig, policy: AstraTrainConfig, root: Path) -
     made = {}
     jobs = (
         ("frontier", data.houses, FrontierConfig(seed=data.seed, episodes_per_house=data.frontier_episodes_per_house,
-                                                  size=width, height=height)),
+                                                  size=width, height=height, current_views=data.current_views)),
         ("lifelong", data.lifelong_houses, LifelongConfig(
             seed=data.seed, episodes_per_house=data.lifelong_episodes_per_house, size=width, height=height,
-            memory_lengths=data.memory_lengths(), min_subtasks=3, max_subtasks=5)),
+            memory_lengths=data.memory_lengths(), min_subtasks=3, max_subtasks=5, current_views=data.current_views)),
     )
     for name, houses, config in jobs:
         out = root / name
@@ -200,7 +204,7 @@ def build_data(data: AstraDataConfig, policy: AstraTrainConfig, data_dir: Path |
     dirs = _dataset_dirs(Path(data_dir)) if data_dir is not None else generate_data(data, policy, Path(cache_dir))
     readers = [open_data_dir(p) for p in dirs.values()]
     kw = dict(frame_size=policy.frame_size, memory_lengths=[data.memory], seed=data.seed, bank_every=data.bank_every,
-              max_frontiers=data.max_frontiers)
+              max_frontiers=data.max_frontiers, current_views=data.current_views > 0)
     train = MixedSamples([CoordinateDataset(r, splits=["train"], **kw) for r in readers])
     val = MixedSamples([CoordinateDataset(r, splits=["val_unseen"], **kw) for r in readers])
     if not len(train):
