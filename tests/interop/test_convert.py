@@ -123,6 +123,62 @@ def test_navmem_chains_export_to_goat(tmp_path: Path) -> None:
     assert [len(e.tasks) for e in loaded] == [len(e.goals) for e in episodes]
 
 
+def test_navmem_objectnav_and_lifelong_export_each_instance(tmp_path: Path) -> None:
+    """Every instance of an object goal becomes its own ObjectGoal with its own view points; lifelong
+    sub-tasks keep their GOAT kind, descriptions and image cameras; reading back measures success the same."""
+    from navmem.interop.instances import goal_instances
+    from navmem.tasks.episode import save_episodes
+    from navmem.tasks.lifelong import LifelongTaskConfig, sample_lifelong
+    from navmem.tasks.objectnav import ObjectNavConfig, sample_objectnav
+
+    objectnav = sample_objectnav([4, 9], 2, 0, ObjectNavConfig(size=64)).episodes
+    lifelong = sample_lifelong([4], 1, seed=1, config=LifelongTaskConfig(size=64, min_subtasks=3,
+                                                                         max_subtasks=3)).episodes
+    for name, episodes in (("on", objectnav), ("ll", lifelong)):
+        (tmp_path / name).mkdir()
+        save_episodes(tmp_path / name / "episodes.json.gz", episodes)
+    convert(tmp_path / "on", tmp_path / "on_objectnav", "navmem", "objectnav")
+    (top,) = (tmp_path / "on_objectnav").glob("*.json.gz")
+    loaded = {e.episode_id: e for e in readers.read_objectnav_split(top)}
+    content = {k: v for f in (tmp_path / "on_objectnav" / "content").glob("*.json.gz")
+               for k, v in _json(f)["goals_by_category"].items()}
+    assert any(len(e.info["object_ids"]) > 1 for e in objectnav), "the sample has a multi-instance goal"
+    for e in objectnav:
+        assert loaded[e.episode_id].object_category == e.goals[0].category
+        records = {g["object_id"]: g for g in content[f"{e.scene_id}_{e.goals[0].category}"]}
+        assert set(e.info["object_ids"]) <= set(records)
+        union = []
+        for oid, n in zip(e.info["object_ids"], e.info["view_points_per_object"]):
+            views = [tuple(v["agent_state"]["position"]) for v in records[oid]["view_points"]]
+            assert len(views) == n
+            union += views
+        assert sorted(union) == sorted(tuple(p) for p in e.goals[0].view_points)
+    back = {e.info["interop"]["record"]["episode_id"] if "interop" in e.info else e.episode_id: e
+            for e in read(top, "objectnav").episodes}
+    for e in objectnav:
+        assert sorted(back[e.episode_id].goals[0].targets) == sorted(e.goals[0].targets)
+
+    convert(tmp_path / "ll", tmp_path / "ll_goat", "navmem", "goat")
+    (top,) = (tmp_path / "ll_goat").glob("*.json.gz")
+    loaded = {e.episode_id: e for e in readers.read_goat_split(top)}
+    (content_file,) = (tmp_path / "ll_goat" / "content").glob("*.json.gz")
+    goals = _json(content_file)["goals"]
+    kinds = {"category": "object", "description": "description", "image": "image"}
+    for e in lifelong:
+        tasks = loaded[e.episode_id].tasks
+        assert [t[1] for t in tasks] == [kinds[s["kind"]] for s in e.info["subtasks"]]
+        for j, (sub, task) in enumerate(zip(e.info["subtasks"], tasks)):
+            instances = goal_instances(e, j)
+            records = {g["object_id"]: g for g in goals[f"{e.scene_id}_{sub['category']}"]}
+            assert {i.object_id for i in instances} <= set(records)
+            if sub["kind"] == "description":
+                assert records[task[2]]["lang_desc"] == e.goals[j].instruction
+            if sub["kind"] == "image":
+                (camera,) = [c for c in records[task[2]]["image_goals"] if c["image"] == sub["image"]]
+                assert camera["position"][0] == pytest.approx(sub["image_pose"][0])
+                assert camera["position"][2] == pytest.approx(sub["image_pose"][2])
+
+
 @pytest.mark.parametrize("fmt, mutate, field", [
     ("vlnce-r2r", lambda e: e.pop("instruction"), "instruction"),
     ("vlnce-r2r", lambda e: e.__setitem__("instruction", "walk"), "instruction"),

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from navmem.errors import NavmemError
+from navmem.interop.instances import goal_instances, goal_record
 from navmem.interop.objectnav import goals_key, navmem_goal, object_goal
 from navmem.tasks.episode import Episode
 
@@ -73,34 +74,62 @@ def to_episode(record: dict[str, Any], goals: dict[str, Any], episode_id: str, w
     return Episode.from_dict(d, source=where)
 
 
+# navmem's lifelong sub-task kinds as GOAT-Bench names them (a move-to chain's goals are descriptions)
+GOAT_KIND = {"category": "object", "description": "description", "image": "image"}
+
+
+def _kind(episode: Episode, index: int) -> str:
+    return GOAT_KIND.get(str(goal_record(episode, index).get("kind")), "description")
+
+
 def from_episode(episode: Episode) -> dict[str, Any]:
-    """A navmem Episode as a GOAT-Bench record: every goal a description sub-task (its instruction the text)."""
+    """A navmem Episode as a GOAT-Bench record: one task per goal, of its lifelong kind (else a description)."""
     for g in episode.goals:
         if not g.category:
             raise NavmemError(f"episode {episode.episode_id}: a GOAT sub-task needs a goal category")
+    tasks = [[g.category, _kind(episode, j), goal_instances(episode, j)[0].object_id]
+             for j, g in enumerate(episode.goals)]
     return {"episode_id": episode.episode_id, "scene_id": episode.scene_id, "scene_dataset_config": "default",
             "additional_obj_config_paths": [], "start_position": list(episode.start_position),
             "start_rotation": list(episode.start_rotation),
-            "info": {"geodesic_distance": float(episode.geodesic_distance)}, "goals": [],
-            "tasks": [[g.category, "description", _instance_id(g)] for g in episode.goals]}
+            "info": {"geodesic_distance": float(episode.geodesic_distance)}, "goals": [], "tasks": tasks}
 
 
-def _instance_id(goal: Any) -> Any:
-    return goal.object_id if goal.object_id is not None else f"{goal.category}@{','.join(f'{v:.3f}' for v in goal.position)}"
+def image_goal(episode: Episode, index: int) -> dict[str, Any] | None:
+    """GOAT-Bench's ``image_goals`` entry of an image sub-task: the camera that took the picture."""
+    from navmem.sim.base import SimConfig, heading_to_quaternion
+
+    record = goal_record(episode, index)
+    pose = record.get("image_pose")
+    if record.get("kind") != "image" or not isinstance(pose, list) or len(pose) != 4:
+        return None
+    camera = SimConfig()
+    size = int((episode.info.get("sampler") or {}).get("size") or camera.width)
+    return {"position": [pose[0], pose[1] + camera.camera_height, pose[2]],
+            "rotation": list(heading_to_quaternion(pose[3])), "hfov": camera.hfov_deg,
+            "image_dimensions": [size, size], "frame_covered": None, "image": record.get("image")}
 
 
 def goals_of(episodes: Sequence[Episode]) -> dict[str, list[dict[str, Any]]]:
-    """The file's ``goals`` for `episodes`: each instance once, with its description as ``lang_desc``."""
+    """The file's ``goals``: each instance once, a description sub-task's text as its ``lang_desc``, an
+    image sub-task's camera among its ``image_goals``."""
     out: dict[str, list[dict[str, Any]]] = {}
     for e in episodes:
-        for g in e.goals:
+        for j, g in enumerate(e.goals):
             key = goals_key(e.scene_id, str(g.category))
-            ident = _instance_id(g)
-            if any(r["object_id"] == ident for r in out.get(key, [])):
-                continue
-            record = object_goal(e.scene_id, g, ovon=True)
-            record["object_id"] = ident
-            record["lang_desc"] = g.instruction or str(g.category)
-            record["image_goals"] = []
-            out.setdefault(key, []).append(record)
+            instances = goal_instances(e, j)
+            own = len(instances) == 1  # the goal is this one instance (a description, image or move-to goal)
+            for instance in instances:
+                found = [r for r in out.get(key, []) if r["object_id"] == instance.object_id]
+                if found:
+                    record = found[0]
+                else:
+                    record = object_goal(g, instance, ovon=True)
+                    record["lang_desc"], record["image_goals"] = str(g.category), []
+                    out.setdefault(key, []).append(record)
+                if own and _kind(e, j) == "description" and g.instruction:
+                    record["lang_desc"] = g.instruction
+                image = image_goal(e, j) if own else None
+                if image is not None:
+                    record["image_goals"].append(image)
     return out

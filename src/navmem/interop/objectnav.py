@@ -23,6 +23,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from navmem.errors import NavmemError
+from navmem.interop.instances import Instance, goal_instances
 from navmem.tasks.episode import Episode
 
 SUCCESS_DISTANCE = 0.1  # habitat-lab's ObjectNav success distance, to the nearest view point
@@ -87,14 +88,13 @@ def to_episode(record: dict[str, Any], goals_by_category: dict[str, Any], episod
     return Episode.from_dict(d, source=where)
 
 
-def object_goal(scene_id: str, goal: Any, ovon: bool) -> dict[str, Any]:
-    """A navmem Goal as one habitat ``ObjectGoal`` record (its view points, or its position as the only one)."""
-    views = goal.view_points or (goal.position,)
-    record = {"position": list(goal.position), "radius": float(goal.radius), "object_id": goal.object_id,
-              "object_name": f"{goal.category}_{goal.object_id}", "object_name_id": None,
+def object_goal(goal: Any, instance: Instance, ovon: bool) -> dict[str, Any]:
+    """One instance of a navmem Goal as a habitat ``ObjectGoal`` record, with its own view points."""
+    record = {"position": list(instance.position), "radius": float(goal.radius), "object_id": instance.object_id,
+              "object_name": f"{goal.category}_{instance.object_id}", "object_name_id": None,
               "object_category": goal.category, "room_id": None, "room_name": None,
               "view_points": [{"agent_state": {"position": list(p), "rotation": list(IDENTITY)}, "iou": 1.0}
-                              for p in views]}
+                              for p in instance.view_points]}
     if ovon:
         record["children_object_categories"] = []
     return record
@@ -113,17 +113,17 @@ def from_episode(episode: Episode) -> dict[str, Any]:
 
 
 def goals_by_category(episodes: Sequence[Episode], ovon: bool) -> dict[str, list[dict[str, Any]]]:
-    """``goals_by_category`` for `episodes`: per key, each instance once (by object id, else by position)."""
+    """``goals_by_category`` for `episodes`: per key, each instance once (`navmem.interop.instances`)."""
     out: dict[str, list[dict[str, Any]]] = {}
     seen: dict[str, set[Any]] = {}
     for e in episodes:
-        for g in e.goals:
+        for j, g in enumerate(e.goals):
             key = goals_key(e.scene_id, str(g.category))
-            ident = g.object_id if g.object_id is not None else tuple(g.position)
-            if ident in seen.setdefault(key, set()):
-                continue
-            seen[key].add(ident)
-            out.setdefault(key, []).append(object_goal(e.scene_id, g, ovon))
+            for instance in goal_instances(e, j):
+                if instance.object_id in seen.setdefault(key, set()):
+                    continue
+                seen[key].add(instance.object_id)
+                out.setdefault(key, []).append(object_goal(g, instance, ovon))
     return out
 
 

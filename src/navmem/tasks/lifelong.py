@@ -119,6 +119,8 @@ class SubtaskPlan:
     image: np.ndarray | None = None
     image_pose: AgentState | None = None
     oracle_steps: int = 0
+    views_per_object: tuple[int, ...] = ()  # how many of the goal's view points each of `object_ids` has
+    object_positions: tuple[tuple[float, float, float], ...] = ()  # each instance's snapped point
 
 
 @dataclass
@@ -224,7 +226,9 @@ def _plan_subtask(sim: Simulator, walk: _Walk, kind: str, want_revisit: bool, by
                     geodesic_distance=d, view_points=tuple(views))
         return SubtaskPlan(goal, kind, side, targets.object_ids, facts,
                            None if image is None else image.frame.copy(),  # type: ignore[attr-defined]
-                           None if image is None else image.pose)  # type: ignore[attr-defined]
+                           None if image is None else image.pose,  # type: ignore[attr-defined]
+                           views_per_object=tuple(len(v) for v in targets.views),
+                           object_positions=tuple(targets.points))
     return None
 
 
@@ -263,7 +267,9 @@ def _episode(episode_id: str, sim: Simulator, start: AgentState, plans: list[Sub
     subtasks = []
     for j, p in enumerate(plans):
         record: dict = {"kind": p.kind, "revisit": p.revisit, "category": p.goal.category,
-                        "object_ids": list(p.object_ids), "facts": p.facts, "oracle_steps": p.oracle_steps}
+                        "object_ids": list(p.object_ids), "facts": p.facts, "oracle_steps": p.oracle_steps,
+                        "view_points_per_object": list(p.views_per_object),
+                        "object_positions": [list(q) for q in p.object_positions]}
         if p.image_pose is not None:
             record["image_pose"] = [*p.image_pose.position, p.image_pose.heading]
             record["image"] = f"frames/{episode_id}_{j}.png"

@@ -214,6 +214,7 @@ def objectnav_episode(episode_id: str, sim: Simulator, targets: CategoryTargets,
         "object_ids": list(targets.object_ids),
         "nearest_object_id": targets.object_ids[nearest_instance(sim, targets, start.position)],
         "view_points_per_object": [len(v) for v in targets.views],
+        "object_positions": [list(p) for p in targets.points],  # each instance's snapped point (exports)
         "sampler": {"name": "objectnav", "seed": int(seed), **asdict(config)},
         "house_generator_version": graph.info.get("generator_version"),
     }
