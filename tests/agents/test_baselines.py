@@ -97,6 +97,33 @@ def test_oracle_succeeds_single_and_chained(sim, episodes) -> None:
         assert metrics.spl(result) >= 0.9
 
 
+def test_oracle_heads_for_the_nearest_view_point_of_an_object_goal(sim, tmp_path) -> None:
+    """ObjectNav and GOAT goals have many targets; read from habitat's layouts a goal's `position` is its
+    first instance's, not the nearest view point: the oracle still walks the shortest path to the nearest."""
+    from navmem.interop.convert import convert, read
+    from navmem.tasks.episode import save_episodes
+    from navmem.tasks.lifelong import LifelongTaskConfig, sample_lifelong
+    from navmem.tasks.objectnav import ObjectNavConfig, sample_objectnav
+
+    own = {"objectnav": sample_objectnav([4, 9], 2, 0, ObjectNavConfig(size=SIZE)).episodes,
+           "goat": sample_lifelong([9], 1, seed=2, config=LifelongTaskConfig(size=SIZE, min_subtasks=3,
+                                                                             max_subtasks=3)).episodes}
+    episodes = []
+    for fmt, sampled in own.items():
+        (tmp_path / fmt).mkdir()
+        save_episodes(tmp_path / fmt / "episodes.json.gz", sampled)
+        convert(tmp_path / fmt, tmp_path / f"{fmt}_out", "navmem", fmt)
+        (top,) = (tmp_path / f"{fmt}_out").glob("*.json.gz")
+        episodes += read(top, fmt).episodes
+    assert any(e.goals[0].position not in e.goals[0].view_points for e in episodes)
+    agent = build_agent("oracle", sim, 0)
+    for episode in episodes:
+        result = rollout.run_episode(sim, agent, episode, max_steps=3000)
+        assert all(s.success for s in result.subgoals), episode.episode_id
+        # every sub-goal's path is about its shortest one: to the nearest target, not to goal.position
+        assert all(s.spl >= 0.8 for s in result.subgoals), [s.spl for s in result.subgoals]
+
+
 def test_frontier_reaches_goals_without_the_goal_position(sim, episodes) -> None:
     single, _ = episodes
     agent = build_agent("frontier", sim, 0)

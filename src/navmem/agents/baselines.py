@@ -93,11 +93,22 @@ class OracleAgent:
     def reset(self, episode: GoalSpec) -> None:
         """Remember the episode's goals."""
         self.episode = episode
+        self._heading_for: tuple[int, tuple[float, float, float]] | None = None
 
     def act(self, obs: Observation) -> Action:
-        """The follower's next action; STOP inside the goal's radius."""
-        goal = self.episode.goals[_current_goal_index(self.episode, obs)]  # type: ignore[union-attr]
-        return self.follower.next_action(obs.state, goal.position, goal.radius)
+        """The follower's next action towards the sub-goal's nearest target; STOP inside the goal's radius.
+
+        A goal with several targets (ObjectNav's view points of every instance) is walked to the one
+        nearest by geodesic distance from where its sub-goal began, so the oracle's path is the
+        shortest path the metrics measure SPL against.
+        """
+        index = _current_goal_index(self.episode, obs)  # type: ignore[arg-type]
+        goal = self.episode.goals[index]  # type: ignore[union-attr]
+        if self._heading_for is None or self._heading_for[0] != index:
+            targets = list(goal.targets)
+            d = self.sim.geodesic_distances(targets, obs.state.position) if len(targets) > 1 else [0.0]
+            self._heading_for = (index, tuple(float(v) for v in targets[int(np.argmin(d))]))  # type: ignore[assignment]
+        return self.follower.next_action(obs.state, self._heading_for[1], goal.radius)
 
 
 def category_of_instruction(instruction: str) -> str:
