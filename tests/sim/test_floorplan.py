@@ -90,3 +90,36 @@ def test_scene_verb_prints_islands_and_writes_a_map(tmp_path: Path, capsys: pyte
     assert line["floors"] == 1 and len(line["islands"]) == 1
     assert line["islands"][0]["area_m2"] == pytest.approx(7.305, rel=0.05)
     assert (tmp_path / "s" / "topdown.png").stat().st_size > 0
+
+
+@needs_assets
+@pytest.mark.parametrize("scene, flags", [
+    ("skokloster-castle_topdown_binary.npy", ["--cell-size", "0.1", "--count", "20"]),
+    ("simple_room.stage_config.json", ["--count", "3", "--max-distance", "6"]),  # the GLB with its up axis
+], ids=["floor-plan", "glb-stage"])
+def test_navmem_eval_plays_point_goals_on_scene_files(tmp_path: Path, capsys: pytest.CaptureFixture,
+                                                       scene: str, flags: list[str]) -> None:
+    """`navmem episodes --task pointgoal --scene FILE`, then `navmem eval` on them as on houses."""
+    from navmem.cli.main import main
+    from navmem.tasks.episode import load_episodes
+
+    path = str(ASSETS / scene)
+    assert main(["episodes", "--task", "pointgoal", "--scene", path, *flags, "--out", str(tmp_path / "e")]) == 0
+    episodes = load_episodes(tmp_path / "e" / "episodes.json.gz")
+    assert all(e.scene_id.startswith(path) for e in episodes) and "/" not in episodes[0].episode_id
+    assert main(["eval", "--agent", "oracle", "--episodes", str(tmp_path / "e" / "episodes.json.gz"),
+                 "--out", str(tmp_path / "run"), "--workers", "1", "--size", "64"]) == 0
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["num_episodes"] == len(episodes) and metrics["success_rate"] == 1.0
+    assert metrics["spl"] >= 0.95
+    capsys.readouterr()
+
+
+def test_scene_ids_name_their_files_and_cell_sizes() -> None:
+    from navmem.sim.scenes import floor_plan_scene_id, scene_file
+
+    assert scene_file(floor_plan_scene_id("maps/a.npy", 0.1)) == (Path("maps/a.npy"), 0.1)
+    assert scene_file("x/simple_room.glb") == (Path("x/simple_room.glb"), None)
+    assert scene_file("house_00004") is None
+    with pytest.raises(NavmemError, match="needs its cell size"):
+        scene_file("maps/a.npy")

@@ -1,8 +1,10 @@
 """`navmem episodes`: sample evaluation episodes into DIR/episodes.json.gz (+ DIR/frames/).
 
 Tasks: `moveto` (VLMB Stage-1 move-to, seed 001 A.1; a frame per segment), `objectnav` (find a
-category by name, `tasks/objectnav.py`) and `lifelong` (GOAT-style sub-tasks in a row,
-`tasks/lifelong.py`; a frame per image goal). Distances default per task.
+category by name, `tasks/objectnav.py`), `lifelong` (GOAT-style sub-tasks in a row,
+`tasks/lifelong.py`; a frame per image goal) and `pointgoal` (geodesic point goals on one scene
+file, `--scene`: an occupancy map .npy at `--cell-size`, or a GLB/glTF scene or stage config; the
+episodes name it as `navmem.sim.scenes` ids, so `navmem eval` plays them). Distances default per task.
 """
 
 from __future__ import annotations
@@ -18,9 +20,10 @@ MAX_SEED = 2**31 - 1
 MAX_SEED_ARG = 2**63 - 1  # the sampling seed: any int numpy accepts
 
 HELP = "sample move-to, objectnav or lifelong episodes into DIR/episodes.json.gz and DIR/frames/"
-TASKS = ("moveto", "objectnav", "lifelong")
+TASKS = ("moveto", "objectnav", "lifelong", "pointgoal")
 # (min, max) geodesic metres per task when the flags are not given
-DEFAULT_DISTANCES = {"moveto": (3.0, 10.0), "objectnav": (5.0, 30.0), "lifelong": (2.0, 30.0)}
+DEFAULT_DISTANCES = {"moveto": (3.0, 10.0), "objectnav": (5.0, 30.0), "lifelong": (2.0, 30.0), "pointgoal": (1.0, 30.0)}
+MAX_POINT_GOALS = 10_000
 
 
 def parse_house_range(text: str) -> range:
@@ -52,7 +55,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The verb's options."""
     parser.add_argument("--task", default="moveto",
                         help=f"the task to sample: {', '.join(TASKS)} (default moveto)")
-    parser.add_argument("--houses", required=True, help="house seeds A:B (B excluded), e.g. 0:20")
+    parser.add_argument("--houses", default=None, help="house seeds A:B (B excluded), e.g. 0:20 (house tasks)")
+    parser.add_argument("--scene", default=None,
+                        help="pointgoal: the scene file, an occupancy map .npy or a .glb/.gltf/.stage_config.json")
+    parser.add_argument("--cell-size", type=float, default=0.1,
+                        help="pointgoal: metres per cell of an occupancy map (default 0.1)")
+    parser.add_argument("--count", type=int, default=100, help="pointgoal: episodes to sample (default 100)")
     parser.add_argument("--per-house", type=int, default=10, help="episodes per house (default 10)")
     parser.add_argument("--segments", type=int, default=1, help="moveto: segments per chained episode (default 1)")
     parser.add_argument("--subtasks", default="5:10",
@@ -93,9 +101,41 @@ def run(args: argparse.Namespace) -> int:
     lo, hi = DEFAULT_DISTANCES[args.task]
     args.min_distance = lo if args.min_distance is None else args.min_distance
     args.max_distance = hi if args.max_distance is None else args.max_distance
+    if args.task == "pointgoal":
+        return _run_pointgoal(args)
+    if args.scene is not None:
+        raise NavmemError(f"--scene is a pointgoal setting; --task {args.task} samples houses (--houses)")
+    if args.houses is None:
+        raise NavmemError(f"--task {args.task} needs --houses A:B")
     if args.task != "moveto":
         return _run_search_task(args)
     return _run_moveto(args)
+
+
+def _run_pointgoal(args: argparse.Namespace) -> int:
+    """Point goals on one scene file, named by its `navmem.sim.scenes` id."""
+    from navmem.sim.scenes import SceneRouter, floor_plan_scene_id, scene_file
+    from navmem.tasks.episode import save_episodes
+    from navmem.tasks.pointgoal import sample_pointgoal
+
+    if args.scene is None or args.houses is not None:
+        raise NavmemError("--task pointgoal samples one scene file: give --scene PATH (and no --houses)")
+    if not 1 <= args.count <= MAX_POINT_GOALS:
+        raise NavmemError(f"--count must lie in 1..{MAX_POINT_GOALS}, got {args.count}")
+    scene_id = floor_plan_scene_id(args.scene, args.cell_size) if args.scene.endswith(".npy") else args.scene
+    if scene_file(scene_id) is None:
+        raise NavmemError(f"--scene {args.scene!r}: expected an occupancy map .npy or a .glb/.gltf/"
+                          ".stage_config.json scene")
+    sim = SceneRouter(render=False)
+    try:
+        sim.load_scene(scene_id)
+        episodes = sample_pointgoal(sim, args.count, args.seed, args.min_distance, args.max_distance)
+    finally:
+        sim.close()
+    path = Path(args.out) / "episodes.json.gz"
+    save_episodes(path, episodes)
+    print(f"wrote {len(episodes)} pointgoal episodes on {scene_id} to {path}")
+    return 0
 
 
 def _check_common(args: argparse.Namespace, max_per_house: int) -> list[str]:

@@ -18,10 +18,11 @@ from navmem.sim.base import SimConfig, Simulator
 
 
 def embedded_simulator(config: SimConfig) -> Simulator:
-    """The embedded CPU simulator with no scene loaded; it loads each episode's house on reset."""
-    from navmem.sim.embedded import embedded_factory
+    """The simulator of every scene kind an episode may name (`navmem.sim.scenes`): the embedded houses,
+    and floor plans and mesh files, each loaded on the first episode that names it."""
+    from navmem.sim.scenes import SceneRouter
 
-    return embedded_factory(config)()
+    return SceneRouter(config)  # type: ignore[return-value]
 
 
 def baseline_agent(spec: AgentSpec, sim: Any, seed: int) -> Any:

@@ -26,14 +26,16 @@ def check_episodes_playable(
 
     Goals are checked in order from where the previous segment could end (the previous goal),
     as a chained episode is played; a goal counts as reachable when its geodesic distance is finite.
-    `sim_factory` defaults to embedded simulators without a renderer.
+    `sim_factory` defaults to a scene router without renderers (houses, floor plans, mesh files).
     """
     for episode in episodes:  # cheap checks first: nothing is loaded for a malformed file
         _check_numbers(episode)
     if sim_factory is None:
-        from navmem.sim.embedded import navigation_factory
+        import functools
 
-        sim_factory = navigation_factory(config)
+        from navmem.sim.scenes import navigation_router
+
+        sim_factory = functools.partial(navigation_router, config)
     sim = sim_factory()
     try:
         ordered = sorted(episodes, key=lambda e: e.scene_id)

@@ -43,10 +43,21 @@ def sample_pointgoal(sim, count: int, seed: int, min_distance: float = 1.0, max_
             continue
         heading = float(rng.uniform(-math.pi, math.pi))
         episodes.append(Episode(
-            episode_id=f"{scene}_pg_{len(episodes):04d}", scene_id=scene, start_position=start,
+            episode_id=f"{_scene_name(scene)}_pg_{len(episodes):04d}", scene_id=scene, start_position=start,
             start_rotation=heading_to_quaternion(heading),
             goals=(Goal(position=goal, radius=float(radius), instruction="go to the goal point", geodesic_distance=d),),
             instruction="go to the goal point", reference_path=tuple(sim.shortest_path(start, goal)),
             geodesic_distance=d, info={"task": "pointgoal"},
         ))
     return episodes
+
+
+def _scene_name(scene_id: str) -> str:
+    """A scene id fit for episode ids: a scene file's base name (no directories, no cell-size tag)."""
+    import os
+
+    base = str(scene_id).split("#", 1)[0]
+    for suffix in (".stage_config.json", ".npy", ".glb", ".gltf"):
+        if base.endswith(suffix):
+            return os.path.basename(base)[: -len(suffix)]
+    return base
