@@ -209,3 +209,32 @@ def test_kill_9_then_the_same_command_resumes_bit_equal(trained, tmp_path):
     a = load_file(str(reference / "checkpoints" / "latest" / "trainable.safetensors"))
     b = load_file(str(run / "checkpoints" / "latest" / "trainable.safetensors"))
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_kind_weight_weighs_the_kind_word_and_is_the_plain_loss_at_one(trained):
+    """At 1 the loss is the model's own mean cross-entropy; above it the kind word counts that many times."""
+    import torch.nn.functional as F
+
+    from navmem.policies.astra.trainable import AstraTrainConfig, TrainableAstra
+    from navmem.train.recipes.astra_cpu import build_data
+
+    recipe = small_recipe()
+    bundle = build_data(recipe.data, recipe.policy, trained / "data", trained / "unused")
+    batch = bundle.collate([bundle.train[0]])
+    plain = TrainableAstra(dataclasses.replace(recipe.policy, kind_weight=1.0)).eval()
+    heavy = TrainableAstra(dataclasses.replace(recipe.policy, kind_weight=5.0)).eval()
+    heavy.load_state_dict(plain.state_dict())
+    with torch.no_grad():
+        out = plain.forward_batch(batch)
+        labels = batch["labels"][:, 1:]
+        ce = F.cross_entropy(out.logits[:, :-1].float().transpose(1, 2), labels, ignore_index=-100, reduction="none")
+        mask = labels != -100
+        kind = mask & torch.isin(labels, heavy.kind_token_ids())
+        assert int(kind.sum()) == labels.shape[0]  # one kind word per answer
+        want = (ce[mask].sum() + 4.0 * ce[kind].sum()) / (mask.sum() + 4.0 * kind.sum())
+        assert float(plain.loss(batch)) == pytest.approx(float(ce[mask].mean()), rel=1e-5)
+        assert float(heavy.loss(batch)) == pytest.approx(float(want), rel=1e-5)
+    texts = [heavy.tokenizer.decode([t]) for t in heavy.kind_token_ids().tolist()]
+    assert any("next" in t for t in texts) and any("target" in t for t in texts)
+    with pytest.raises(NavmemError, match="kind_weight"):
+        AstraTrainConfig(kind_weight=0.0)

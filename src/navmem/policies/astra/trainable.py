@@ -41,6 +41,9 @@ class AstraTrainConfig:
     frame_width: int = 352
     lm_training: str = "full"  # "full", "lora" or "frozen"
     train_vision: bool = True  # Qwen's vision blocks and merger (random in the tiny base: they must learn)
+    # the answer's kind word ("next" frontier / "target") weighs this many tokens in the loss: one
+    # token of ~25 decides what the agent does, and a small model long answers "frontier" regardless
+    kind_weight: float = 1.0
     init_seed: int = 0  # the tiny base's random weights
     vlm: str = DEFAULT_VLM_ID  # base="stock"
     backbone: str = DEFAULT_BACKBONE_ID
@@ -59,6 +62,8 @@ class AstraTrainConfig:
             raise NavmemError(f"policy.base must be one of {', '.join(BASES)}, got {self.base!r}")
         check_rate(self.rate)
         parse_enum(LMTraining, self.lm_training, "policy.lm_training")
+        if not (self.kind_weight > 0 and self.kind_weight < 1e6):
+            raise NavmemError(f"policy.kind_weight must be a positive number, got {self.kind_weight}")
         for name in ("frame_height", "frame_width"):
             value = getattr(self, name)
             if not 16 <= value <= 4096:
@@ -121,8 +126,30 @@ class TrainableAstra(nn.Module):
                               attention_mask=batch["attention_mask"], frame_index=batch.get("frame_index"))
 
     def loss(self, batch: dict[str, Any]) -> Tensor:
-        """Mean cross-entropy over the answer tokens of an `AstraCollator` batch."""
-        return self.forward_batch(batch).loss
+        """Mean cross-entropy over the answer tokens of an `AstraCollator` batch (the kind word weighted
+        by ``kind_weight``: a weighted mean, the plain one at 1)."""
+        out = self.forward_batch(batch)
+        if self.config.kind_weight == 1.0:
+            return out.loss
+        import torch
+        import torch.nn.functional as F
+
+        labels = batch["labels"][:, 1:].to(out.logits.device)
+        ce = F.cross_entropy(out.logits[:, :-1].float().transpose(1, 2), labels, ignore_index=-100, reduction="none")
+        weight = (labels != -100).float()
+        weight[torch.isin(labels, self.kind_token_ids().to(labels.device))] *= self.config.kind_weight
+        return (ce * weight).sum() / weight.sum().clamp_min(1.0)
+
+    def kind_token_ids(self) -> Tensor:
+        """The tokens that tell the answer kinds apart: the first that differ between the two answers."""
+        import torch
+
+        from navmem.policies.coordinates import AnswerKind, format_answer
+
+        a, b = (self.tokenizer(format_answer(k, 0.0, 0.0), add_special_tokens=False)["input_ids"]
+                for k in (AnswerKind.FRONTIER, AnswerKind.TARGET))
+        i = next(i for i, (x, y) in enumerate(zip(a, b)) if x != y)
+        return torch.tensor([a[i], b[i]])
 
     def enable_gradient_checkpointing(self) -> None:
         """The language model recomputes its layers' activations in the backward pass (train.gradient_checkpointing)."""
