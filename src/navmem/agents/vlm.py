@@ -363,9 +363,8 @@ class VLMAgent:
         rows, cols = np.nonzero(self.map.frontiers())
         if rows.size == 0:
             return None
-        xs, zs = self.map.cell_to_world(rows, cols)
-        k = int(np.argmin((np.asarray(xs) - point[0]) ** 2 + (np.asarray(zs) - point[2]) ** 2))
-        edge = np.array([[float(np.asarray(xs)[k]), float(np.asarray(zs)[k])]])
+        cells = np.stack(self.map.cell_to_world(rows, cols), axis=1)  # (N, 2) world x, z
+        edge = cells[np.argmin(np.sum((cells - (point[0], point[2])) ** 2, axis=1))][None]
         if math.hypot(edge[0, 0] - state.position[0], edge[0, 1] - state.position[2]) <= self.config.reach_radius:
             return None  # at the edge nearest the point and still no path: give the point up
         wp = self._map_waypoint(state, self.map.disc_targets(edge, self.config.reach_radius), allow_unknown=True)

@@ -25,7 +25,7 @@ import numpy as np
 from navmem.agents.base import Agent, GoalSpec
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, AgentState, Observation, Simulator
-from navmem.tasks.episode import Episode, Goal
+from navmem.tasks.episode import Episode, Goal, subtask_info
 from navmem.tasks.metrics import EpisodeResult, SubgoalResult
 
 Vec3 = tuple[float, float, float]
@@ -63,14 +63,6 @@ def goal_distance(sim: Simulator, position: Vec3, goal: Goal) -> float:
     if len(targets) == 1:
         return float(sim.geodesic_distance(position, _vec(targets[0])))
     return float(sim.geodesic_distance(position, [_vec(t) for t in targets]))  # one field for all of them
-
-
-def subtask_info(episode: Episode, index: int) -> dict[str, Any]:
-    """What the episode says about sub-goal `index` beyond its Goal (lifelong: kind, revisit, image pose)."""
-    subtasks = episode.info.get("subtasks")
-    if isinstance(subtasks, list) and index < len(subtasks) and isinstance(subtasks[index], dict):
-        return subtasks[index]
-    return {}
 
 
 def goal_image(sim: Simulator, episode: Episode, index: int) -> np.ndarray | None:

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from navmem.tasks.episode import Episode
+from navmem.tasks.episode import Episode, subtask_info
 
 Vec3 = tuple[float, float, float]
 
@@ -33,10 +33,9 @@ class Instance:
 def goal_record(episode: Episode, index: int) -> dict[str, Any]:
     """The sampler's record of goal `index`: the lifelong sub-task's, or an objectnav episode's info."""
     info = episode.info or {}
-    subtasks = info.get("subtasks")
-    if isinstance(subtasks, list) and index < len(subtasks) and isinstance(subtasks[index], dict):
-        return subtasks[index]
-    return info if info.get("task") == "objectnav" and index == 0 else {}
+    if info.get("task") == "objectnav" and index == 0:
+        return info
+    return subtask_info(episode, index)
 
 
 def made_up_id(category: str | None, position: Sequence[float]) -> str:

@@ -48,6 +48,13 @@ def scene_file(scene_id: str) -> tuple[Path, float | None] | None:
     return None
 
 
+def scene_name(scene_id: str) -> str:
+    """A scene id fit for episode ids: a scene file's base name without its suffix or cell size; a house id as is."""
+    base = str(scene_id).partition(CELL_TAG)[0]
+    suffix = next((s for s in (".npy", *MESH_SUFFIXES) if base.endswith(s)), None)
+    return str(scene_id) if suffix is None else Path(base).name[: -len(suffix)]
+
+
 class SceneRouter:
     """The `Simulator` of whatever scene was loaded last: a house, a floor plan or a mesh (module doc)."""
 

@@ -200,6 +200,14 @@ def _check_depth(value: Any, name: str) -> None:
             raise ValueError(f"{name} holds a non-finite number {v}")
 
 
+def subtask_info(episode: Episode, index: int) -> dict[str, Any]:
+    """What the episode says about sub-goal `index` beyond its Goal (lifelong: kind, revisit, image pose)."""
+    subtasks = episode.info.get("subtasks")
+    if isinstance(subtasks, list) and index < len(subtasks) and isinstance(subtasks[index], dict):
+        return subtasks[index]
+    return {}
+
+
 def episodes_to_bytes(episodes: list[Episode]) -> bytes:
     """The exact bytes of an episodes file (deterministic: sorted keys, mtime 0; strict JSON)."""
     try:

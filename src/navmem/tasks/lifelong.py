@@ -119,8 +119,7 @@ class SubtaskPlan:
     image: np.ndarray | None = None
     image_pose: AgentState | None = None
     oracle_steps: int = 0
-    views_per_object: tuple[int, ...] = ()  # how many of the goal's view points each of `object_ids` has
-    object_positions: tuple[tuple[float, float, float], ...] = ()  # each instance's snapped point
+    instances: dict = field(default_factory=dict)  # `CategoryTargets.instance_record` of its targets
 
 
 @dataclass
@@ -227,8 +226,7 @@ def _plan_subtask(sim: Simulator, walk: _Walk, kind: str, want_revisit: bool, by
         return SubtaskPlan(goal, kind, side, targets.object_ids, facts,
                            None if image is None else image.frame.copy(),  # type: ignore[attr-defined]
                            None if image is None else image.pose,  # type: ignore[attr-defined]
-                           views_per_object=tuple(len(v) for v in targets.views),
-                           object_positions=tuple(targets.points))
+                           instances=targets.instance_record())
     return None
 
 
@@ -267,9 +265,7 @@ def _episode(episode_id: str, sim: Simulator, start: AgentState, plans: list[Sub
     subtasks = []
     for j, p in enumerate(plans):
         record: dict = {"kind": p.kind, "revisit": p.revisit, "category": p.goal.category,
-                        "object_ids": list(p.object_ids), "facts": p.facts, "oracle_steps": p.oracle_steps,
-                        "view_points_per_object": list(p.views_per_object),
-                        "object_positions": [list(q) for q in p.object_positions]}
+                        "facts": p.facts, "oracle_steps": p.oracle_steps, **p.instances}
         if p.image_pose is not None:
             record["image_pose"] = [*p.image_pose.position, p.image_pose.heading]
             record["image"] = f"frames/{episode_id}_{j}.png"

@@ -134,6 +134,12 @@ class CategoryTargets:
         """Every instance's view points, in instance order."""
         return [p for v in self.views for p in v]
 
+    def instance_record(self) -> dict:
+        """Which instances a goal's `view_points` belong to, as episodes record it (`interop/instances.py`
+        splits the goal back into them): ids, view points per instance, snapped points."""
+        return {"object_ids": list(self.object_ids), "view_points_per_object": [len(v) for v in self.views],
+                "object_positions": [list(p) for p in self.points]}
+
 
 def category_targets(sim: Simulator, config: ObjectNavConfig = ObjectNavConfig()) -> dict[str, CategoryTargets]:
     """Category -> its targets (module doc, rules 1-2), for the categories with at least one target."""
@@ -211,10 +217,8 @@ def objectnav_episode(episode_id: str, sim: Simulator, targets: CategoryTargets,
         "split": split_of(graph.scene_id),
         "category": targets.category,
         "instruction_name": name,
-        "object_ids": list(targets.object_ids),
+        **targets.instance_record(),
         "nearest_object_id": targets.object_ids[nearest_instance(sim, targets, start.position)],
-        "view_points_per_object": [len(v) for v in targets.views],
-        "object_positions": [list(p) for p in targets.points],  # each instance's snapped point (exports)
         "sampler": {"name": "objectnav", "seed": int(seed), **asdict(config)},
         "house_generator_version": graph.info.get("generator_version"),
     }

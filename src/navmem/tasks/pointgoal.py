@@ -15,6 +15,7 @@ import numpy as np
 
 from navmem.errors import NavmemError
 from navmem.sim.base import heading_to_quaternion
+from navmem.sim.scenes import scene_name
 from navmem.tasks.episode import Episode, Goal
 
 POINT_GOAL_RADIUS = 1.0  # metres; the success radius this project's object and lifelong tasks use
@@ -43,21 +44,10 @@ def sample_pointgoal(sim, count: int, seed: int, min_distance: float = 1.0, max_
             continue
         heading = float(rng.uniform(-math.pi, math.pi))
         episodes.append(Episode(
-            episode_id=f"{_scene_name(scene)}_pg_{len(episodes):04d}", scene_id=scene, start_position=start,
+            episode_id=f"{scene_name(scene)}_pg_{len(episodes):04d}", scene_id=scene, start_position=start,
             start_rotation=heading_to_quaternion(heading),
             goals=(Goal(position=goal, radius=float(radius), instruction="go to the goal point", geodesic_distance=d),),
             instruction="go to the goal point", reference_path=tuple(sim.shortest_path(start, goal)),
             geodesic_distance=d, info={"task": "pointgoal"},
         ))
     return episodes
-
-
-def _scene_name(scene_id: str) -> str:
-    """A scene id fit for episode ids: a scene file's base name (no directories, no cell-size tag)."""
-    import os
-
-    base = str(scene_id).split("#", 1)[0]
-    for suffix in (".stage_config.json", ".npy", ".glb", ".gltf"):
-        if base.endswith(suffix):
-            return os.path.basename(base)[: -len(suffix)]
-    return base

@@ -51,6 +51,20 @@ def reference_logits(nav, pieces: list[torch.Tensor], frames: list[torch.Tensor]
     return out.logits[0, -keep:]
 
 
+def filled_memory(nav, s: Script, prefix_tokens: int, segments: int):
+    """A memory of a `prefix_tokens` prefix and `segments` random segments; and the pieces and frames it holds."""
+    prefix = s.text(prefix_tokens)
+    mem = StreamingMemory(nav, max_frames=None)
+    mem.reset(prefix)
+    pieces, frames = [prefix], []
+    for _ in range(segments):
+        ids, frame = s.segment()
+        mem.append(ids, frame)
+        pieces.append(ids)
+        frames.append(frame)
+    return mem, pieces, frames
+
+
 def test_tokens_per_frame_is_several(nav) -> None:
     assert nav.tokens_per_frame(H, W) >= 2
 
@@ -81,15 +95,7 @@ def test_streaming_matches_full_forward_over_20_frames(nav) -> None:
 
 def test_decide_is_greedy_generation_and_crops_back(nav) -> None:
     s = Script(nav, seed=2)
-    prefix = s.text(6)
-    mem = StreamingMemory(nav, max_frames=None)
-    mem.reset(prefix)
-    pieces, frames = [prefix], []
-    for _ in range(5):
-        ids, frame = s.segment()
-        mem.append(ids, frame)
-        pieces.append(ids)
-        frames.append(frame)
+    mem, pieces, frames = filled_memory(nav, s, 6, 5)
     query = s.text(4)
     memory_len = mem.context_tokens
     decision = mem.decide(query, max_new_tokens=6)
@@ -113,15 +119,7 @@ def test_decide_is_greedy_generation_and_crops_back(nav) -> None:
 
 def test_score_is_the_teacher_forced_log_probability_and_leaves_the_memory(nav) -> None:
     s = Script(nav, seed=3)
-    prefix = s.text(5)
-    mem = StreamingMemory(nav, max_frames=None)
-    mem.reset(prefix)
-    pieces, frames = [prefix], []
-    for _ in range(3):
-        ids, frame = s.segment()
-        mem.append(ids, frame)
-        pieces.append(ids)
-        frames.append(frame)
+    mem, pieces, frames = filled_memory(nav, s, 5, 3)
     query = s.text(4)
     memory_len = mem.context_tokens
     candidates = [[50, 90, 110], [70], [50, 90, 120, 60]]  # ordinary ids (see Script)

@@ -110,6 +110,7 @@ class TrainableAstra(nn.Module):
         super().__init__()
         self.config = config
         self.navigator = build_navigator(config)
+        self._kind_ids: Tensor | None = None  # `kind_token_ids`, tokenised once
 
     @property
     def tokenizer(self) -> Any:
@@ -142,14 +143,16 @@ class TrainableAstra(nn.Module):
 
     def kind_token_ids(self) -> Tensor:
         """The tokens that tell the answer kinds apart: the first that differ between the two answers."""
-        import torch
+        if self._kind_ids is None:
+            import torch
 
-        from navmem.policies.coordinates import AnswerKind, format_answer
+            from navmem.policies.coordinates import AnswerKind, format_answer
 
-        a, b = (self.tokenizer(format_answer(k, 0.0, 0.0), add_special_tokens=False)["input_ids"]
-                for k in (AnswerKind.FRONTIER, AnswerKind.TARGET))
-        i = next(i for i, (x, y) in enumerate(zip(a, b)) if x != y)
-        return torch.tensor([a[i], b[i]])
+            a, b = (self.tokenizer(format_answer(k, 0.0, 0.0), add_special_tokens=False)["input_ids"]
+                    for k in (AnswerKind.FRONTIER, AnswerKind.TARGET))
+            i = next(i for i, (x, y) in enumerate(zip(a, b)) if x != y)
+            self._kind_ids = torch.tensor([a[i], b[i]])
+        return self._kind_ids
 
     def enable_gradient_checkpointing(self) -> None:
         """The language model recomputes its layers' activations in the backward pass (train.gradient_checkpointing)."""
