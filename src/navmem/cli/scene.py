@@ -6,8 +6,9 @@ PATH is a navmem house (a seed, or a scene id ``house_00042``), an occupancy map
 True cells are navigable (habitat's ``get_topdown_view``; `--cell-size` metres per cell, 0.1 for
 habitat's test maps), or a glTF/GLB scene or habitat stage config (walkable floor from the mesh at
 `--cell-size`; views rendered). Writes DIR/topdown.png (islands in colour, largest first), for
-meshes DIR/view_K.png (first-person RGB | depth), and prints
-``{"scene", "floors", "islands": [{"area_m2", "radius_m"}], "bounds"}``.
+meshes DIR/view_K.png (first-person RGB | depth, | semantic ids where the scene has HM3D or MP3D
+annotations), and prints ``{"scene", "floors", "islands": [{"area_m2", "radius_m"}], "bounds",
+"objects", "categories"}`` (objects: the scene graph's, annotated or generated).
 """
 
 from __future__ import annotations
@@ -22,7 +23,6 @@ import numpy as np
 from navmem.errors import NavmemError
 
 HELP = "a scene's top-down map and islands (a navmem house, or an occupancy map .npy)"
-PALETTE = np.array([(70, 150, 230), (240, 160, 40), (90, 190, 100), (200, 90, 200), (230, 80, 80)], np.uint8)
 TARGET_PX_PER_M = 40.0
 
 
@@ -58,15 +58,6 @@ def open_scene(path: str, cell_size: float):  # noqa: ANN201 - a Simulator
     return sim
 
 
-def island_image(grid) -> np.ndarray:  # noqa: ANN001 - a NavGrid
-    """The grid as an RGB image, north up: blocked dark, each island its colour, scaled to ~40 px/m."""
-    image = np.full(grid.shape + (3,), 40, np.uint8)
-    for k, (label, *_rest) in enumerate(grid.island_list()):
-        image[grid.islands == label] = PALETTE[k % len(PALETTE)]
-    scale = max(1, int(round(TARGET_PX_PER_M * grid.cell)))
-    return np.repeat(np.repeat(image, scale, axis=0), scale, axis=1)
-
-
 def _write_views(sim, out: Path, count: int = 3) -> None:  # noqa: ANN001 - a FloorPlanSimulator
     """First-person RGB | depth views from points of the main island, evenly turned."""
     from navmem.files import write_png
@@ -76,7 +67,12 @@ def _write_views(sim, out: Path, count: int = 3) -> None:  # noqa: ANN001 - a Fl
     for k in range(count):
         obs = sim.set_state(AgentState(sim.sample_navigable(rng, island=0), 2.0 * np.pi * k / count))
         depth = (255.0 * obs.depth / max(float(obs.depth.max()), 1e-6)).astype(np.uint8)
-        write_png(out / f"view_{k}.png", np.concatenate([obs.rgb, np.repeat(depth[..., None], 3, axis=2)], axis=1))
+        panels = [obs.rgb, np.repeat(depth[..., None], 3, axis=2)]
+        if getattr(sim, "objects", ()):  # annotated scenes: each object id in its own colour, unannotated black
+            ids = obs.semantic.astype(np.int64)
+            colours = np.stack([(ids * 97) % 200 + 55, (ids * 57) % 200 + 55, (ids * 31) % 200 + 55], axis=-1)
+            panels.append(np.where(ids[..., None] >= 0, colours, 0).astype(np.uint8))
+        write_png(out / f"view_{k}.png", np.concatenate(panels, axis=1))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -87,13 +83,15 @@ def run(args: argparse.Namespace) -> int:
         raise NavmemError(f"--cell-size must be > 0, got {args.cell_size}")
     sim = open_scene(str(args.path), float(args.cell_size))
     args.out.mkdir(parents=True, exist_ok=True)
-    write_png(args.out / "topdown.png", island_image(sim.navgrid))
+    write_png(args.out / "topdown.png", sim.render_islands(TARGET_PX_PER_M))
     if getattr(sim, "renderer", None) is not None:
         _write_views(sim, args.out)
     lo, hi = sim.bounds()
+    objects = sim.scene_graph().objects
     sim.close()
     print(json.dumps({"scene": str(args.path), "floors": len(getattr(sim, "scene_floors", sim.floor_heights())),
                       "islands": [{"area_m2": round(i.area_m2, 4), "radius_m": round(i.radius_m, 4)}
                                   for i in sim.islands()],
-                      "bounds": [list(lo), list(hi)], "topdown": str(args.out / "topdown.png")}))
+                      "bounds": [list(lo), list(hi)], "objects": len(objects),
+                      "categories": sorted({o.category for o in objects}), "topdown": str(args.out / "topdown.png")}))
     return 0

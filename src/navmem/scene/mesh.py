@@ -82,6 +82,11 @@ def _stage(path: Path) -> tuple[Path, tuple, tuple, np.ndarray]:
     return asset, up, front, scale
 
 
+def stage_axes(path: Path) -> tuple[tuple, tuple, np.ndarray]:
+    """(up, front, scale) the scene file at `path` is read with (its stage config's, or habitat's defaults)."""
+    return _stage(Path(path))[1:]
+
+
 def _texture(material: object) -> np.ndarray | None:
     image = getattr(material, "baseColorTexture", None) or getattr(material, "image", None)
     if image is None:
@@ -97,20 +102,40 @@ def _base_color(material: object) -> np.ndarray:
     return c / 255.0 if c.max() > 1.0 else c
 
 
+def _face_colors(visual: object, material: object, faces: np.ndarray) -> np.ndarray:
+    """(F, 3) base colour per face: the mesh's vertex or face colours where it has them, else its material's."""
+    kind = getattr(visual, "kind", None)
+    if kind == "vertex":
+        return np.asarray(visual.vertex_colors, np.float32)[faces][:, :, :3].mean(axis=1) / 255.0
+    if kind == "face":
+        return np.asarray(visual.face_colors, np.float32)[:, :3] / 255.0
+    return np.repeat(_base_color(material)[None], len(faces), axis=0)
+
+
 def load_mesh_scene(path: str | Path) -> MeshScene:
     """Read a glTF/GLB scene or stage config into habitat's frame (module doc); NavmemError on bad files."""
-    try:
-        import trimesh
-    except ImportError:
-        raise NavmemError("reading GLB/glTF scenes needs trimesh (pip install trimesh)") from None
     path = Path(path)
     if not path.is_file():
         raise NavmemError(f"{path}: no such scene file")
     asset, up, front, scale = _stage(path)
     if not asset.is_file():
         raise NavmemError(f"{path}: its render asset {asset} does not exist")
+    return load_mesh_asset(asset, up, front, scale, scene_id=path.name.removesuffix(".json").removesuffix(".stage_config"))
+
+
+def load_mesh_asset(asset: Path, up: tuple, front: tuple, scale: np.ndarray, scene_id: str,
+                    process: bool = True) -> MeshScene:
+    """One mesh file (glTF/GLB/PLY) in habitat's frame, read with the given axes and scale.
+
+    `process=False` keeps every face in file order (the per-face properties of a PLY then line up)."""
     try:
-        scene = trimesh.load(str(asset), force="scene")
+        import trimesh
+    except ImportError:
+        raise NavmemError("reading GLB/glTF scenes needs trimesh (pip install trimesh)") from None
+    if not Path(asset).is_file():
+        raise NavmemError(f"{asset}: no such mesh file")
+    try:
+        scene = trimesh.load(str(asset), force="scene", process=process)
     except Exception as exc:  # trimesh raises many types on bad files
         raise NavmemError(f"{asset}: not a readable glTF/GLB scene ({type(exc).__name__}: {exc})") from None
     rotation = axes_rotation(up, front).astype(np.float64)
@@ -135,7 +160,7 @@ def load_mesh_scene(path: str | Path) -> MeshScene:
         parts["tri"].append(world[faces])
         parts["uv"].append(np.asarray(uv)[faces] if uv is not None and len(uv) == len(mesh.vertices)
                            else np.zeros((len(faces), 3, 2)))
-        parts["color"].append(np.repeat(_base_color(material)[None], len(faces), axis=0))
+        parts["color"].append(_face_colors(visual, material, faces))
         parts["material"].append(np.full(len(faces), len(textures) - 1 if texture is not None else -1))
         parts["instance"].append(np.full(len(faces), len(names) - 1))
     if not parts["tri"]:
@@ -146,7 +171,7 @@ def load_mesh_scene(path: str | Path) -> MeshScene:
     normals = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
     length = np.linalg.norm(normals, axis=1, keepdims=True)
     normals = np.where(length > 0, normals / np.maximum(length, 1e-12), 0.0).astype(np.float32)
-    return MeshScene(scene_id=path.name.removesuffix(".json").removesuffix(".stage_config"), triangles=triangles,
+    return MeshScene(scene_id=scene_id, triangles=triangles,
                      normals=normals, uvs=np.concatenate(parts["uv"]).astype(np.float32),
                      colors=np.concatenate(parts["color"]).astype(np.float32),
                      material=np.concatenate(parts["material"]).astype(np.int32),

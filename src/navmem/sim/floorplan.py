@@ -5,8 +5,10 @@ snapping, islands, the motion model with sliding and collisions, the follower) o
 `from_map` builds it from an occupancy map (`NavGrid.from_occupancy`), with blank images, so geodesic
 tasks (point goals, the oracle, SR/SPL) run on real floor plans without any renderer; `from_mesh`
 builds it from a glTF/GLB scene's walkable floor (`navmem.scene.mesh`) and draws RGB, depth and
-instance ids with the mesh renderer (`navmem.sim.render_mesh`). The scene id is the file's stem
-unless given; one simulator holds one floor of one scene.
+instance ids with the mesh renderer (`navmem.sim.render_mesh`); where the scene has HM3D or MP3D
+annotations beside it (`navmem.scene.semantics`), the semantic output shows their object ids and the
+scene graph lists their objects with categories. The scene id is the file's stem unless given; one
+simulator holds one floor of one scene.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from navmem.errors import NavmemError
+from navmem.scene.house import SceneObject
 from navmem.sim.base import (
     Action,
     AgentState,
@@ -56,10 +59,12 @@ class FloorPlanSimulator(GridNavigable):
     """The `Simulator` protocol on one floor plan (module doc)."""
 
     def __init__(self, grid: NavGrid, scene_id: str, config: SimConfig = SimConfig(), renderer: Any = None,
-                 scene_floors: Sequence[float] = ()) -> None:
+                 scene_floors: Sequence[float] = (), objects: Sequence[SceneObject] = ()) -> None:
         """`grid` the floor's navigation grid, `scene_id` what episodes on it name, `renderer` None for blank images,
-        `scene_floors` the heights of every walkable floor of the scene file (this one among them; default: it alone)."""
+        `scene_floors` the heights of every walkable floor of the scene file (this one among them; default: it alone),
+        `objects` the scene's annotated objects (none for a bare map or mesh)."""
         self.config = config
+        self.objects = tuple(objects)
         self.renderer = renderer
         self.scene_floors = list(scene_floors) or [grid.floor_y]
         self.scene_id = str(scene_id)
@@ -86,8 +91,10 @@ class FloorPlanSimulator(GridNavigable):
                   scene_id: str | None = None) -> FloorPlanSimulator:
         """The simulator of floor `floor` (0 = lowest) of a glTF/GLB scene or habitat stage config."""
         from navmem.scene.mesh import load_mesh_scene, walkable_floors
+        from navmem.scene.semantics import load_scene_semantics
 
         scene = load_mesh_scene(Path(path))
+        semantics = load_scene_semantics(Path(path))
         floors = walkable_floors(scene, cell=config.grid_cell, agent_radius=config.agent_radius)
         if not 0 <= int(floor) < len(floors):
             raise NavmemError(f"{path}: floor {floor} does not exist (the scene has {len(floors)} walkable floors)")
@@ -95,9 +102,10 @@ class FloorPlanSimulator(GridNavigable):
         if render:
             from navmem.sim.render_mesh import MeshRenderer
 
-            renderer = MeshRenderer(scene, config)
+            renderer = MeshRenderer(scene, config, semantic=semantics.mesh if semantics else None)
         return FloorPlanSimulator(floors[int(floor)], scene_id or scene.scene_id, config, renderer,
-                                  scene_floors=[g.floor_y for g in floors])
+                                  scene_floors=[g.floor_y for g in floors],
+                                  objects=semantics.scene_objects() if semantics else ())
 
     # ----------------------------------------------------------------- scene
     def load_scene(self, scene_id: str) -> None:
@@ -106,8 +114,8 @@ class FloorPlanSimulator(GridNavigable):
             raise NavmemError(f"this floor plan is {self.scene_id!r}; it cannot load {scene_id!r}")
 
     def scene_graph(self) -> SceneGraph:
-        """A floor plan knows no objects or rooms."""
-        return SceneGraph(self.scene_id, (), (), (), {"backend": "floorplan", "cell_size": self.navgrid.cell})
+        """The scene's annotated objects (none for a bare floor plan); no rooms or doors."""
+        return SceneGraph(self.scene_id, self.objects, (), (), {"backend": "floorplan", "cell_size": self.navgrid.cell})
 
     def render_topdown(self, paths: Sequence = (), markers: Sequence = (), px_per_m: float = 40.0,
                        show_navigable: bool = False, labels: bool = False) -> np.ndarray | None:

@@ -16,6 +16,7 @@ from navmem.errors import NavmemError
 from navmem.sim.base import Island, Rect
 
 Vec3 = tuple[float, float, float]
+ISLAND_PALETTE = np.array([(70, 150, 230), (240, 160, 40), (90, 190, 100), (200, 90, 200), (230, 80, 80)], np.uint8)
 
 
 class GridNavigable:
@@ -117,3 +118,13 @@ class GridNavigable:
     def shortest_path(self, a: Vec3, b: Vec3) -> list[Vec3]:
         """Corner points of a shortest path from a to b; [] if unreachable."""
         return self.navgrid.shortest_path(a, b)  # type: ignore[attr-defined]
+
+    def render_islands(self, px_per_m: float = 40.0) -> np.ndarray:
+        """The grid from above, north up, at about `px_per_m`: blocked cells dark, each island in its colour
+        (largest first, cycling through `ISLAND_PALETTE`)."""
+        grid = self.navgrid  # type: ignore[attr-defined]
+        image = np.full(grid.shape + (3,), 40, np.uint8)
+        for k, label in enumerate(self._island_table()[0]):
+            image[grid.islands == label] = ISLAND_PALETTE[k % len(ISLAND_PALETTE)]
+        scale = max(1, int(round(px_per_m * grid.cell)))
+        return np.repeat(np.repeat(image, scale, axis=0), scale, axis=1)

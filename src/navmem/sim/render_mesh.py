@@ -4,8 +4,10 @@ Same conventions as `navmem.sim.render_gl` (camera, y flip, Lambert shading unde
 colour attachments: RGBA8 colour, R32I instance id + 1, R32F z-depth): only the geometry differs. The
 scene's triangles are uploaded once, grouped by texture; each group is one draw call with its
 base-colour texture bound (a white 1x1 texture for untextured ones), the colour being texture x base
-colour factor. Instance ids are the scene's per-node ids (`MeshScene.instance`). Faces are drawn from
-both sides (meshes are not always closed), with each face's normal turned towards the camera.
+colour factor. Instance ids are the scene's per-node ids (`MeshScene.instance`), or, given a semantic
+mesh (`navmem.scene.semantics`), its object ids: that mesh is drawn in a first pass whose id buffer is
+kept, as habitat draws its semantic mesh for the semantic sensor. Faces are drawn from both sides
+(meshes are not always closed), with each face's normal turned towards the camera.
 """
 
 from __future__ import annotations
@@ -87,13 +89,15 @@ def vertex_records(scene: MeshScene, select: np.ndarray) -> np.ndarray:
 class MeshRenderer:
     """moderngl/EGL renderer of a `MeshScene` (module doc)."""
 
-    def __init__(self, scene: MeshScene, config: SimConfig) -> None:
-        """Create the EGL context and upload the scene; RendererUnavailableError if EGL fails."""
+    def __init__(self, scene: MeshScene, config: SimConfig, semantic: MeshScene | None = None) -> None:
+        """Create the EGL context and upload the scene (and its semantic mesh, whose ids the semantic
+        output then shows); RendererUnavailableError if EGL fails."""
         self.camera = cam = Camera.from_config(config)
         self._ctx = egl_context(cam)
         self._closed = False
         with self._ctx:
             self._setup(scene, config)
+            self._semantic_groups = self._upload(semantic) if semantic is not None else []
 
     def _setup(self, scene: MeshScene, config: SimConfig) -> None:
         import moderngl
@@ -107,7 +111,21 @@ class MeshRenderer:
         self._prog["light_dir"].value = tuple(float(x) for x in LIGHT_DIR)
         self._prog["lambert"].value = (AMBIENT, DIFFUSE)
         self._white = ctx.texture((1, 1), 3, bytes([255, 255, 255]))
-        self._groups = []
+        self._groups = self._upload(scene)
+        w, h = cam.width, cam.height
+        self._color_rb = ctx.renderbuffer((w, h), 4, dtype="f1")
+        self._id_rb = ctx.renderbuffer((w, h), 1, dtype="i4")
+        self._depth_rb = ctx.renderbuffer((w, h), 1, dtype="f4")
+        self._zbuf = ctx.depth_renderbuffer((w, h))
+        self._fbo = ctx.framebuffer(color_attachments=[self._color_rb, self._id_rb, self._depth_rb],
+                                    depth_attachment=self._zbuf)
+        ctx.enable(moderngl.DEPTH_TEST)
+        self._fbo.viewport = (0, 0, w, h)
+        self._id_raw = np.empty((h, w), dtype=np.int32)
+
+    def _upload(self, scene: MeshScene) -> list:
+        """One (vbo, vao, texture) draw group per texture of `scene`."""
+        ctx, groups = self._ctx, []
         for material in np.unique(scene.material):
             records = vertex_records(scene, scene.material == material)
             vbo = ctx.buffer(records.tobytes())
@@ -119,17 +137,14 @@ class MeshRenderer:
                 texture = ctx.texture((image.shape[1], image.shape[0]), 3, image.tobytes())
                 texture.build_mipmaps()
                 texture.repeat_x = texture.repeat_y = True
-            self._groups.append((vbo, vao, texture))
-        w, h = cam.width, cam.height
-        self._color_rb = ctx.renderbuffer((w, h), 4, dtype="f1")
-        self._id_rb = ctx.renderbuffer((w, h), 1, dtype="i4")
-        self._depth_rb = ctx.renderbuffer((w, h), 1, dtype="f4")
-        self._zbuf = ctx.depth_renderbuffer((w, h))
-        self._fbo = ctx.framebuffer(color_attachments=[self._color_rb, self._id_rb, self._depth_rb],
-                                    depth_attachment=self._zbuf)
-        ctx.enable(moderngl.DEPTH_TEST)
-        self._fbo.viewport = (0, 0, w, h)
-        self._id_raw = np.empty((h, w), dtype=np.int32)
+            groups.append((vbo, vao, texture))
+        return groups
+
+    def _draw(self, groups: list) -> None:
+        self._fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        for _, vao, texture in groups:
+            texture.use(0)
+            vao.render()
 
     def render(self, state: AgentState) -> Frame:
         """(rgb, depth, semantic) for the agent state; fresh arrays."""
@@ -143,12 +158,13 @@ class MeshRenderer:
             self._prog["eye"].value = (float(x), float(y) + cam.height_m, float(z))
             self._prog["head_cs"].value = (float(np.cos(state.heading)), float(np.sin(state.heading)))
             self._fbo.use()
-            self._fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-            for _, vao, texture in self._groups:
-                texture.use(0)
-                vao.render()
+            if self._semantic_groups:
+                self._draw(self._semantic_groups)
+                self._fbo.read_into(self._id_raw, components=1, attachment=1, dtype="i4")
+            self._draw(self._groups)
             self._fbo.read_into(rgb, components=3, attachment=0, dtype="f1")
-            self._fbo.read_into(self._id_raw, components=1, attachment=1, dtype="i4")
+            if not self._semantic_groups:
+                self._fbo.read_into(self._id_raw, components=1, attachment=1, dtype="i4")
             self._fbo.read_into(depth, components=1, attachment=2, dtype="f4")
         depth[depth <= 0.0] = cam.max_depth
         np.minimum(depth, np.float32(cam.max_depth), out=depth)
@@ -160,7 +176,7 @@ class MeshRenderer:
             return
         self._closed = True
         with self._ctx:
-            for vbo, vao, texture in self._groups:
+            for vbo, vao, texture in self._groups + self._semantic_groups:
                 vao.release()
                 vbo.release()
                 if texture is not self._white:
