@@ -55,8 +55,13 @@ def test_walkable_area_matches_the_floor_polygons(stage: str) -> None:
     floors = walkable_floors(scene, cell=0.1)
     main = floors[0]
     standable = float((~main.occupied).sum()) * main.cell**2
-    floor = floor_area(scene, main.floor_y) if stage.startswith("simple") else floor_area(scene)
-    assert standable == pytest.approx(floor, rel=0.05)
+    if stage.startswith("simple"):
+        # the floor polygons less the plan area of what stands on them within the agent's reach: the
+        # walls (closed solids 2 m tall, tops facing up) and a shelf, the upward polygons 0.2..2.5 m up
+        floor = floor_area(scene, main.floor_y) - floor_area(scene, main.floor_y + 1.35, tolerance=1.15)
+    else:  # rolling ground: every upward polygon is floor
+        floor = floor_area(scene)
+    assert standable == pytest.approx(floor, rel=0.03)
     assert main.num_islands == 1
     # the navigable part is the standable one less the agent's radius along every edge
     navigable = float(main.navigable.sum()) * main.cell**2

@@ -154,3 +154,45 @@ def test_mp3d_house_reads_both_category_mappings_and_refuses_bad_rows(tmp_path: 
         read_mp3d_house(house)
     with pytest.raises(NavmemError, match="mapping"):
         read_mp3d_house(house, mapping="nyu40")
+
+
+def test_closed_furniture_taller_than_the_agent_is_not_walkable(tmp_path: Path) -> None:
+    from navmem.scene.mesh import load_mesh_scene, walkable_floors
+
+    floor = walkable_floors(load_mesh_scene(write_render_mesh(tmp_path)), cell=0.1)[0]
+    for name in ("cabinet", "table"):  # the cabinet (2 m, taller than the agent) as well as the table
+        lo, hi = habitat_box(name)
+        assert not floor.is_navigable(((lo[0] + hi[0]) / 2, 0.0, (lo[2] + hi[2]) / 2))
+    # standable: the 6 m x 4 m floor less both footprints (0.25 and 0.96 m^2), to the grid's rasterisation
+    standable = float((~floor.occupied).sum()) * floor.cell**2
+    assert standable == pytest.approx(24.0 - 0.25 - 0.96, abs=0.5)
+
+
+def test_objectnav_episodes_on_an_annotated_scene_file(tmp_path: Path, capsys: pytest.CaptureFixture,
+                                                       annotated_room: tuple[str, Path]) -> None:
+    """`navmem episodes --task objectnav --scene FILE`, then the oracle plays them through `navmem eval`."""
+    from navmem.cli.main import main
+    from navmem.tasks.episode import load_episodes
+
+    scene = str(annotated_room[1])
+    out = tmp_path / "e"
+    assert main(["episodes", "--task", "objectnav", "--scene", scene, "--count", "4", "--min-distance", "1",
+                 "--size", "64", "--out", str(out)]) == 0
+    episodes = load_episodes(out / "episodes.json.gz")
+    assert 1 <= len(episodes) <= 4 and all(e.scene_id == scene and "/" not in e.episode_id for e in episodes)
+    assert {e.goals[0].category for e in episodes} <= {"cabinet", "table", "table, dining"}
+    assert main(["eval", "--agent", "oracle", "--episodes", str(out / "episodes.json.gz"), "--out",
+                 str(tmp_path / "run"), "--workers", "1", "--size", "64"]) == 0
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["success_rate"] == 1.0
+    capsys.readouterr()
+
+
+def test_objectnav_on_a_scene_without_objects_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from navmem.cli.main import main
+
+    scene = write_render_mesh(tmp_path)
+    for path, message in ((str(scene), "no annotated objects"), (str(tmp_path / "map.npy"), "occupancy map")):
+        assert main(["episodes", "--task", "objectnav", "--scene", path, "--count", "2", "--out",
+                     str(tmp_path / "x")]) == 2
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()

@@ -4,7 +4,8 @@ Tasks: `moveto` (VLMB Stage-1 move-to, seed 001 A.1; a frame per segment), `obje
 category by name, `tasks/objectnav.py`), `lifelong` (GOAT-style sub-tasks in a row,
 `tasks/lifelong.py`; a frame per image goal) and `pointgoal` (geodesic point goals on one scene
 file, `--scene`: an occupancy map .npy at `--cell-size`, or a GLB/glTF scene or stage config; the
-episodes name it as `navmem.sim.scenes` ids, so `navmem eval` plays them). Distances default per task.
+episodes name it as `navmem.sim.scenes` ids, so `navmem eval` plays them); `objectnav` also samples
+one annotated scene file (`--scene`, `--count`: HM3D or MP3D semantics beside it). Distances default per task.
 """
 
 from __future__ import annotations
@@ -57,10 +58,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"the task to sample: {', '.join(TASKS)} (default moveto)")
     parser.add_argument("--houses", default=None, help="house seeds A:B (B excluded), e.g. 0:20 (house tasks)")
     parser.add_argument("--scene", default=None,
-                        help="pointgoal: the scene file, an occupancy map .npy or a .glb/.gltf/.stage_config.json")
+                        help="pointgoal: the scene file, an occupancy map .npy or a .glb/.gltf/.stage_config.json; "
+                             "objectnav: an annotated scene file (HM3D/MP3D semantics beside it)")
     parser.add_argument("--cell-size", type=float, default=0.1,
                         help="pointgoal: metres per cell of an occupancy map (default 0.1)")
-    parser.add_argument("--count", type=int, default=100, help="pointgoal: episodes to sample (default 100)")
+    parser.add_argument("--count", type=int, default=100,
+                        help="pointgoal, objectnav on --scene: episodes to sample (default 100)")
     parser.add_argument("--per-house", type=int, default=10, help="episodes per house (default 10)")
     parser.add_argument("--segments", type=int, default=1, help="moveto: segments per chained episode (default 1)")
     parser.add_argument("--subtasks", default="5:10",
@@ -103,8 +106,10 @@ def run(args: argparse.Namespace) -> int:
     args.max_distance = hi if args.max_distance is None else args.max_distance
     if args.task == "pointgoal":
         return _run_pointgoal(args)
+    if args.task == "objectnav" and args.scene is not None:
+        return _run_scene_objectnav(args)
     if args.scene is not None:
-        raise NavmemError(f"--scene is a pointgoal setting; --task {args.task} samples houses (--houses)")
+        raise NavmemError(f"--scene is a pointgoal and objectnav setting; --task {args.task} samples houses (--houses)")
     if args.houses is None:
         raise NavmemError(f"--task {args.task} needs --houses A:B")
     if args.task != "moveto":
@@ -135,6 +140,38 @@ def _run_pointgoal(args: argparse.Namespace) -> int:
     path = Path(args.out) / "episodes.json.gz"
     save_episodes(path, episodes)
     print(f"wrote {len(episodes)} pointgoal episodes on {scene_id} to {path}")
+    return 0
+
+
+def _run_scene_objectnav(args: argparse.Namespace) -> int:
+    """Object goals on one annotated scene file (HM3D or MP3D semantics beside a GLB; `scene/semantics.py`)."""
+    from navmem.sim.base import SimConfig
+    from navmem.sim.scenes import SceneRouter, scene_file
+    from navmem.tasks import objectnav
+    from navmem.tasks.episode import save_episodes
+
+    if args.houses is not None:
+        raise NavmemError("--task objectnav --scene samples one scene file: give no --houses")
+    if not 1 <= args.count <= objectnav.MAX_PER_HOUSE:
+        raise NavmemError(f"--count must lie in 1..{objectnav.MAX_PER_HOUSE}, got {args.count}")
+    if args.scene.endswith(".npy") or scene_file(args.scene) is None:
+        raise NavmemError(f"--scene {args.scene!r}: objectnav needs a .glb/.gltf/.stage_config.json scene with "
+                          "HM3D or MP3D annotations beside it (an occupancy map has no objects)")
+    config = objectnav.ObjectNavConfig(size=args.size, min_distance=args.min_distance, max_distance=args.max_distance)
+    sim = SceneRouter(SimConfig(width=args.size, height=args.size))
+    try:
+        sim.load_scene(args.scene)
+        if not sim.scene_graph().objects:
+            raise NavmemError(f"--scene {args.scene!r} has no annotated objects (no .semantic.txt or .house beside it)")
+        episodes, report = objectnav.sample_house(sim, args.scene, args.count, args.seed, config)
+    finally:
+        sim.close()
+    _print_reports([report])
+    if not episodes:
+        raise NavmemError(f"no valid objectnav episode found on {args.scene}; nothing written")
+    path = Path(args.out) / "episodes.json.gz"
+    save_episodes(path, episodes)
+    print(f"wrote {len(episodes)}/{args.count} objectnav episodes on {args.scene} to {path}")
     return 0
 
 

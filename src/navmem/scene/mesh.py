@@ -12,7 +12,8 @@ centre, the heights of the upward-facing surfaces (slope under ``max_slope``) ab
 standable where nothing else lies between ``max_climb`` and ``agent_height`` above it; neighbouring
 cells more than ``max_climb`` apart in height are a ledge, not a step; standable cells farther than
 ``agent_radius`` from every unstandable one are navigable. Floors are the standable heights grouped
-at least ``agent_height`` apart.
+at least ``agent_height`` apart. A surface inside a closed solid taller than the agent (the first
+surface above it faces up, within ``max_solid_height``) is not standable: a wardrobe's footprint.
 """
 
 from __future__ import annotations
@@ -214,7 +215,8 @@ def surface_heights(scene: MeshScene, cell: float, origin: tuple[float, float], 
 
 
 def walkable_floors(scene: MeshScene, cell: float = 0.05, agent_radius: float = 0.18, agent_height: float = 1.5,
-                    max_climb: float = 0.2, max_slope_deg: float = 45.0) -> list[NavGrid]:
+                    max_climb: float = 0.2, max_slope_deg: float = 45.0,
+                    max_solid_height: float = 2.5) -> list[NavGrid]:
     """One `NavGrid` per floor, lowest first (module doc)."""
     lo, hi = scene.bounds
     origin = (float(lo[0]) - cell, float(lo[2]) - cell)
@@ -223,7 +225,9 @@ def walkable_floors(scene: MeshScene, cell: float = 0.05, agent_radius: float = 
         raise NavmemError(f"scene {scene.scene_id}: {shape} cells at {cell} m is too fine a grid")
     rows, cols, heights, upward = surface_heights(scene, cell, origin, shape)
     flat = upward >= math.cos(math.radians(max_slope_deg))
-    stand = _has_headroom(rows * shape[1] + cols, heights, max_climb, agent_height) & flat
+    key = rows * shape[1] + cols
+    stand = _has_headroom(key, heights, max_climb, agent_height) & flat
+    stand &= ~_inside_solid(key, heights, upward, max_climb, max_solid_height)
     labels, levels = _floor_levels(heights, stand, max_climb, agent_height)
     if not levels:
         return []
@@ -254,6 +258,25 @@ def _has_headroom(key: np.ndarray, heights: np.ndarray, max_climb: float, agent_
     lo = np.searchsorted(order, composite + max_climb, side="right")
     hi = np.searchsorted(order, composite + agent_height, side="left")
     return hi <= lo
+
+
+def _inside_solid(key: np.ndarray, heights: np.ndarray, upward: np.ndarray, max_climb: float,
+                  max_height: float) -> np.ndarray:
+    """Per surface: the next surface of its cell above `max_climb` faces up and lies within `max_height`.
+
+    Why: under a closed solid taller than the agent (a wardrobe, a fridge) the headroom test sees only
+    the solid's bottom, at floor level, and its top, out of reach; from inside a closed mesh the first
+    surface above is its top, seen from below with its outward normal up. A ceiling faces down, and a
+    storey above stands higher than `max_height`, so neither counts."""
+    base = heights.min() - 1.0
+    span = heights.max() - base + max_climb + max_height + 1.0
+    composite = key.astype(np.float64) * span + (heights - base)
+    order = np.argsort(composite, kind="stable")
+    sorted_composite = composite[order]
+    nxt = np.searchsorted(sorted_composite, composite + max_climb, side="right")
+    found = nxt < len(order)
+    above = order[np.minimum(nxt, len(order) - 1)]
+    return found & (key[above] == key) & (heights[above] - heights <= max_height) & (upward[above] > 0)
 
 
 def _floor_levels(heights: np.ndarray, stand: np.ndarray, max_climb: float, agent_height: float,

@@ -60,7 +60,10 @@ class SceneSemantics:
         return {i: o.category for i, o in self.objects.items() if i in present}
 
     def scene_objects(self) -> tuple[SceneObject, ...]:
-        """Every annotated object with faces as a scene-graph record: its faces' axis-aligned box."""
+        """Every annotated object with faces as a scene-graph record: its faces' axis-aligned box.
+
+        Its room is -1: the scene graph of a mesh scene has no room rectangles (HM3D's regions carry no
+        geometry), so an object's region stays in `SemanticObject.region`."""
         records = []
         order = np.argsort(self.mesh.instance, kind="stable")
         ids, starts = np.unique(self.mesh.instance[order], return_index=True)
@@ -73,7 +76,7 @@ class SceneSemantics:
             obj = self.objects[object_id]
             color = tuple(c / 255.0 for c in obj.color) if obj.color else (0.5, 0.5, 0.5)
             records.append(SceneObject(
-                instance_id=object_id, category=obj.category, color_name="", material_name="", room_id=obj.region,
+                instance_id=object_id, category=obj.category, color_name="", material_name="", room_id=-1,
                 position=(float(centre[0]), float(lo[1]), float(centre[2])), yaw=0.0,
                 size=tuple(float(v) for v in 2.0 * half),  # type: ignore[arg-type]
                 parts=(Box(tuple(float(v) for v in centre), tuple(float(v) for v in half), 0.0, color),)))  # type: ignore[arg-type]

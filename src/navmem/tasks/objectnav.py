@@ -41,6 +41,7 @@ from navmem.sim.base import (
     SimulatorFactory,
     heading_to_quaternion,
 )
+from navmem.sim.scenes import scene_name
 from navmem.tasks.episode import Episode, Goal
 from navmem.tasks.sampling import scenes_with_simulator
 
@@ -257,7 +258,7 @@ def sample_house(sim: Simulator, scene_id: str, per_house: int, seed: int,
             continue
         start, distance = found
         instruction, name = instruction_for(category, rng, config.synonym_share)
-        episode_id = f"{scene_id}_objectnav_{len(episodes):04d}"
+        episode_id = f"{scene_name(scene_id)}_objectnav_{len(episodes):04d}"
         episodes.append(objectnav_episode(episode_id, sim, by_category[category], start, distance,
                                           instruction, name, seed, config))
         asked.add(category)
