@@ -76,14 +76,14 @@ def test_gpu_recipes_use_the_seed_setting_and_estimate_resources():
 
 def test_chunks_hold_consecutive_steps_of_one_rollout(tmp_path):
     from navmem.data.imitation_loader import ImitationDataset
-    from navmem.train.recipes.hiermem_data import CachedReader, EpisodeChunks, HierMemDataConfig, generate_cache
+    from navmem.train.recipes.hiermem_data import CachedReader, HierMemDataConfig, episode_chunks, generate_cache
 
     root = generate_cache(HierMemDataConfig(**{**DATA, "houses": "3:4"}), 32, tmp_path / "data")
     reader = CachedReader(root)
     ids = {r["episode_id"] for r in reader.episodes}
     assert any("_n1" in i for i in ids) and any("_n1" not in i for i in ids)  # follower and noisy rollouts
     samples = ImitationDataset(reader, splits=["train"])
-    chunks = EpisodeChunks(samples, 8)
+    chunks = episode_chunks(samples, 8)
     assert chunks.num_samples() == len(samples)
     seen = set()
     for chunk in chunks.items:

@@ -37,6 +37,7 @@ from torch.utils.data import Dataset
 
 from navmem.errors import NavmemError
 from navmem.policies.astra.trainable import POLICY_NAME, AstraTrainConfig, TrainableAstra
+from navmem.train.chunks import FlattenChunks, SampleChunks, chunk_items
 from navmem.train.config import TrainConfig
 from navmem.train.recipe import DataBundle, EvalContext, Recipe, open_data_dir
 
@@ -124,46 +125,14 @@ class MixedSamples(Dataset):
         return str(row["episode_id"]), str(row["sample_id"])
 
 
-class EpisodeChunks(Dataset):
-    """Items = up to `chunk` consecutive decision samples of one episode: their memories overlap, so a
-    batch of them encodes each shared frame once (`AstraCollator`'s frame sharing)."""
-
-    def __init__(self, samples: MixedSamples, chunk: int) -> None:
-        """Group `samples` by episode, in sample-id order (the decision order), and cut into chunks."""
-        if chunk < 1:
-            raise NavmemError(f"data.chunk must be >= 1, got {chunk}")
-        self.samples = samples
-        groups: dict[str, list[tuple[str, int]]] = {}
-        for i in range(len(samples)):
-            episode, sample = samples.key_of(i)
-            groups.setdefault(episode, []).append((sample, i))
-        self.items = [[i for _, i in rows[s:s + chunk]]
-                      for _, rows in sorted((e, sorted(r)) for e, r in groups.items())
-                      for s in range(0, len(rows), chunk)]
-
-    def set_epoch(self, epoch: int) -> None:
-        """Passed on to the samples (their memory draws follow the epoch)."""
-        self.samples.set_epoch(epoch)
-
-    def __len__(self) -> int:
-        """Chunks served."""
-        return len(self.items)
-
-    def __getitem__(self, index: int) -> list[dict[str, Any]]:
-        """The chunk's samples."""
-        return [self.samples[i] for i in self.items[int(index)]]
-
-
-class ChunkCollator:
-    """Chunks -> one batch of all their samples (frames shared, see `AstraCollator`)."""
-
-    def __init__(self, collator: Any) -> None:
-        """`collator`: an `AstraCollator`."""
-        self.collator = collator
-
-    def __call__(self, chunks: list[list[dict[str, Any]]]) -> dict[str, Any]:
-        """The flattened samples, collated."""
-        return self.collator([s for c in chunks for s in c])
+def episode_chunks(samples: MixedSamples, chunk: int) -> SampleChunks:
+    """Up to `chunk` consecutive decision samples of one episode per item, in sample-id order (the
+    decision order): their memories overlap, so a batch encodes each shared frame once (`AstraCollator`)."""
+    groups: dict[str, list[tuple[str, int]]] = {}
+    for i in range(len(samples)):
+        episode, sample = samples.key_of(i)
+        groups.setdefault(episode, []).append((sample, i))
+    return SampleChunks(samples, chunk_items(groups, chunk))
 
 
 def generate_data(data: AstraDataConfig, policy: AstraTrainConfig, root: Path) -> dict[str, Path]:
@@ -215,9 +184,9 @@ def build_data(data: AstraDataConfig, policy: AstraTrainConfig, data_dir: Path |
 
     tokenizer = tiny_tokenizer() if policy.base == "tiny" else _stock_tokenizer(policy)
     sources = tuple(str(p) for p in dirs.values())
-    collate = ChunkCollator(AstraCollator(tokenizer, tokens))
-    return DataBundle(train=EpisodeChunks(train, data.chunk), collate=collate,
-                      val=EpisodeChunks(val, data.chunk) if len(val) else None, source=" + ".join(sources),
+    collate = FlattenChunks(AstraCollator(tokenizer, tokens))
+    return DataBundle(train=episode_chunks(train, data.chunk), collate=collate,
+                      val=episode_chunks(val, data.chunk) if len(val) else None, source=" + ".join(sources),
                       sources=sources)
 
 
@@ -280,22 +249,12 @@ def eval_episodes(data: AstraDataConfig, policy: AstraTrainConfig, root: Path) -
 def closed_loop(checkpoint: Path, episodes: Path, out: Path, policy: AstraTrainConfig,
                 data: AstraDataConfig) -> dict[str, Any]:
     """`navmem eval --agent vlm --checkpoint CHECKPOINT --set planner=map` on `episodes`: the headline metrics."""
-    from navmem.agents.base import AgentSpec
-    from navmem.eval.config import EvalConfig
-    from navmem.eval.runner import evaluate
     from navmem.sim.base import SimConfig
+    from navmem.train.closed_loop import closed_loop as run_closed_loop
 
-    config = EvalConfig(agent=AgentSpec("vlm", checkpoint=str(checkpoint.resolve()), options={"planner": "map"}),
-                        max_steps=data.eval_max_steps,
-                        sim=SimConfig(width=policy.frame_width, height=policy.frame_height))
-    metrics = evaluate(episodes, out, config, workers=data.eval_workers, report_samples=2)
-    if metrics is None:
-        raise NavmemError(f"{out}: the closed-loop evaluation did not finish")
-    keep = ("num_episodes", "success_rate", "success_rate_ci95", "spl", "spl_ci95", "oracle_success_rate",
-            "navigation_error", "answers")
-    summary = {k: metrics[k] for k in keep if k in metrics}
-    summary["eval_dir"] = str(out)
-    return summary
+    return run_closed_loop("vlm", checkpoint, episodes, out, data.eval_workers, options={"planner": "map"},
+                           extra=("answers",), max_steps=data.eval_max_steps,
+                           sim=SimConfig(width=policy.frame_width, height=policy.frame_height))
 
 
 def evaluate(policy: Any, ctx: EvalContext) -> dict[str, Any]:

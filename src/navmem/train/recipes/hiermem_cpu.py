@@ -30,8 +30,8 @@ from navmem.errors import NavmemError
 from navmem.policies.hiermem.trainable import POLICY_NAME, HierMemTrainConfig, TrainableHierMem, make_processor
 from navmem.train.config import TrainConfig
 from navmem.train.recipe import DataBundle, EvalContext, Recipe, open_data_dir
-from navmem.train.recipes.hiermem_data import (ChunkCollator, EpisodeChunks, HierMemDataConfig, generate_cache,
-                                               is_cache)
+from navmem.train.chunks import FlattenChunks
+from navmem.train.recipes.hiermem_data import HierMemDataConfig, episode_chunks, generate_cache, is_cache
 
 
 def build_data(data: HierMemDataConfig, policy: HierMemTrainConfig, data_dir: Path | None,
@@ -67,14 +67,14 @@ def build_data(data: HierMemDataConfig, policy: HierMemTrainConfig, data_dir: Pa
         val = ImitationDataset(reader, splits=["val_unseen"], **kw)
     except NavmemError:
         val = None  # no val_unseen house in the range: no held-out loss
-    chunks = EpisodeChunks(train, data.chunk)
+    chunks = episode_chunks(train, data.chunk)
     if data.dagger_checkpoint:
         from navmem.train.recipes.hiermem_dagger import is_dagger_rollout, repeat_for_share
 
         flags = [is_dagger_rollout(train.rows[c[0]]["episode_id"]) for c in chunks.items]
         chunks.items = repeat_for_share(chunks.items, flags, data.dagger_share)
-    return DataBundle(train=chunks, collate=ChunkCollator(processor),
-                      val=EpisodeChunks(val, data.chunk) if val is not None else None, source=" + ".join(sources),
+    return DataBundle(train=chunks, collate=FlattenChunks(processor.collate),
+                      val=episode_chunks(val, data.chunk) if val is not None else None, source=" + ".join(sources),
                       sources=sources)
 
 
@@ -120,19 +120,10 @@ def eval_episodes(data: HierMemDataConfig, root: Path) -> Path:
 
 def closed_loop(checkpoint: Path, episodes: Path, out: Path, workers: int) -> dict[str, Any]:
     """`navmem eval --agent hiermem --checkpoint CHECKPOINT` on `episodes` into `out`: the headline metrics."""
-    from navmem.agents.base import AgentSpec
-    from navmem.eval.config import EvalConfig
-    from navmem.eval.runner import evaluate
+    from navmem.train.closed_loop import closed_loop as run_closed_loop
 
-    config = EvalConfig(agent=AgentSpec("hiermem", checkpoint=str(checkpoint.resolve())))
-    metrics = evaluate(episodes, out, config, workers=workers, report_samples=2)
-    if metrics is None:
-        raise NavmemError(f"{out}: the closed-loop evaluation did not finish")
-    keep = ("num_episodes", "success_rate", "success_rate_ci95", "spl", "spl_ci95", "oracle_success_rate",
-            "navigation_error")
-    summary = {k: metrics[k] for k in keep if k in metrics}
-    summary["by_distance"] = metrics.get("aggregate", {}).get("by_distance")
-    summary["eval_dir"] = str(out)
+    summary = run_closed_loop("hiermem", checkpoint, episodes, out, workers, extra=("aggregate",))
+    summary["by_distance"] = summary.pop("aggregate", {}).get("by_distance")
     return summary
 
 

@@ -29,10 +29,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from torch.utils.data import Dataset
 
 from navmem.errors import NavmemError
 from navmem.files import atomic_write_bytes, atomic_write_json
+from navmem.train.chunks import SampleChunks, chunk_items
 
 FORMAT = 2  # 2: samples carry the auxiliary target and semantic-grid labels
 NON_STOP = (1, 2, 3)  # MOVE_FORWARD, TURN_LEFT, TURN_RIGHT: a random perturbation never stops
@@ -345,41 +345,11 @@ class CachedReader:
 
 
 # ----------------------------------------------------------------------------- serving
-class EpisodeChunks(Dataset):
-    """Items = chunks of up to `chunk` consecutive samples of one rollout and instruction source (module doc)."""
-
-    def __init__(self, samples: Any, chunk: int) -> None:
-        """`samples` an `ImitationDataset`."""
-        self.samples = samples
-        groups: dict[tuple[str, str], list[tuple[int, int]]] = {}
-        for i, row in enumerate(samples.rows):
-            source = row["sample_id"].rsplit("_", 2)[-2]  # "<episode>_<source>_<step>"
-            groups.setdefault((row["episode_id"], source), []).append((int(row["memory"][-1]), i))
-        self.items: list[list[int]] = []
-        for key in sorted(groups):
-            ordered = [i for _, i in sorted(groups[key])]
-            self.items.extend(ordered[s:s + chunk] for s in range(0, len(ordered), chunk))
-
-    def __len__(self) -> int:
-        """Chunks served."""
-        return len(self.items)
-
-    def __getitem__(self, index: int) -> list[dict[str, Any]]:
-        """The chunk's samples (see `ImitationDataset.__getitem__`)."""
-        return [self.samples[i] for i in self.items[int(index)]]
-
-    def num_samples(self) -> int:
-        """Samples over every chunk."""
-        return sum(len(c) for c in self.items)
-
-
-class ChunkCollator:
-    """Chunks -> one batch of their samples through the policy's collator (frames deduplicated)."""
-
-    def __init__(self, processor: Any) -> None:
-        """`processor` a `HierMemProcessor`."""
-        self.processor = processor
-
-    def __call__(self, chunks: list[list[dict[str, Any]]]) -> dict[str, Any]:
-        """The flattened samples, collated."""
-        return self.processor.collate([s for c in chunks for s in c])
+def episode_chunks(samples: Any, chunk: int) -> SampleChunks:
+    """Chunks of up to `chunk` consecutive samples of one rollout and instruction source (module doc);
+    `samples` an `ImitationDataset`."""
+    groups: dict[tuple[str, str], list[tuple[int, int]]] = {}
+    for i, row in enumerate(samples.rows):
+        source = row["sample_id"].rsplit("_", 2)[-2]  # "<episode>_<source>_<step>"
+        groups.setdefault((row["episode_id"], source), []).append((int(row["memory"][-1]), i))
+    return SampleChunks(samples, chunk_items(groups, chunk))
