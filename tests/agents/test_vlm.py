@@ -281,6 +281,39 @@ def test_choice_mode_reads_the_likeliest_listed_frontier(sim, episodes) -> None:
     assert len(scored) == before and target.stats["chosen"] == 0 and target._target.is_target
 
 
+@pytest.mark.parametrize("margin", [3.0, -3.0])
+def test_target_threshold_keeps_only_confident_target_answers(sim, episodes, margin: float) -> None:
+    """P(target) is the logistic of the two kind prefixes' score margin; below the threshold the target
+    answer becomes a frontier decision (the likeliest listed frontier)."""
+    from navmem.policies.astra.prompt import kind_prefix_ids
+
+    agent = build_vlm_agent(sim, seed=0, options={"rate": "4", "max_frontiers": "4", "target_threshold": "0.5",
+                                                  "min_frontier_distance": "0.3", "planner": "map"})
+    x, y = world_to_map(episodes[0].goals[0].position)
+    _script(agent, format_answer("target", x, y))
+    frontier_ids, target_ids = kind_prefix_ids(agent.tokenizer)
+    assert frontier_ids[:-1] == target_ids[:-1] and frontier_ids[-1] != target_ids[-1]
+    scored: list[list[list[int]]] = []
+
+    def score(query, continuations):
+        scored.append([list(c) for c in continuations])
+        if [list(c) for c in continuations] == [frontier_ids, target_ids]:
+            return [0.0, margin]  # log p(target) - log p(frontier) = margin
+        return [0.0 if i == 0 else -5.0 for i in range(len(continuations))]
+
+    agent.memory.score = score  # type: ignore[method-assign]
+    assert agent._target_probability(None) == pytest.approx(1.0 / (1.0 + math.exp(-margin)))
+    scored.clear()
+    obs = _first_decision(agent, sim, episodes[0])
+    assert scored[0] == [frontier_ids, target_ids]
+    if margin > 0:  # confident: the model's target stands
+        assert agent._target.is_target and agent.stats["targets_doubted"] == 0
+    else:
+        listed = agent._candidate_frontiers(obs.state)
+        assert agent.stats["targets_doubted"] == 1 and not agent._target.is_target
+        assert (agent._target.point[0], agent._target.point[2]) == pytest.approx(listed[0], abs=0.005)
+
+
 def test_map_planner_walks_to_the_edge_nearest_a_point_beyond_its_map(sim, episodes) -> None:
     agent = build_vlm_agent(sim, seed=0, options={"rate": "4", "planner": "map"})
     _script(agent, "no")

@@ -99,6 +99,7 @@ class VLMAgent:
         self.stats: dict[str, int] = {
             "steps": 0, "decisions": 0, "parsed": 0, "parse_failures": 0, "unreachable": 0, "targets_named": 0,
             "explore_steps": 0, "plan_steps": 0, "chosen": 0, "toward_unknown": 0, "look_steps": 0,
+            "targets_doubted": 0,
         }  # fmt: skip
         self.last_answer = ""
         self._reset_state()
@@ -274,6 +275,10 @@ class VLMAgent:
         self.last_answer = self.tokenizer.decode(decision.token_ids, skip_special_tokens=False)
         parsed = parse_coordinate(self.last_answer)
         self.stats["parsed" if parsed.ok else "parse_failures"] += 1
+        if parsed.ok and parsed.kind is AnswerKind.TARGET and self.config.target_threshold > 0 and (
+                self._target_probability(query) < self.config.target_threshold):
+            self.stats["targets_doubted"] += 1  # read as a frontier decision
+            parsed = self._choose_frontier(query, frontiers) if frontiers else parse_coordinate("")
         if self.config.answer_mode is AnswerMode.CHOICE and frontiers and not (
                 parsed.ok and parsed.kind is AnswerKind.TARGET):
             parsed = self._choose_frontier(query, frontiers)
@@ -290,6 +295,13 @@ class VLMAgent:
         self._no_answer = False
         self.stats["targets_named"] += int(is_target)
         self._target = _Target(point=snapped, is_target=is_target)
+
+    def _target_probability(self, query: Any) -> float:
+        """P(target kind) against the frontier kind after the query, teacher-forced (`target_threshold`)."""
+        from navmem.policies.astra.prompt import kind_prefix_ids
+
+        frontier, target = self.memory.score(query, list(kind_prefix_ids(self.tokenizer)))
+        return 0.5 * (1.0 + math.tanh((target - frontier) / 2.0))  # the logistic of the margin, overflow-free
 
     def _choose_frontier(self, query: Any, frontiers: list[tuple[float, float]]) -> Any:
         """The listed frontier whose answer the model finds likeliest (answer_mode="choice").

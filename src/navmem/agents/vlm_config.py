@@ -53,6 +53,11 @@ class VLMAgentConfig:
     min_frontier_distance: float = 0.75  # frontiers nearer than this are not offered (as in the data)
     current_views: int = 0  # at each decision turn in place, keeping this many views all around (released code: 4)
     clear_memory_per_subgoal: bool = False  # the ablation "memory cleared at every sub-task" (lifelong)
+    # a target answer stands only when the model gives the target kind at least this probability against
+    # the frontier kind (teacher-forced, `kind_prefix_ids`); below it the decision is a frontier one.
+    # 0: off, the greedy kind stands (the seed's reading). Pick it on held-out samples
+    # (scripts/astra_answers.py --kind-threshold), never on the evaluation episodes.
+    target_threshold: float = 0.0
     map: MapConfig = field(default_factory=MapConfig)
 
     def __post_init__(self) -> None:
@@ -78,6 +83,8 @@ class VLMAgentConfig:
             raise NavmemError(f"max_frontiers must be >= 0, got {self.max_frontiers}")
         if not 0 <= self.current_views <= 12:
             raise NavmemError(f"current_views must lie in 0..12 (4: the released code's), got {self.current_views}")
+        if not (math.isfinite(self.target_threshold) and 0.0 <= self.target_threshold < 1.0):
+            raise NavmemError(f"target_threshold must lie in [0, 1), got {self.target_threshold}")
         if not (math.isfinite(self.stop_margin) and self.stop_margin >= 0):
             raise NavmemError(f"stop_margin must be a finite number >= 0, got {self.stop_margin}")
 
@@ -123,6 +130,7 @@ _FIELD_PARSERS: dict[str, tuple[Callable[[str], Any], str]] = {
     "max_frontiers": (_parse_int, "an integer"),
     "min_frontier_distance": (_parse_float, "a number"),
     "clear_memory_per_subgoal": (_parse_bool, "true or false"),
+    "target_threshold": (_parse_float, "a number in [0, 1)"),
     "current_views": (_parse_int, "an integer"),
 }
 VLM_OPTIONS: tuple[str, ...] = (*_FIELD_PARSERS, "rate")

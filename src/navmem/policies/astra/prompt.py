@@ -113,6 +113,16 @@ def answer_ids(tokenizer: Any, answer: str) -> list[int]:
     return _encode(tokenizer, f"{answer}<|im_end|>")
 
 
+def kind_prefix_ids(tokenizer: Any) -> tuple[list[int], list[int]]:
+    """The frontier answer and the target answer up to the first token where they differ (the kind word):
+    what scores which kind the model means (`VLMAgentConfig.target_threshold`) and weighs it in the loss."""
+    from navmem.policies.coordinates import AnswerKind, format_answer
+
+    a, b = (answer_ids(tokenizer, format_answer(k, 0.0, 0.0)) for k in (AnswerKind.FRONTIER, AnswerKind.TARGET))
+    i = next(i for i, (x, y) in enumerate(zip(a, b)) if x != y)
+    return a[: i + 1], b[: i + 1]
+
+
 def _pose_text(pose: Pose | str) -> str:
     if isinstance(pose, str):
         return pose

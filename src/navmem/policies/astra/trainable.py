@@ -146,12 +146,10 @@ class TrainableAstra(nn.Module):
         if self._kind_ids is None:
             import torch
 
-            from navmem.policies.coordinates import AnswerKind, format_answer
+            from navmem.policies.astra.prompt import kind_prefix_ids
 
-            a, b = (self.tokenizer(format_answer(k, 0.0, 0.0), add_special_tokens=False)["input_ids"]
-                    for k in (AnswerKind.FRONTIER, AnswerKind.TARGET))
-            i = next(i for i, (x, y) in enumerate(zip(a, b)) if x != y)
-            self._kind_ids = torch.tensor([a[i], b[i]])
+            frontier, target = kind_prefix_ids(self.tokenizer)
+            self._kind_ids = torch.tensor([frontier[-1], target[-1]])
         return self._kind_ids
 
     def enable_gradient_checkpointing(self) -> None:
