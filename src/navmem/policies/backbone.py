@@ -93,12 +93,20 @@ class FrozenBackbone(nn.Module):
         self._freeze()
 
     def _freeze(self) -> None:
+        self.trainable = False
         for p in self.model.parameters():
             p.requires_grad_(False)
         self.model.eval()
 
+    def unfreeze(self) -> None:
+        """Let the weights train (gradients flow through `forward`); for random backbones only, where a
+        frozen one would be noise: a pretrained backbone stays frozen, as the seed keeps DINOv3."""
+        self.trainable = True
+        for p in self.model.parameters():
+            p.requires_grad_(True)
+
     def train(self, mode: bool = True) -> FrozenBackbone:
-        """Stay in eval mode whatever the parent asks: the backbone never trains."""
+        """Stay in eval mode whatever the parent asks (no dropout, fixed statistics), trainable or not."""
         super().train(False)
         return self
 
@@ -152,9 +160,13 @@ class FrozenBackbone(nn.Module):
         return height // self.patch_size, width // self.patch_size
 
     # ----------------------------------------------------------------------------------- forward
-    @torch.no_grad()
     def forward(self, frames: Tensor) -> Tensor:
-        """Frames (N, 3, H, W) float in [0, 1] → patch features (N, C, H // p, W // p)."""
+        """Frames (N, 3, H, W) float in [0, 1] → patch features (N, C, H // p, W // p); no graph unless
+        `unfreeze`d."""
+        with torch.set_grad_enabled(self.trainable and torch.is_grad_enabled()):
+            return self._features(frames)
+
+    def _features(self, frames: Tensor) -> Tensor:
         if frames.ndim != 4 or frames.shape[1] != 3:
             raise NavmemError(f"backbone expects frames (N, 3, H, W), got shape {tuple(frames.shape)}")
         n, _, h, w = frames.shape

@@ -118,7 +118,7 @@ def flat_keys(config: dict) -> dict[str, Any]:
 # are left out of the hash and a run saved before them still resumes.
 LATER_DEFAULTS: dict[str, dict[str, Any]] = {"train": {"epochs": 0.0, "warmup_ratio": 0.0},
                                              "data": {"current_views": 0},  # the astra recipes'
-                                             "policy": {"kind_weight": 1.0}}
+                                             "policy": {"kind_weight": 1.0, "train_backbone": False}}
 
 
 def resolve_schedule(config: TrainConfig, samples: int) -> TrainConfig:

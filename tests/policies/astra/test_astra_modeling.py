@@ -35,6 +35,29 @@ def test_wrong_frames_are_clear_errors(tok, navigator, frames_of):
         nav.segment_embeddings(prompt.input_ids, frames[:1], 0)
 
 
+def test_a_random_backbone_can_train_and_its_gradient_is_real(frames_of):
+    nav = tiny_navigator(rate=16, seed=2)
+    frames = frames_of(2, 64, 96)
+    assert not nav.backbone(frames).requires_grad  # frozen: no graph
+    nav.configure_training("full", train_vision=True, train_backbone=True)
+    assert all(p.requires_grad for p in nav.backbone.parameters())
+    weight = nav.backbone.model.embeddings.patch_embeddings.weight
+    nav.visual_tokens(frames).square().sum().backward()
+    grad = weight.grad.clone()
+    assert grad.abs().sum() > 0
+    # against a finite difference along the gradient: the backbone's weights drive the visual tokens
+    step = 1e-3 * grad / grad.norm()
+    with torch.no_grad():
+        base = nav.visual_tokens(frames).square().sum()
+        weight += step
+        moved = nav.visual_tokens(frames).square().sum()
+        weight -= step
+    assert float(moved - base) == pytest.approx(float((grad * step).sum()), rel=0.05)
+    nav.configure_training("full", train_vision=True)  # and back: frozen again
+    assert not any(p.requires_grad for p in nav.backbone.parameters())
+    assert "backbone." not in " ".join(nav.trainable_state())
+
+
 def test_what_trains():
     nav = tiny_navigator(rate=16, seed=2, lm_training="full")
     trainable = {n for n, p in nav.named_parameters() if p.requires_grad}

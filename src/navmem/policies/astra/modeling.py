@@ -15,7 +15,8 @@ text advances one per token; an image of merged grid (h, w) starting at p gets (
 `lm_logits`, so only the tokens whose logits are wanted meet the vocabulary projection.
 
 What trains (`configure_training`): the compressor always; the language model fully, via LoRA
-(peft, injected in place) or not at all; Qwen's vision tower optionally; the backbone never.
+(peft, injected in place) or not at all; Qwen's vision tower optionally; the backbone only when asked
+(`train_backbone`: for a random backbone, never the seed's pretrained one).
 `trainable_state()` is exactly that set (plus the compressor's BatchNorm statistics): what a
 checkpoint holds (`navmem.policies.astra.checkpoint`).
 """
@@ -131,8 +132,10 @@ class QwenNavigator(nn.Module):
         return cls.build(vlm, backbone, config, seed=seed + 2, tokenizer=tokenizer)
 
     # ------------------------------------------------------------------------------- training
-    def configure_training(self, lm_training: LMTraining | str = LMTraining.FULL, train_vision: bool = False) -> None:
-        """Set requires_grad: compressor always, LM per `lm_training`, vision tower if asked, backbone never."""
+    def configure_training(self, lm_training: LMTraining | str = LMTraining.FULL, train_vision: bool = False,
+                           train_backbone: bool = False) -> None:
+        """Set requires_grad: compressor always, LM per `lm_training`, vision tower if asked, the backbone
+        only if asked (the seed's is pretrained and frozen; a random tiny one frozen is noise)."""
         mode = parse_enum(LMTraining, lm_training, "lm_training")
         if self._lora and mode is not LMTraining.LORA:
             raise NavmemError("this navigator carries LoRA adapters; it can only train with lm_training='lora'")
@@ -150,6 +153,11 @@ class QwenNavigator(nn.Module):
         elif mode is LMTraining.LORA:
             for name, p in lm.named_parameters():
                 p.requires_grad_("lora_" in name)
+        if self.backbone is not None:
+            if train_backbone:
+                self.backbone.unfreeze()
+            else:
+                self.backbone._freeze()
         if train_vision:
             visual = self.vlm.model.visual
             visual.blocks.requires_grad_(True)

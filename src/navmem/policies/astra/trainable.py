@@ -6,7 +6,8 @@ settable with ``--set policy.KEY=VALUE``): the tiny random Qwen2.5-VL and DINOv3
 and ``backbone`` (``base="stock"``, paths or hub ids: the seed's setting). Its loss is the language
 model's cross-entropy on the answer tokens of `AstraCollator` batches (the prompt is masked out).
 What trains is the navigator's own rule (`QwenNavigator.configure_training`): the compressor always,
-the language model per ``lm_training``, Qwen's vision blocks with ``train_vision``, the backbone never.
+the language model per ``lm_training``, Qwen's vision blocks with ``train_vision``, the backbone with
+``train_backbone`` (off: the seed's frozen pretrained DINOv3).
 
 A training checkpoint (`RUN/checkpoints/<step>/`) holds the trainable weights and this config;
 `load_train_checkpoint` rebuilds the navigator (a tiny base is random from ``init_seed``, a stock
@@ -41,6 +42,9 @@ class AstraTrainConfig:
     frame_width: int = 352
     lm_training: str = "full"  # "full", "lora" or "frozen"
     train_vision: bool = True  # Qwen's vision blocks and merger (random in the tiny base: they must learn)
+    # the backbone too: the seed's DINOv3 is pretrained and frozen; the tiny base's is random, and frozen
+    # it hands the compressor 32 random projections of each patch (hiermem-cpu trains its tower likewise)
+    train_backbone: bool = False
     # the answer's kind word ("next" frontier / "target") weighs this many tokens in the loss: one
     # token of ~25 decides what the agent does, and a small model long answers "frontier" regardless
     kind_weight: float = 1.0
@@ -96,7 +100,7 @@ def build_navigator(config: AstraTrainConfig) -> Any:
                             train_vision=config.train_vision, base=BaseWeights(vlm=config.vlm, backbone=config.backbone))
         navigator = QwenNavigator.from_base(astra, seed=config.init_seed)
         navigator.fit_tokenizer(NavProcessor.from_pretrained(config.vlm).tokenizer)
-    navigator.configure_training(config.lm_training, config.train_vision)
+    navigator.configure_training(config.lm_training, config.train_vision, config.train_backbone)
     return navigator
 
 
@@ -157,7 +161,7 @@ class TrainableAstra(nn.Module):
         self.navigator.vlm.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
 
     def parameter_groups(self, lr: float) -> list[dict[str, Any]]:
-        """One group of every trainable parameter (the frozen backbone left out)."""
+        """One group of every trainable parameter (a frozen backbone left out)."""
         return [{"params": [p for p in self.parameters() if p.requires_grad], "lr": lr, "name": "navigator"}]
 
     def save_trainable(self, directory: Path) -> None:
