@@ -2,7 +2,9 @@
 # Issue 10 item 6: seed 000's Table 4 in shape for astra-cpu: compression 4x / 16x / 64x x memory 50 / 100
 # frames, each trained with the same budget on the same data, each evaluated on the same lifelong
 # episodes with the map planner, memory kept and memory cleared at every sub-task (the revisit SPL
-# pair). Two runs at a time, one core each. Prints the table at the end (scripts/astra_table4.py).
+# pair), 500 steps a sub-task as the lifelong baselines. Two runs at a time, one core each. Prints the
+# table at the end (scripts/astra_table4.py). Cost here: the vlm agent plays about 6 steps a second on
+# one core, so a 7-sub-task episode that finds nothing takes about 10 minutes; size EPISODES to fit.
 #
 #   scripts/astra_table4.sh OUT EPISODES DATA [MINUTES]
 #
@@ -24,7 +26,7 @@ one() {
   for clear in false true; do
     navmem eval --agent vlm --checkpoint "$name/checkpoints/latest" --set planner=map \
       --set clear_memory_per_subgoal=$clear --set max_frames="$memory" --size 352 --height 400 \
-      --episodes "$episodes" --out "$name/eval_clear_$clear" --workers 1 --max-steps 5000 > "$name.eval_$clear.log" 2>&1
+      --episodes "$episodes" --out "$name/eval_clear_$clear" --workers 1 --max-steps 5000 --max-steps-per-subgoal 500 > "$name.eval_$clear.log" 2>&1
   done
   echo "$name: $(tail -1 "$name.eval_false.log")"
 }
