@@ -102,6 +102,7 @@ class VLMAgent:
             "targets_doubted": 0,
         }  # fmt: skip
         self.last_answer = ""
+        self._kind_prefixes: list[list[int]] | None = None  # `kind_prefix_ids`, tokenised at the first use
         self._reset_state()
 
     def _reset_state(self) -> None:
@@ -275,12 +276,13 @@ class VLMAgent:
         self.last_answer = self.tokenizer.decode(decision.token_ids, skip_special_tokens=False)
         parsed = parse_coordinate(self.last_answer)
         self.stats["parsed" if parsed.ok else "parse_failures"] += 1
-        if parsed.ok and parsed.kind is AnswerKind.TARGET and self.config.target_threshold > 0 and (
-                self._target_probability(query) < self.config.target_threshold):
-            self.stats["targets_doubted"] += 1  # read as a frontier decision
-            parsed = self._choose_frontier(query, frontiers) if frontiers else parse_coordinate("")
-        if self.config.answer_mode is AnswerMode.CHOICE and frontiers and not (
-                parsed.ok and parsed.kind is AnswerKind.TARGET):
+        is_target = parsed.ok and parsed.kind is AnswerKind.TARGET
+        doubted = is_target and self.config.target_threshold > 0 and (
+            self._target_probability(query) < self.config.target_threshold)
+        if doubted:  # read as a frontier decision
+            self.stats["targets_doubted"] += 1
+            parsed = parse_coordinate("")
+        if frontiers and (doubted or (self.config.answer_mode is AnswerMode.CHOICE and not is_target)):
             parsed = self._choose_frontier(query, frontiers)
         if not parsed.ok:
             self._target = None
@@ -298,9 +300,11 @@ class VLMAgent:
 
     def _target_probability(self, query: Any) -> float:
         """P(target kind) against the frontier kind after the query, teacher-forced (`target_threshold`)."""
-        from navmem.policies.astra.prompt import kind_prefix_ids
+        if self._kind_prefixes is None:
+            from navmem.policies.astra.prompt import kind_prefix_ids
 
-        frontier, target = self.memory.score(query, list(kind_prefix_ids(self.tokenizer)))
+            self._kind_prefixes = list(kind_prefix_ids(self.tokenizer))
+        frontier, target = self.memory.score(query, self._kind_prefixes)
         return 0.5 * (1.0 + math.tanh((target - frontier) / 2.0))  # the logistic of the margin, overflow-free
 
     def _choose_frontier(self, query: Any, frontiers: list[tuple[float, float]]) -> Any:

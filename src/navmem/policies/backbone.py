@@ -90,9 +90,10 @@ class FrozenBackbone(nn.Module):
         # Persistent=False: normalisation is configuration, saved in backbone.json, not weights.
         self.register_buffer("image_mean", torch.tensor(image_mean).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("image_std", torch.tensor(image_std).view(1, 3, 1, 1), persistent=False)
-        self._freeze()
+        self.freeze()
 
-    def _freeze(self) -> None:
+    def freeze(self) -> None:
+        """No weight trains and `forward` builds no graph (the default: the seed keeps its backbone frozen)."""
         self.trainable = False
         for p in self.model.parameters():
             p.requires_grad_(False)

@@ -97,7 +97,7 @@ class MeshRenderer:
         self._closed = False
         with self._ctx:
             self._setup(scene, config)
-            self._semantic_groups = self._upload(semantic) if semantic is not None else []
+            self._semantic_groups = self._upload(semantic, textured=False) if semantic is not None else []
 
     def _setup(self, scene: MeshScene, config: SimConfig) -> None:
         import moderngl
@@ -123,11 +123,13 @@ class MeshRenderer:
         self._fbo.viewport = (0, 0, w, h)
         self._id_raw = np.empty((h, w), dtype=np.int32)
 
-    def _upload(self, scene: MeshScene) -> list:
-        """One (vbo, vao, texture) draw group per texture of `scene`."""
+    def _upload(self, scene: MeshScene, textured: bool = True) -> list:
+        """One (vbo, vao, texture) draw group per texture of `scene`; untextured, one group of every face
+        (the semantic pass keeps only the id buffer, so its code-colour textures need not reach the GPU)."""
         ctx, groups = self._ctx, []
-        for material in np.unique(scene.material):
-            records = vertex_records(scene, scene.material == material)
+        materials = scene.material if textured else np.full(len(scene.material), -1)
+        for material in np.unique(materials):
+            records = vertex_records(scene, materials == material)
             vbo = ctx.buffer(records.tobytes())
             vao = ctx.vertex_array(self._prog, [(vbo, "3f 3f 2f 3f 1i", "in_pos", "in_normal", "in_uv", "in_color",
                                                  "in_id")])

@@ -154,10 +154,7 @@ class QwenNavigator(nn.Module):
             for name, p in lm.named_parameters():
                 p.requires_grad_("lora_" in name)
         if self.backbone is not None:
-            if train_backbone:
-                self.backbone.unfreeze()
-            else:
-                self.backbone._freeze()
+            self.backbone.unfreeze() if train_backbone else self.backbone.freeze()
         if train_vision:
             visual = self.vlm.model.visual
             visual.blocks.requires_grad_(True)
