@@ -116,6 +116,21 @@ def test_bad_frame_sizes_and_settings_are_refused():
         AstraTrainConfig(base="huge")
     with pytest.raises(NavmemError, match="lifelong_memory_lengths"):
         AstraDataConfig(lifelong_memory_lengths="fifty")
+    for bad in (0.0, 1.0, float("nan")):
+        with pytest.raises(NavmemError, match="data.min_target_fraction must lie in"):
+            AstraDataConfig(min_target_fraction=bad)
+
+
+def test_min_target_fraction_reaches_both_pipelines(trained):
+    """The recipe's seen-target fraction is what both pipelines generate with (default: their own 0.004)."""
+    from navmem.data.store import open_dataset
+    from navmem.train.recipes.astra_cpu import AstraDataConfig, pipeline_configs
+
+    for name in ("frontier", "lifelong"):
+        assert open_dataset(trained / "data" / name).info["config"]["min_target_fraction"] == 0.004
+    recipe = small_recipe()
+    configs = pipeline_configs(AstraDataConfig(min_target_fraction=0.02), recipe.policy)
+    assert [(name, config.min_target_fraction) for name, _, config in configs] == [("frontier", 0.02), ("lifelong", 0.02)]
 
 
 def test_memory_cleared_per_subgoal_keeps_only_the_current_subgoals_frames(trained):

@@ -117,7 +117,7 @@ def flat_keys(config: dict) -> dict[str, Any]:
 # Keys added after runs were written with this loop: at these values they change nothing, so they
 # are left out of the hash and a run saved before them still resumes.
 LATER_DEFAULTS: dict[str, dict[str, Any]] = {"train": {"epochs": 0.0, "warmup_ratio": 0.0},
-                                             "data": {"current_views": 0},  # the astra recipes'
+                                             "data": {"current_views": 0, "min_target_fraction": 0.004},  # the astra recipes'
                                              "policy": {"kind_weight": 1.0, "train_backbone": False}}
 
 

@@ -28,6 +28,7 @@ of answers that parsed go to RUN/eval.json (the full run under RUN/eval/closed_l
 
 from __future__ import annotations
 
+import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -58,6 +59,8 @@ class AstraDataConfig:
     bank_every: int = 4  # one memory frame every k steps
     max_frontiers: int = 6  # candidate frontiers listed in the question (0: none)
     current_views: int = 0  # views all around each decision pose after the memory (released code: 4); 0 = none
+    # Share of a frame's pixels at which a target counts as seen (the label turns to "target"); both pipelines.
+    min_target_fraction: float = 0.004
     workers: int = 2  # generation workers
     seed: int = 0
     eval_houses: str = "0:100"
@@ -74,6 +77,8 @@ class AstraDataConfig:
             raise NavmemError("data: memory, bank_every and workers must be >= 1, max_frontiers >= 0")
         if not 0 <= self.current_views <= 12:
             raise NavmemError(f"data.current_views must lie in 0..12 (4: the released code's), got {self.current_views}")
+        if not (math.isfinite(self.min_target_fraction) and 0.0 < self.min_target_fraction < 1.0):
+            raise NavmemError(f"data.min_target_fraction must lie in (0, 1), got {self.min_target_fraction}")
         self.memory_lengths()
 
     def memory_lengths(self) -> tuple[int, ...]:
@@ -135,23 +140,30 @@ def episode_chunks(samples: MixedSamples, chunk: int) -> SampleChunks:
     return SampleChunks(samples, chunk_items(groups, chunk))
 
 
-def generate_data(data: AstraDataConfig, policy: AstraTrainConfig, root: Path) -> dict[str, Path]:
-    """The frontier and lifelong datasets of `data` under `root` (made or finished now), at the policy's frame size."""
-    from navmem.cli.generate import parse_houses
+def pipeline_configs(data: AstraDataConfig, policy: AstraTrainConfig) -> tuple[tuple[str, str, Any], ...]:
+    """(pipeline, house range, its generation config) for the frontier and lifelong data of `data`."""
     from navmem.data.frontier import FrontierConfig
-    from navmem.data.generation import generate_dataset
     from navmem.data.lifelong import LifelongConfig
 
     height, width = policy.frame_size
-    made = {}
-    jobs = (
+    return (
         ("frontier", data.houses, FrontierConfig(seed=data.seed, episodes_per_house=data.frontier_episodes_per_house,
-                                                  size=width, height=height, current_views=data.current_views)),
+                                                  size=width, height=height, current_views=data.current_views,
+                                                  min_target_fraction=data.min_target_fraction)),
         ("lifelong", data.lifelong_houses, LifelongConfig(
             seed=data.seed, episodes_per_house=data.lifelong_episodes_per_house, size=width, height=height,
-            memory_lengths=data.memory_lengths(), min_subtasks=3, max_subtasks=5, current_views=data.current_views)),
+            memory_lengths=data.memory_lengths(), min_subtasks=3, max_subtasks=5, current_views=data.current_views,
+            min_target_fraction=data.min_target_fraction)),
     )
-    for name, houses, config in jobs:
+
+
+def generate_data(data: AstraDataConfig, policy: AstraTrainConfig, root: Path) -> dict[str, Path]:
+    """The frontier and lifelong datasets of `data` under `root` (made or finished now), at the policy's frame size."""
+    from navmem.cli.generate import parse_houses
+    from navmem.data.generation import generate_dataset
+
+    made = {}
+    for name, houses, config in pipeline_configs(data, policy):
         out = root / name
         summary = generate_dataset(name, parse_houses(houses), config, out, workers=data.workers, progress=False,
                                    log=lambda m: print(m, file=sys.stderr, flush=True))
