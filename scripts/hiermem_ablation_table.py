@@ -13,13 +13,24 @@ ROWS = [
     ("no_cv", "HM + TSE, VLMB data without cross-validation", "data.cross_validate=false"),
 ]
 root = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(".")
-print("| setting | SR [95%] | SPL | oracle SR | `--set` |")
-print("| --- | --- | --- | --- | --- |")
+
+
+def last_val_loss(run: Path) -> str:
+    """The run's last held-out loss (metrics.jsonl), or '-'."""
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if "val_loss" in line] \
+        if (run / "metrics.jsonl").is_file() else []
+    return f"{rows[-1]['val_loss']:.3f}" if rows else "-"
+
+
+print("| setting | SR [95%] | SPL [95%] | oracle SR | held-out loss | `--set` |")
+print("| --- | --- | --- | --- | --- | --- |")
 for name, label, sets in ROWS:
     m = root / name / "eval_a1" / "metrics.json"
     if not m.is_file():
-        print(f"| {label} | (not run) | | | `{sets}` |")
+        print(f"| {label} | (not run) | | | | `{sets}` |")
         continue
     d = json.loads(m.read_text())
     lo, hi = d["success_rate_ci95"]
-    print(f"| {label} | {d['success_rate']:.3f} [{lo:.3f}, {hi:.3f}] | {d['spl']:.3f} | {d['oracle_success_rate']:.3f} | `{sets}` |")
+    slo, shi = d["spl_ci95"]
+    print(f"| {label} | {d['success_rate']:.3f} [{lo:.3f}, {hi:.3f}] | {d['spl']:.3f} [{slo:.3f}, {shi:.3f}] "
+          f"| {d['oracle_success_rate']:.3f} | {last_val_loss(root / name)} | `{sets}` |")
