@@ -253,3 +253,18 @@ def test_kind_weight_weighs_the_kind_word_and_is_the_plain_loss_at_one(trained):
     assert any("next" in t for t in texts) and any("target" in t for t in texts)
     with pytest.raises(NavmemError, match="kind_weight"):
         AstraTrainConfig(kind_weight=0.0)
+
+
+def test_runs_from_before_the_later_settings_keep_their_hash():
+    """A run config written before data.current_views / min_target_fraction and policy.kind_weight /
+    train_backbone existed hashes as today's defaults do, so such a run resumes; a changed value does not."""
+    from navmem.train.config import config_hash, run_config
+    from navmem.train.recipe import resolve_recipe
+
+    recipe = resolve_recipe("astra-cpu")
+    config = run_config(recipe.sections())
+    old = {name: {k: v for k, v in section.items() if k not in recipe.later_defaults.get(name, {})}
+           if isinstance(section, dict) else section for name, section in config.items()}
+    assert old != config and config_hash(old, recipe.later_defaults) == config_hash(config, recipe.later_defaults)
+    changed = {**config, "data": {**config["data"], "min_target_fraction": 0.02}}
+    assert config_hash(changed, recipe.later_defaults) != config_hash(config, recipe.later_defaults)

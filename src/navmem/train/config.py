@@ -116,9 +116,9 @@ def flat_keys(config: dict) -> dict[str, Any]:
 
 # Keys added after runs were written with this loop: at these values they change nothing, so they
 # are left out of the hash and a run saved before them still resumes.
-LATER_DEFAULTS: dict[str, dict[str, Any]] = {"train": {"epochs": 0.0, "warmup_ratio": 0.0},
-                                             "data": {"current_views": 0, "min_target_fraction": 0.004},  # the astra recipes'
-                                             "policy": {"kind_weight": 1.0, "train_backbone": False}}
+# Settings added after runs existed, at the values those runs had: left out of the hash at these values, so
+# that an old run resumes. The loop's own; a recipe adds its sections' (`Recipe.later_defaults`).
+LATER_DEFAULTS: dict[str, dict[str, Any]] = {"train": {"epochs": 0.0, "warmup_ratio": 0.0}}
 
 
 def resolve_schedule(config: TrainConfig, samples: int) -> TrainConfig:
@@ -132,9 +132,12 @@ def resolve_schedule(config: TrainConfig, samples: int) -> TrainConfig:
     return dataclasses.replace(config, steps=steps, warmup_steps=warmup)
 
 
-def config_hash(config: dict) -> str:
-    """sha256 of the canonical JSON of a run config (sorted keys, no whitespace; `LATER_DEFAULTS` left out)."""
-    trimmed = {name: ({k: v for k, v in section.items() if LATER_DEFAULTS.get(name, {}).get(k, object()) != v}
+def config_hash(config: dict, later_defaults: dict[str, dict[str, Any]] | None = None) -> str:
+    """sha256 of the canonical JSON of a run config (sorted keys, no whitespace), settings at their
+    `LATER_DEFAULTS` (and `later_defaults`, a recipe's) values left out."""
+    later = {name: {**LATER_DEFAULTS.get(name, {}), **(later_defaults or {}).get(name, {})}
+             for name in set(LATER_DEFAULTS) | set(later_defaults or {})}
+    trimmed = {name: ({k: v for k, v in section.items() if later.get(name, {}).get(k, object()) != v}
                       if isinstance(section, dict) else section) for name, section in config.items()}
     text = json.dumps(trimmed, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()

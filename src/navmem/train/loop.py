@@ -85,7 +85,7 @@ def check_resume(recipe: Recipe, out: Path, config: dict) -> ckpt.CheckpointInfo
         return None
     info = ckpt.read_checkpoint(latest)
     ckpt.check_policy_name(info, recipe.policy_name)
-    if info.manifest.get("config_hash") != config_hash(config):
+    if info.manifest.get("config_hash") != config_hash(config, recipe.later_defaults):
         saved = ckpt.read_json(info.path / "config.json")
         diff = config_diff(saved, config) or ["(the saved config.json does not match its hash)"]
         raise NavmemError(f"{out} was trained with another config; it differs in {'; '.join(diff)}. Rerun with "
@@ -161,7 +161,7 @@ def train(recipe: Recipe, out: str | Path, data_dir: str | Path | None = None, m
         raise NavmemError(f"--out {out}: exists and is not a directory")
     cfg = recipe.train
     config = run_config(recipe.sections())
-    digest = config_hash(config)
+    digest = config_hash(config, recipe.later_defaults)
     resume = check_resume(recipe, out, config)
     if cfg.deterministic and torch.cuda.is_available():
         os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")

@@ -12,7 +12,7 @@ from __future__ import annotations
 import importlib
 import importlib.util
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -74,6 +74,8 @@ class Recipe:
     data: Any  # the data builder's dataclass config
     train: TrainConfig
     evaluate: Callable[[Any, EvalContext], dict] | None = None
+    # policy/data settings added after runs of this recipe existed, at those runs' values (`config_hash`)
+    later_defaults: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def sections(self) -> dict[str, Any]:
         """The three config sections, keyed as on the command line."""

@@ -284,6 +284,10 @@ def evaluate(policy: Any, ctx: EvalContext) -> dict[str, Any]:
     return out
 
 
+# Settings added after the first astra-cpu runs (A1-A3), at their values then: those runs still resume.
+LATER_DEFAULTS = {"data": {"current_views": 0, "min_target_fraction": 0.004},
+                  "policy": {"kind_weight": 1.0, "train_backbone": False}}
+
 RECIPE = Recipe(
     name="astra-cpu",
     summary="the compressed-memory navigator, tiny configs, 400x352 frames at 16x (12 tokens), <= 30 min on 2 CPU cores",
@@ -297,4 +301,5 @@ RECIPE = Recipe(
     train=TrainConfig(steps=900, batch_size=1, lr=1e-3, weight_decay=0.01, warmup_steps=100, min_lr_ratio=0.05,
                       clip_norm=1.0, checkpoint_every=500, keep_checkpoints=2, eval_every=500, eval_batches=8),
     evaluate=evaluate,
+    later_defaults=LATER_DEFAULTS,
 )
