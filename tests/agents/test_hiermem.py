@@ -97,3 +97,27 @@ def test_bad_options_and_order_are_clear_errors(sim, episodes, tmp_path) -> None
     obs.subgoal = 4
     with pytest.raises(NavmemError, match="sub-goal 4 out of range"):
         agent.act(obs)
+
+
+def test_stop_threshold_stops_when_p_stop_reaches_it_else_the_likeliest_move(sim, episodes, tmp_path) -> None:
+    """Against the softmax of the same logits: STOP iff P(stop) >= T, otherwise the argmax over the three moves."""
+    import torch
+
+    from navmem.policies.hiermem.checkpoint import save_checkpoint
+
+    plain = build_hiermem_agent(sim, seed=2, checkpoint=None, options={})
+    save_checkpoint(plain.policy, tmp_path / "ckpt")
+    _run(plain, sim, episodes[0], 6)
+    probs = plain.last_logits.float().softmax(-1)
+    p_stop = float(probs[Action.STOP])
+    best_move = Action(int(torch.argmax(probs[1:])) + 1)
+    for threshold, expected in ((p_stop, Action.STOP), (min(1.0, p_stop * 1.01 + 1e-6), best_move)):
+        agent = build_hiermem_agent(sim, seed=0, checkpoint=str(tmp_path / "ckpt"),
+                                    options={"stop_threshold": repr(threshold)})  # fmt: skip
+        assert agent._choose(plain.last_logits) == expected
+    # a threshold above every P(stop) never stops; the rest of the choice is the plain argmax's whenever it moves
+    never = build_hiermem_agent(sim, seed=2, checkpoint=None, options={"stop_threshold": "1"})
+    assert Action.STOP not in _run(never, sim, episodes[0], 6)
+    for bad in ("0", "1.5", "nan", "half"):
+        with pytest.raises(NavmemError, match="stop_threshold must"):
+            build_hiermem_agent(sim, 0, None, {"stop_threshold": bad})

@@ -3,6 +3,11 @@
 Every step the agent feeds `obs.rgb` to a `HierMemState` (one vision-tower call; the short-term
 window slides, the long-term slots update from cached features, the instruction's prefix stays
 cached) and returns the argmax of the four action logits — deterministic, nothing generated or parsed.
+With `stop_threshold` T the agent stops as soon as P(stop) >= T and otherwise takes the likeliest move:
+STOP is the rarest label (about 8 % of the follower's), so a policy that ranks the goal's states
+above the rest can still leave P(stop) below the argmax's bar everywhere and never stop. T is
+calibrated on held-out samples of houses outside the evaluation's, never on its episodes
+(`scripts/hiermem_stop_threshold.py`).
 Multi-step episodes keep the memory across sub-goals: a new sub-goal's instruction (its own, or the
 episode's when it has none) only rebuilds the prefix cache.
 
@@ -14,6 +19,7 @@ policy without one.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -21,18 +27,22 @@ from navmem.agents.base import Agent, GoalSpec
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, Observation
 
-OPTIONS = ("device", "window", "long_term", "image_size")  # the last three only for the tiny policy
+OPTIONS = ("device", "stop_threshold", "window", "long_term", "image_size")  # the last three only for the tiny policy
 
 
 class HierMemAgent:
     """A `HierMemPolicy` behind the Agent protocol (see module doc)."""
 
-    def __init__(self, policy: Any, seed: int = 0) -> None:
-        """`policy` in eval mode; `seed` is kept for the factory's signature (argmax needs none)."""
+    def __init__(self, policy: Any, seed: int = 0, stop_threshold: float | None = None) -> None:
+        """`policy` in eval mode; `seed` is kept for the factory's signature (argmax needs none);
+        `stop_threshold`: stop when P(stop) reaches it (module doc), None for the plain argmax."""
         from navmem.policies.hiermem.streaming import HierMemState
 
+        if stop_threshold is not None and not (math.isfinite(stop_threshold) and 0.0 < stop_threshold <= 1.0):
+            raise NavmemError(f"hiermem agent: stop_threshold must lie in (0, 1], got {stop_threshold}")
         self.policy = policy.eval()
         self.seed = int(seed)
+        self.stop_threshold = stop_threshold
         self.state = HierMemState(self.policy)
         self.goal: GoalSpec | None = None
         self._subgoal = -1
@@ -65,7 +75,18 @@ class HierMemAgent:
         logits = self.state.step(obs.rgb)
         self.last_logits = logits
         self.stats["steps"] += 1
-        return Action(int(logits.argmax()))
+        return self._choose(logits)
+
+    def _choose(self, logits: Any) -> Action:
+        """The argmax, or with a stop threshold: STOP when P(stop) reaches it, else the likeliest move."""
+        if self.stop_threshold is None:
+            return Action(int(logits.argmax()))
+        probs = logits.float().softmax(-1)
+        if float(probs[Action.STOP]) >= self.stop_threshold:
+            return Action.STOP
+        moves = probs.clone()
+        moves[Action.STOP] = -1.0
+        return Action(int(moves.argmax()))
 
     def _instruction(self, index: int, fallback: str) -> str:
         assert self.goal is not None
@@ -76,14 +97,16 @@ def build_hiermem_agent(sim: Any, seed: int = 0, checkpoint: str | None = None,
                         options: Mapping[str, str] | None = None) -> Agent:  # fmt: skip
     """The agent from a hiermem checkpoint directory, or the tiny random policy (seeded) without one.
 
-    `options` (strings, as the CLI passes them): `device` ("cpu", "cuda", ...); for the tiny policy
-    also `window`, `long_term` and `image_size`. `sim` is not needed: the policy sees only frames.
+    `options` (strings, as the CLI passes them): `device` ("cpu", "cuda", ...), `stop_threshold` (module
+    doc); for the tiny policy also `window`, `long_term` and `image_size`. `sim` is not needed: the
+    policy sees only frames.
     """
     opts = dict(options or {})
     unknown = sorted(set(opts) - set(OPTIONS))
     if unknown:
         raise NavmemError(f"hiermem agent: unknown option {unknown[0]!r}; options are {', '.join(OPTIONS)}")
     device = opts.pop("device", "cpu")
+    stop_threshold = _stop_threshold(opts.pop("stop_threshold", None))
     if checkpoint is not None:
         if opts:
             raise NavmemError(f"hiermem agent: option {sorted(opts)[0]!r} applies only without a checkpoint")
@@ -108,4 +131,17 @@ def build_hiermem_agent(sim: Any, seed: int = 0, checkpoint: str | None = None,
                 raise NavmemError(f"hiermem agent: option {key} must be an integer, got {raw!r}") from None
         config = HierMemConfig(window=ints["window"], long_term=ints["long_term"], frame_size=ints["image_size"])
         policy = tiny_policy(config, seed=int(seed), image_size=ints["image_size"]).to(device)
-    return HierMemAgent(policy, seed=seed)
+    return HierMemAgent(policy, seed=seed, stop_threshold=stop_threshold)
+
+
+def _stop_threshold(raw: str | None) -> float | None:
+    """The `stop_threshold` option: a probability in (0, 1], or None when absent."""
+    if raw is None:
+        return None
+    try:
+        value = float(raw)
+    except ValueError:
+        raise NavmemError(f"hiermem agent: option stop_threshold must be a number in (0, 1], got {raw!r}") from None
+    if not (math.isfinite(value) and 0.0 < value <= 1.0):
+        raise NavmemError(f"hiermem agent: option stop_threshold must lie in (0, 1], got {raw!r}")
+    return value
