@@ -22,15 +22,22 @@ def last_val_loss(run: Path) -> str:
     return f"{rows[-1]['val_loss']:.3f}" if rows else "-"
 
 
-print("| setting | SR [95%] | SPL [95%] | oracle SR | held-out loss | `--set` |")
-print("| --- | --- | --- | --- | --- | --- |")
+def stop_threshold(evaluation: Path) -> str:
+    """The evaluation's calibrated stop threshold (its run.json's agent options), or 'argmax'."""
+    run = evaluation / "run.json"
+    options = json.loads(run.read_text()).get("options", {}) if run.is_file() else {}
+    return options.get("stop_threshold", "argmax")
+
+
+print("| setting | SR [95%] | SPL [95%] | oracle SR | stop threshold | held-out loss | `--set` |")
+print("| --- | --- | --- | --- | --- | --- | --- |")
 for name, label, sets in ROWS:
     m = root / name / "eval_a1" / "metrics.json"
     if not m.is_file():
-        print(f"| {label} | (not run) | | | | `{sets}` |")
+        print(f"| {label} | (not run) | | | | | `{sets}` |")
         continue
     d = json.loads(m.read_text())
     lo, hi = d["success_rate_ci95"]
     slo, shi = d["spl_ci95"]
     print(f"| {label} | {d['success_rate']:.3f} [{lo:.3f}, {hi:.3f}] | {d['spl']:.3f} [{slo:.3f}, {shi:.3f}] "
-          f"| {d['oracle_success_rate']:.3f} | {last_val_loss(root / name)} | `{sets}` |")
+          f"| {d['oracle_success_rate']:.3f} | {stop_threshold(m.parent)} | {last_val_loss(root / name)} | `{sets}` |")
