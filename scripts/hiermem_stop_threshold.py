@@ -7,9 +7,7 @@ rollouts of DATA (the follower's, and the perturbed ones the recipe serves) in h
 --exclude-houses, which should hold the evaluation's houses (the README's A.1 set: 0:100), so
 that nothing of the evaluation is seen. Prints P(stop)'s rank separation (AUC), the precision and
 recall of "P(stop) >= T" against the STOP labels for a range of T, and, as the last line, a JSON
-object with the threshold of the best F1 (recall weighs as much as precision: a state just before
-the follower's STOP is labelled a move but lies inside the goal's radius, so the labels understate
-the precision a closed-loop stop has). Pass it as `navmem eval --agent hiermem --set stop_threshold=T`.
+object with the threshold of the best F1 (`navmem.policies.hiermem.calibration`). Pass it as `navmem eval --agent hiermem --set stop_threshold=T`.
 """
 
 from __future__ import annotations
@@ -28,10 +26,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--chunks", type=int, default=200, help="held-out chunks read, spread over the split")
     args = parser.parse_args(argv)
 
-    import numpy as np
     import torch
 
     from navmem.cli.episodes import parse_house_range
+    from navmem.policies.hiermem.calibration import best_threshold, rank_auc, threshold_table
     from navmem.policies.hiermem.trainable import HierMemTrainConfig, load_train_checkpoint
     from navmem.train.recipes.hiermem_cpu import build_data
     from navmem.train.recipes.hiermem_data import HierMemDataConfig
@@ -61,19 +59,15 @@ def main(argv: list[str] | None = None) -> int:
     p, y = torch.cat(probs).numpy(), torch.cat(labels).numpy()
     houses = sorted({_house(bundle.val, i) for i in items})
     print(f"{len(y)} held-out samples ({int(y.sum())} STOP) from {len(items)} chunks of {len(houses)} val_unseen "
-          f"houses outside {args.exclude_houses}; AUC of P(stop) {_auc(p, y):.3f}")
+          f"houses outside {args.exclude_houses}; AUC of P(stop) {rank_auc(p, y):.3f}")
     print("| T | stops | precision | recall | F1 |")
     print("| --- | --- | --- | --- | --- |")
-    best = (0.0, 0.5)
-    for t in np.round(np.arange(0.05, 0.96, 0.05), 2):
-        pred = p >= t
-        tp = int((pred & y).sum())
-        precision, recall = tp / max(int(pred.sum()), 1), tp / max(int(y.sum()), 1)
-        f1 = 2 * precision * recall / max(precision + recall, 1e-12)
-        print(f"| {t:.2f} | {int(pred.sum())} | {precision:.3f} | {recall:.3f} | {f1:.3f} |")
-        if f1 > best[0]:
-            best = (f1, float(t))
-    print(json.dumps({"stop_threshold": best[1], "f1": round(best[0], 4), "samples": len(y), "stops": int(y.sum())}))
+    rows = threshold_table(p, y)
+    for r in rows:
+        print(f"| {r.threshold:.2f} | {r.stops} | {r.precision:.3f} | {r.recall:.3f} | {r.f1:.3f} |")
+    best = best_threshold(rows)
+    print(json.dumps({"stop_threshold": best.threshold, "f1": round(best.f1, 4), "samples": len(y),
+                      "stops": int(y.sum())}))
     return 0
 
 
@@ -81,16 +75,6 @@ def _house(chunks, index: int) -> int:
     """The house seed of a held-out chunk (its first sample's episode id, house_NNNNN_...)."""
     episode = chunks.samples.rows[chunks.items[index][0]]["episode_id"]
     return int(episode.split("_")[1])
-
-
-def _auc(p, y) -> float:
-    """Probability that a STOP sample's P(stop) ranks above a non-STOP one's (Mann-Whitney; ties are rare)."""
-    import numpy as np
-
-    ranks = np.empty(len(p))
-    ranks[np.argsort(p, kind="stable")] = np.arange(1, len(p) + 1)
-    pos, neg = int(y.sum()), int((~y).sum())
-    return float((ranks[y].sum() - pos * (pos + 1) / 2) / max(pos * neg, 1))
 
 
 if __name__ == "__main__":
