@@ -335,6 +335,10 @@ def test_scene_seed_keeps_house_seeds_and_hashes_other_ids() -> None:
 
     assert [scene_seed(scene_id_for_seed(s)) for s in (0, 7, 123456)] == [0, 7, 123456]
     assert scene_seed("mesh_kitchen") == zlib.crc32(b"mesh_kitchen")  # any backend's id gets a fixed key
+    # a scene file keys on its name (and a floor plan's cell size), not on the folder it was read from
+    assert scene_seed("/tmp/a/room.glb") == scene_seed("/mnt/b/room.glb") == scene_seed("room.glb") \
+        == zlib.crc32(b"room.glb")
+    assert scene_seed("/x/map.npy@0.05") == scene_seed("map.npy@0.05") != scene_seed("/x/map.npy@0.1")
     assert split_of("house_00004") == split_of(4) == "val_unseen" and split_of("house_00003") == "train"
     with pytest.raises(NavmemError, match="scene id must be a non-empty string"):
         scene_seed("")

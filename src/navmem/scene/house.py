@@ -166,10 +166,13 @@ def scene_id_for_seed(seed: int) -> str:
 
 
 def scene_seed(scene_id: str) -> int:
-    """The integer that seeds a scene's sampling: a navmem house's seed, else a stable hash of the id.
+    """The integer that seeds a scene's sampling: a navmem house's seed, else a stable hash of the id's
+    last path component (a scene file's name, with a floor plan's cell size).
 
     Samplers draw from `default_rng([seed, scene_seed(scene_id)])`, so a house's episodes stay what
-    they were when houses were named by seed, and any other backend's scenes get a fixed key too.
+    they were when houses were named by seed, and any other backend's scenes get a fixed key too. Only
+    the file's name is hashed, not its folder, so the same scene sampled from another checkout, mount
+    or temporary directory gives the same episodes.
     """
     if not isinstance(scene_id, str) or not scene_id:
         raise NavmemError(f"scene id must be a non-empty string, got {scene_id!r}")
@@ -177,7 +180,7 @@ def scene_seed(scene_id: str) -> int:
     rest = scene_id[len(prefix):]
     if scene_id.startswith(prefix) and rest.isdigit() and rest.isascii():
         return int(rest)
-    return zlib.crc32(scene_id.encode("utf-8"))
+    return zlib.crc32(scene_id.replace("\\", "/").rstrip("/").rsplit("/", 1)[-1].encode("utf-8"))
 
 
 def seed_from_scene_id(scene_id: str) -> int:
