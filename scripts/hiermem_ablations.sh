@@ -28,7 +28,7 @@ one() {
   for a in "$@"; do [[ $a == data.cross_validate=false ]] && with=(); done
   navmem train hiermem-cpu --out "$name" "${with[@]}" --set train.steps="$steps" --set data.eval_per_house=0 \
     "$@" > "$name.train.log" 2>&1 || return 1
-  local source=${data:-$name/data}; [ ${#with[@]} -eq 0 ] && source=$name/data
+  local source=$name/data; [ ${#with[@]} -gt 0 ] && source=$data  # what the run trained on
   python "$here/hiermem_stop_threshold.py" "$name/checkpoints/latest" "$source" --exclude-houses "$exclude" \
     > "$name.stop.log" 2>&1 || return 1
   threshold=$(tail -1 "$name.stop.log" | python -c "import json, sys; print(json.load(sys.stdin)['stop_threshold'])")

@@ -7,7 +7,8 @@ rollouts of DATA (the follower's, and the perturbed ones the recipe serves) in h
 --exclude-houses, which should hold the evaluation's houses (the README's A.1 set: 0:100), so
 that nothing of the evaluation is seen. Prints P(stop)'s rank separation (AUC), the precision and
 recall of "P(stop) >= T" against the STOP labels for a range of T, and, as the last line, a JSON
-object with the threshold of the best F1 (`navmem.policies.hiermem.calibration`). Pass it as `navmem eval --agent hiermem --set stop_threshold=T`.
+object with the threshold of the best F1 (`navmem.policies.hiermem.calibration`). Pass it as
+`navmem eval --agent hiermem --set stop_threshold=T`.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     config = json.loads((args.checkpoint / "config.json").read_text())
     data = HierMemDataConfig(**{**config["data"], "dagger_checkpoint": ""})  # the base data's held-out split
     policy_config = HierMemTrainConfig(**config["policy"])
+    # DATA is read as it is; with no DAgger round nothing is generated, so no cache directory is used
     bundle = build_data(data, policy_config, args.data, Path("/nonexistent-cache"))
     if bundle.val is None:
         print(f"{args.data}: no val_unseen samples", file=sys.stderr)

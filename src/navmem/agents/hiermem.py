@@ -38,8 +38,8 @@ class HierMemAgent:
         `stop_threshold`: stop when P(stop) reaches it (module doc), None for the plain argmax."""
         from navmem.policies.hiermem.streaming import HierMemState
 
-        if stop_threshold is not None and not (math.isfinite(stop_threshold) and 0.0 < stop_threshold <= 1.0):
-            raise NavmemError(f"hiermem agent: stop_threshold must lie in (0, 1], got {stop_threshold}")
+        if stop_threshold is not None:
+            _check_stop_threshold(stop_threshold)
         self.policy = policy.eval()
         self.seed = int(seed)
         self.stop_threshold = stop_threshold
@@ -84,9 +84,7 @@ class HierMemAgent:
         probs = logits.float().softmax(-1)
         if float(probs[Action.STOP]) >= self.stop_threshold:
             return Action.STOP
-        moves = probs.clone()
-        moves[Action.STOP] = -1.0
-        return Action(int(moves.argmax()))
+        return Action(int(probs[Action.STOP + 1:].argmax()) + Action.STOP + 1)  # the moves follow STOP
 
     def _instruction(self, index: int, fallback: str) -> str:
         assert self.goal is not None
@@ -135,13 +133,17 @@ def build_hiermem_agent(sim: Any, seed: int = 0, checkpoint: str | None = None,
 
 
 def _stop_threshold(raw: str | None) -> float | None:
-    """The `stop_threshold` option: a probability in (0, 1], or None when absent."""
+    """The `stop_threshold` option: a probability in (0, 1], or None when absent (checked before any loading)."""
     if raw is None:
         return None
     try:
         value = float(raw)
     except ValueError:
         raise NavmemError(f"hiermem agent: option stop_threshold must be a number in (0, 1], got {raw!r}") from None
+    return _check_stop_threshold(value)
+
+
+def _check_stop_threshold(value: float) -> float:
     if not (math.isfinite(value) and 0.0 < value <= 1.0):
-        raise NavmemError(f"hiermem agent: option stop_threshold must lie in (0, 1], got {raw!r}")
+        raise NavmemError(f"hiermem agent: stop_threshold must lie in (0, 1], got {value}")
     return value

@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 import zlib
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 from navmem.errors import NavmemError
@@ -180,7 +180,7 @@ def scene_seed(scene_id: str) -> int:
     rest = scene_id[len(prefix):]
     if scene_id.startswith(prefix) and rest.isdigit() and rest.isascii():
         return int(rest)
-    return zlib.crc32(scene_id.replace("\\", "/").rstrip("/").rsplit("/", 1)[-1].encode("utf-8"))
+    return zlib.crc32(PurePosixPath(scene_id.replace("\\", "/")).name.encode("utf-8"))
 
 
 def seed_from_scene_id(scene_id: str) -> int:

@@ -63,15 +63,7 @@ def best_threshold(rows: list[ThresholdRow]) -> ThresholdRow:
 def rank_auc(p: np.ndarray, stop: np.ndarray) -> float:
     """P(a STOP sample's P(stop) > a non-STOP one's), ties counted half (Mann-Whitney U over the pairs)."""
     p, stop = _check(p, stop)
-    order = np.argsort(p, kind="stable")
-    ranks = np.empty(len(p))
-    ranks[order] = np.arange(1, len(p) + 1)
-    # average ranks over ties
-    values = p[order]
-    start = 0
-    for end in range(1, len(p) + 1):
-        if end == len(p) or values[end] != values[start]:
-            ranks[order[start:end]] = (start + 1 + end) / 2
-            start = end
-    pos, neg = int(stop.sum()), int((~stop).sum())
-    return float((ranks[stop].sum() - pos * (pos + 1) / 2) / (pos * neg))
+    others = np.sort(p[~stop])
+    below = np.searchsorted(others, p[stop], side="left")  # non-STOP samples strictly below each STOP one
+    tied = np.searchsorted(others, p[stop], side="right") - below
+    return float((below.sum() + 0.5 * tied.sum()) / (len(others) * int(stop.sum())))
