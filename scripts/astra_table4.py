@@ -1,5 +1,7 @@
-"""The Table 4 grid of scripts/astra_table4.sh as markdown: SR and SPL (95% intervals) per (rate, memory), and
-revisit SPL with the memory kept vs cleared at every sub-task.
+"""The Table 4 grid of scripts/astra_table4.sh as markdown: per (rate, memory), the lifelong sub-task SR and
+SPL (95% intervals; each sub-task counts once, as in GOAT-Bench), the episodes' SR, the revisit SPL with the
+memory kept and cleared at every sub-task, the share of answers that parse, and the held-out answer loss at
+the training's last step.
 
     python scripts/astra_table4.py OUT
 """
@@ -12,29 +14,53 @@ import sys
 from pathlib import Path
 
 
-def cell(metrics: dict, key: str) -> str:
-    mean, (lo, hi) = metrics[key], metrics[f"{key}_ci95"]
-    return f"{mean:.3f} [{lo:.3f}, {hi:.3f}]"
+def interval(summary: dict) -> str:
+    lo, hi = summary["ci95"]
+    return f"{summary['mean']:.3f} [{lo:.3f}, {hi:.3f}]"
 
 
-def revisit_spl(metrics: dict) -> str:
-    part = (metrics.get("subtasks") or {}).get("revisit") or {}
-    return f"{part['spl']['mean']:.3f}" if part.get("count") else "n/a"
+def subtasks(metrics: dict, part: str) -> dict:
+    return (metrics.get("subtasks") or {}).get(part) or {"count": 0}
+
+
+def revisit_spl(metrics: dict | None) -> str:
+    if metrics is None:
+        return "n/a"
+    part = subtasks(metrics, "revisit")
+    return f"{interval(part['spl'])} (n={part['count']})" if part["count"] else "n/a"
+
+
+def held_out_loss(run: Path) -> str:
+    """The last `val_loss` row of RUN/metrics.jsonl (n/a when the training measured none)."""
+    path = run / "metrics.jsonl"
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
+    vals = [(r["step"], r["val_loss"]) for r in rows if "val_loss" in r]
+    return f"{vals[-1][1]:.3f} (step {vals[-1][0]})" if vals else "n/a"
+
+
+def row(run: Path) -> str | None:
+    kept, cleared = run / "eval_clear_false" / "metrics.json", run / "eval_clear_true" / "metrics.json"
+    if not kept.is_file():
+        return None
+    m = json.loads(kept.read_text())
+    c = json.loads(cleared.read_text()) if cleared.is_file() else None
+    rate, memory = re.findall(r"\d+", run.name)
+    every = subtasks(m, "all")
+    sub_sr = f"{interval(every['success'])} (n={every['count']})" if every["count"] else "n/a"
+    sub_spl = interval(every["spl"]) if every["count"] else "n/a"
+    parsed = (m.get("answers") or {}).get("parse_rate")
+    return (f"| {rate}x | {memory} | {sub_sr} | {sub_spl} | {m['success_rate']:.3f} | {revisit_spl(m)} | "
+            f"{revisit_spl(c)} | {'n/a' if parsed is None else f'{parsed:.3f}'} | {held_out_loss(run)} |")
 
 
 def main(root: Path) -> int:
-    print("| rate | memory (frames) | SR [95%] | SPL [95%] | revisit SPL, memory kept | revisit SPL, cleared | parsed |")
-    print("| ---: | ---: | --- | --- | ---: | ---: | ---: |")
+    print("| rate | memory (frames) | sub-task SR [95%] | sub-task SPL [95%] | episode SR | revisit SPL, memory kept "
+          "| revisit SPL, cleared | parsed | held-out loss |")
+    print("| ---: | ---: | --- | --- | ---: | --- | --- | ---: | ---: |")
     for run in sorted(root.glob("r*_m*"), key=lambda p: tuple(int(x) for x in re.findall(r"\d+", p.name))):
-        kept, cleared = run / "eval_clear_false" / "metrics.json", run / "eval_clear_true" / "metrics.json"
-        if not kept.is_file():
-            continue
-        m = json.loads(kept.read_text())
-        c = json.loads(cleared.read_text()) if cleared.is_file() else None
-        rate, memory = re.findall(r"\d+", run.name)
-        parsed = (m.get("answers") or {}).get("parse_rate")
-        print(f"| {rate}x | {memory} | {cell(m, 'success_rate')} | {cell(m, 'spl')} | {revisit_spl(m)} | "
-              f"{revisit_spl(c) if c else 'n/a'} | {'n/a' if parsed is None else f'{parsed:.3f}'} |")
+        line = row(run) if run.is_dir() else None
+        if line is not None:
+            print(line)
     return 0
 
 
