@@ -19,6 +19,7 @@
 # env SUBGOAL_STEPS  a sub-task's step budget in the evaluation (default 500, as the lifelong baselines)
 # env CLEARED        the cells also evaluated with the memory cleared (default: all six)
 set -u
+here=$(cd "$(dirname "$0")" && pwd)  # before the cd below: $0 may be relative
 out=$1; episodes=$(realpath "$2"); data=$(realpath "$3"); steps=${4:-900}
 subgoal_steps=${SUBGOAL_STEPS:-500}
 cleared=${CLEARED:-"r4_m50 r4_m100 r16_m50 r16_m100 r64_m50 r64_m100"}
@@ -43,4 +44,4 @@ one() {
 ( one r4_m100 4 100; one r16_m50 16 50; one r64_m100 64 100 ) &
 ( one r4_m50 4 50; one r16_m100 16 100; one r64_m50 64 50 ) &
 wait
-python "$(cd "$(dirname "$0")" && pwd)/astra_table4.py" .
+python "$here/astra_table4.py" .
