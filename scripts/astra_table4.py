@@ -32,10 +32,16 @@ def revisit_spl(metrics: dict | None) -> str:
 
 def held_out_loss(run: Path) -> str:
     """The last `val_loss` row of RUN/metrics.jsonl (n/a when the training measured none)."""
-    path = run / "metrics.jsonl"
-    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
-    vals = [(r["step"], r["val_loss"]) for r in rows if "val_loss" in r]
+    from navmem.train.report import METRICS, read_metrics
+
+    vals = [(r["step"], r["val_loss"]) for r in read_metrics(run / METRICS) if "val_loss" in r]
     return f"{vals[-1][1]:.3f} (step {vals[-1][0]})" if vals else "n/a"
+
+
+def cell_of(run: Path) -> tuple[int, int]:
+    """(rate, memory) from a cell's directory name, `r<rate>_m<memory>`."""
+    rate, memory = (int(x) for x in re.findall(r"\d+", run.name))
+    return rate, memory
 
 
 def row(run: Path) -> str | None:
@@ -44,7 +50,7 @@ def row(run: Path) -> str | None:
         return None
     m = json.loads(kept.read_text())
     c = json.loads(cleared.read_text()) if cleared.is_file() else None
-    rate, memory = re.findall(r"\d+", run.name)
+    rate, memory = cell_of(run)
     every = subtasks(m, "all")
     sub_sr = f"{interval(every['success'])} (n={every['count']})" if every["count"] else "n/a"
     sub_spl = interval(every["spl"]) if every["count"] else "n/a"
@@ -57,8 +63,8 @@ def main(root: Path) -> int:
     print("| rate | memory (frames) | sub-task SR [95%] | sub-task SPL [95%] | episode SR | revisit SPL, memory kept "
           "| revisit SPL, cleared | parsed | held-out loss |")
     print("| ---: | ---: | --- | --- | ---: | --- | --- | ---: | ---: |")
-    for run in sorted(root.glob("r*_m*"), key=lambda p: tuple(int(x) for x in re.findall(r"\d+", p.name))):
-        line = row(run) if run.is_dir() else None
+    for run in sorted(root.glob("r*_m*"), key=cell_of):
+        line = row(run)  # None until the cell's kept-memory evaluation is written
         if line is not None:
             print(line)
     return 0
