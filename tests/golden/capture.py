@@ -56,12 +56,26 @@ def _jsonl_sha(path: Path) -> str:
     return hashlib.sha256(json.dumps(rows, sort_keys=True).encode()).hexdigest()
 
 
-def _latest_weights(run: Path) -> Path:
-    """The trained weights of a run's newest checkpoint, in either checkpoint layout."""
-    found = sorted(run.glob("checkpoints/*/**/*.safetensors"))
-    if not found:
-        raise FileNotFoundError(f"{run}: no safetensors under checkpoints/")
-    return found[-1]
+def _weights_sha(run: Path) -> str:
+    """Hash of the trained tensors of a run's newest checkpoint (names, dtypes, shapes, values).
+
+    Tensors rather than file bytes, so that a checkpoint layout that stores the same weights under
+    another file name or header order still compares equal; the values must match to the bit.
+    """
+    from safetensors.numpy import load_file
+
+    steps = sorted(p for p in (run / "checkpoints").iterdir() if p.is_dir() and p.name.isdigit())
+    newest = steps[-1]
+    files = sorted((newest / "pretrained_model").glob("*.safetensors")) or sorted(
+        newest.glob("*.safetensors"))
+    if not files:
+        raise FileNotFoundError(f"{newest}: no policy weights")
+    h = hashlib.sha256()
+    for file in files:
+        for name, array in sorted(load_file(str(file)).items()):
+            h.update(f"{name}:{array.dtype}:{array.shape};".encode())
+            h.update(array.tobytes())
+    return h.hexdigest()
 
 
 def digest(out: Path) -> dict[str, str]:
@@ -72,7 +86,7 @@ def digest(out: Path) -> dict[str, str]:
         "eval_random_results": _jsonl_sha(out / "ev_random/results.jsonl"),
         "eval_frontier_aggregate": _json_sha(out / "ev_frontier/metrics.json"),
         "eval_random_aggregate": _json_sha(out / "ev_random/metrics.json"),
-        "toy_weights": _sha(_latest_weights(out / "toy")),
+        "toy_weights": _weights_sha(out / "toy"),
         "toy_eval": _json_sha(out / "toy/eval.json"),
         "toy_losses": _jsonl_sha(out / "toy/metrics.jsonl"),
     }
