@@ -1,4 +1,4 @@
-"""FrozenBackbone: patch grids without CLS/register tokens, own normalisation, frozen, micro-batched."""
+"""VisionBackbone: patch grids without CLS/register tokens, own normalisation, frozen by default, micro-batched."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import torch
 from transformers import Dinov2Config, Dinov2WithRegistersConfig, SiglipVisionConfig
 
 from navmem.errors import NavmemError
-from navmem.policies.backbone import FrozenBackbone
+from navmem.policies.backbone import VisionBackbone
 from navmem.policies.astra.tiny import tiny_backbone_config
 
 SMALL = {"hidden_size": 32, "intermediate_size": 64, "num_hidden_layers": 1, "num_attention_heads": 2}
@@ -22,7 +22,7 @@ def _configs():
 
 @pytest.mark.parametrize("name,config,prefix", list(_configs()), ids=lambda v: v if isinstance(v, str) else "")
 def test_patch_grid_equals_hf_tokens_after_prefix(name, config, prefix, frames_of):
-    bb = FrozenBackbone.from_config(config, micro_batch=2)
+    bb = VisionBackbone.from_config(config, micro_batch=2)
     p = bb.patch_size
     frames = frames_of(3, 4 * p + 3, 5 * p, seed=1)  # partial patch rows are floored away
     grid = bb(frames)
@@ -39,7 +39,7 @@ def test_patch_grid_equals_hf_tokens_after_prefix(name, config, prefix, frames_o
 
 
 def test_frozen_and_micro_batch_invariant(frames_of):
-    bb = FrozenBackbone.from_config(tiny_backbone_config(), micro_batch=1)
+    bb = VisionBackbone.from_config(tiny_backbone_config(), micro_batch=1)
     parent = torch.nn.Sequential(bb)
     parent.train()
     assert not bb.training and not bb.model.training
@@ -52,30 +52,30 @@ def test_frozen_and_micro_batch_invariant(frames_of):
 
 
 def test_normalisation_defaults_by_family():
-    assert FrozenBackbone.from_config(tiny_backbone_config()).image_mean.flatten().tolist() == pytest.approx(
+    assert VisionBackbone.from_config(tiny_backbone_config()).image_mean.flatten().tolist() == pytest.approx(
         [0.485, 0.456, 0.406]
     )
-    sig = FrozenBackbone.from_config(SiglipVisionConfig(patch_size=16, image_size=64, **SMALL))
+    sig = VisionBackbone.from_config(SiglipVisionConfig(patch_size=16, image_size=64, **SMALL))
     assert sig.image_std.flatten().tolist() == pytest.approx([0.5, 0.5, 0.5])
 
 
 def test_save_load_round_trip(tmp_path, frames_of):
-    bb = FrozenBackbone.from_config(tiny_backbone_config(), seed=4)
+    bb = VisionBackbone.from_config(tiny_backbone_config(), seed=4)
     bb.save_pretrained(tmp_path / "bb")
     frames = frames_of(2, 32, 48)
-    also = FrozenBackbone.from_pretrained(tmp_path / "bb")
+    also = VisionBackbone.from_pretrained(tmp_path / "bb")
     assert torch.equal(bb(frames), also(frames))
     assert also.image_mean.flatten().tolist() == bb.image_mean.flatten().tolist()
 
 
 def test_bad_inputs(frames_of):
-    bb = FrozenBackbone.from_config(tiny_backbone_config())
+    bb = VisionBackbone.from_config(tiny_backbone_config())
     with pytest.raises(NavmemError, match=r"\(N, 3, H, W\)"):
         bb(torch.rand(2, 1, 32, 32))
     with pytest.raises(NavmemError, match="smaller than one backbone patch"):
         bb(frames_of(1, 8, 32))
     with pytest.raises(NavmemError, match="not supported"):
-        FrozenBackbone.from_config(_Fake())
+        VisionBackbone.from_config(_Fake())
 
 
 class _Fake:

@@ -1,11 +1,12 @@
-"""Frozen vision backbone: frames in, a patch-feature grid out. Model-agnostic: any policy may use it.
+"""The vision backbone: frames in, a patch-feature grid out. Model-agnostic: any policy may use it.
 
 The compression tokenizer (`navmem.policies.compression`) works on a dense grid of patch features.
-`FrozenBackbone` wraps any Hugging Face ViT that has a patch grid — DINOv3 (the seed's choice),
+`VisionBackbone` wraps any Hugging Face ViT that has a patch grid — DINOv3 (the seed's choice),
 DINOv2 (with or without registers), SigLIP's vision tower — and returns `(N, C, H/p, W/p)` with the
-CLS and register tokens removed. It is always in eval mode with gradients off: the seed freezes
-the backbone so that its semantics stay stable and training stays cheap, and `train()` on a parent
-module must not flip it back (BatchNorm-free ViTs do not care, dropout would).
+CLS and register tokens removed. It is frozen by default (gradients off): the seed freezes the
+backbone so that its semantics stay stable and training stays cheap; `unfreeze()` lets a random
+one learn. Either way it stays in eval mode, and `train()` on a parent module must not flip it
+back (BatchNorm-free ViTs do not care, dropout would).
 
 Input frames are float RGB in [0, 1] (`frames_to_tensor` turns simulator observations, uint8
 H×W×3, into that — the input convention of every policy); the backbone applies its own normalisation
@@ -67,8 +68,8 @@ def _model_class(model_type: str) -> type:
     return classes[model_type]
 
 
-class FrozenBackbone(nn.Module):
-    """A frozen HF ViT returning patch grids `(N, C, H // p, W // p)` for frames in [0, 1]."""
+class VisionBackbone(nn.Module):
+    """An HF ViT (frozen unless `unfreeze()`d) returning patch grids `(N, C, H // p, W // p)` for frames in [0, 1]."""
 
     def __init__(
         self,
@@ -106,14 +107,14 @@ class FrozenBackbone(nn.Module):
         for p in self.model.parameters():
             p.requires_grad_(True)
 
-    def train(self, mode: bool = True) -> FrozenBackbone:
+    def train(self, mode: bool = True) -> VisionBackbone:
         """Stay in eval mode whatever the parent asks (no dropout, fixed statistics), trainable or not."""
         super().train(False)
         return self
 
     # ----------------------------------------------------------------------------------- building
     @classmethod
-    def from_config(cls, config: object, micro_batch: int = 16, seed: int = 0) -> FrozenBackbone:
+    def from_config(cls, config: object, micro_batch: int = 16, seed: int = 0) -> VisionBackbone:
         """A randomly initialised backbone from an HF config (tests, benchmarks); seeded."""
         model_cls = _model_class(config.model_type)  # type: ignore[attr-defined]
         with torch.random.fork_rng(devices=[]):
@@ -125,7 +126,7 @@ class FrozenBackbone(nn.Module):
     @classmethod
     def from_pretrained(
         cls, path_or_hub_id: str | Path, micro_batch: int = 16, dtype: torch.dtype | None = None
-    ) -> FrozenBackbone:
+    ) -> VisionBackbone:
         """Load a backbone by local path or hub id with its own normalisation, optionally in `dtype`."""
         from transformers import AutoConfig
 

@@ -32,14 +32,14 @@ def real_size_navigator(rate: int, device: Any = "cpu", dtype: Any = None, frame
 
     from navmem.policies.astra.configuration import AstraConfig
     from navmem.policies.astra.modeling import QwenNavigator
-    from navmem.policies.backbone import FrozenBackbone
+    from navmem.policies.backbone import VisionBackbone
 
     dtype = torch.bfloat16 if dtype is None else dtype
     config = Qwen2_5_VLConfig(text_config=QWEN25_VL_3B_TEXT, vision_config=QWEN25_VL_3B_VISION, tie_word_embeddings=True)
     torch.manual_seed(0)
     with torch.device(device):
         vlm = Qwen2_5_VLForConditionalGeneration._from_config(config, dtype=dtype)
-        backbone = FrozenBackbone.from_config(DINOv3ViTConfig(**DINOV3_VITB16), seed=1)
+        backbone = VisionBackbone.from_config(DINOv3ViTConfig(**DINOV3_VITB16), seed=1)
     backbone.to(device=device, dtype=dtype)
     return QwenNavigator.build(vlm, backbone, AstraConfig(rate=rate, frame_size=frame_size), seed=2).to(device)
 

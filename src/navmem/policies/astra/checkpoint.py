@@ -117,9 +117,9 @@ def _rebuild(meta: dict[str, Any], config: AstraConfig, source: str, dtype: torc
         vlm = load_stock_vlm(config.base.vlm, dtype)
         backbone = None
         if config.rate != 1:
-            from navmem.policies.backbone import FrozenBackbone
+            from navmem.policies.backbone import VisionBackbone
 
-            backbone = FrozenBackbone.from_pretrained(config.base.backbone, dtype=dtype)
+            backbone = VisionBackbone.from_pretrained(config.base.backbone, dtype=dtype)
         return QwenNavigator.build(vlm, backbone, config)
     vlm_data, bb_data = meta.get("vlm_config"), meta.get("backbone_config")
     if not isinstance(vlm_data, dict) or (config.rate != 1 and not isinstance(bb_data, dict)):

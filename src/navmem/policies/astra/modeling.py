@@ -33,7 +33,7 @@ from transformers.modeling_outputs import CausalLMOutputWithPast
 from navmem.errors import NavmemError
 from navmem.policies.astra.configuration import POLICY_NAME, AstraConfig, LMTraining, parse_enum
 from navmem.policies.astra.vision import QWEN_IMAGE_MEAN, QWEN_IMAGE_STD, merge_order, qwen_pixel_patches, run_vision_tower, vision_grid
-from navmem.policies.backbone import FrozenBackbone
+from navmem.policies.backbone import VisionBackbone
 from navmem.policies.compression import CompressionTokenizer, seeded_compressor
 
 
@@ -45,7 +45,7 @@ class QwenNavigator(nn.Module):
     def __init__(
         self,
         vlm: nn.Module,
-        backbone: FrozenBackbone | None,
+        backbone: VisionBackbone | None,
         compressor: CompressionTokenizer | None,
         config: AstraConfig,
         tokenizer: Any = None,
@@ -85,7 +85,7 @@ class QwenNavigator(nn.Module):
     # ------------------------------------------------------------------------------- building
     @classmethod
     def build(
-        cls, vlm: nn.Module, backbone: FrozenBackbone | None, config: AstraConfig, seed: int = 0, tokenizer: Any = None
+        cls, vlm: nn.Module, backbone: VisionBackbone | None, config: AstraConfig, seed: int = 0, tokenizer: Any = None
     ) -> QwenNavigator:
         """A navigator around `vlm` with a freshly initialised compressor (weights from `seed`)."""
         compressor = None
@@ -106,7 +106,7 @@ class QwenNavigator(nn.Module):
         Qwen's image mean/std are read from its preprocessor config when it has one.
         """
         vlm = load_stock_vlm(config.base.vlm, dtype)
-        bb = FrozenBackbone.from_pretrained(config.base.backbone, dtype=dtype) if config.rate != 1 else None
+        bb = VisionBackbone.from_pretrained(config.base.backbone, dtype=dtype) if config.rate != 1 else None
         mean, std = _qwen_normalisation(config.base.vlm)
         return cls.build(vlm, bb, replace(config, qwen_image_mean=mean, qwen_image_std=std), seed=seed)
 
@@ -128,7 +128,7 @@ class QwenNavigator(nn.Module):
             torch.manual_seed(seed)
             vlm = Qwen2_5_VLForConditionalGeneration(vlm_config)
         vlm.eval()
-        backbone = FrozenBackbone.from_config(backbone_config, seed=seed + 1) if config.rate != 1 else None
+        backbone = VisionBackbone.from_config(backbone_config, seed=seed + 1) if config.rate != 1 else None
         return cls.build(vlm, backbone, config, seed=seed + 2, tokenizer=tokenizer)
 
     # ------------------------------------------------------------------------------- training
