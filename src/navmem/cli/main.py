@@ -67,8 +67,12 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
             verb_parser = sub.add_parser(verb, help=module.HELP, description=module.HELP)
             module.add_arguments(verb_parser)
             verb_parser.set_defaults(_run=module.run)
+        elif chosen is None or chosen not in VERBS:
+            # the verb list itself (`navmem --help`, a mistyped verb): each verb's own one line, which
+            # costs importing the verb modules (their heavy imports stay inside `run`)
+            sub.add_parser(verb, help=importlib.import_module(module_name).HELP)
         else:
-            sub.add_parser(verb, help=f"(see navmem {verb} --help)")
+            sub.add_parser(verb)  # another verb runs: its module stays unloaded
     return parser
 
 
