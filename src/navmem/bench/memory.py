@@ -10,12 +10,8 @@ of 720×640 at compression rates 1×, 4×, 16×, 64×. For every cell it reports
   `--answer-tokens` tokens, crop back);
 - `recompute_s`: the same decision by a memory-less agent (re-prefill everything, then decide);
 - `append_s`: adding one more real frame to the streaming memory (backbone + compressor + LM);
-- `peak_mem_mb`: peak memory of the cell. On CPU this is the growth of the process's peak resident
-  set: the kernel's high-water mark (`VmHWM`) is reset through `/proc/self/clear_refs` and freed heap
-  is returned with `malloc_trim` before the cell, so the figure is VmHWM after minus VmRSS before
-  (`ru_maxrss` deltas only when /proc is unavailable: then a cell smaller than an earlier one reads
-  0). tracemalloc is not used: it only sees Python's allocator, not torch's. On CUDA it is
-  `torch.cuda.max_memory_allocated` after `reset_peak_memory_stats`;
+- `peak_mem_mb`: peak memory growth of the cell, measured by `navmem.bench.peak.PeakMemory` (the
+  process's peak resident set on CPU, the allocator's statistics on CUDA);
 - `kv_cache_mb`: the exact bytes of the memory's key/value tensors.
 
 Every timed figure is the median of at least five runs (`--repeats`), with `*_min_s` and `*_max_s`
@@ -37,15 +33,13 @@ proportions of the 3B model: see `lm_shape`) with a tiny DINOv3 backbone, from `
 from __future__ import annotations
 
 import argparse
-import ctypes
 import json
-import re
-import resource
 import statistics
 import sys
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from navmem.bench.peak import PeakMemory
 from navmem.bench.timing import MIN_REPEATS, Timing, interleaved, paired_ratio, repeat, synchronizer, time_once
 
 FRAMES = (50, 100, 200, 500)
@@ -111,66 +105,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default on CPU: 1, see run())")
     parser.add_argument("--quick", action="store_true", help=f"frames {QUICK_FRAMES} at rate 16 only")
     parser.add_argument("--json", action="store_true", help="one JSON line per cell, then a summary line")
-
-
-# ----------------------------------------------------------------------------------- memory meter
-class PeakMemory:
-    """Peak memory growth over a block of work (see the module docstring for the method)."""
-
-    def __init__(self, device: Any) -> None:
-        """`device` is a torch.device; CUDA uses the allocator's own statistics."""
-        self.device = device
-        self.method = "cuda.max_memory_allocated" if device.type == "cuda" else self._cpu_method()
-        self._start = 0.0
-
-    @staticmethod
-    def _cpu_method() -> str:
-        try:
-            with open("/proc/self/clear_refs", "w") as f:
-                f.write("5")
-            return "VmHWM-VmRSS (clear_refs)"
-        except OSError:
-            return "ru_maxrss delta"
-
-    @staticmethod
-    def _status_kb(key: str) -> float:
-        with open("/proc/self/status") as f:
-            match = re.search(rf"^{key}:\s+(\d+)", f.read(), re.M)
-        return float(match.group(1)) if match else 0.0
-
-    def __enter__(self) -> PeakMemory:
-        import torch
-
-        if self.device.type == "cuda":
-            torch.cuda.synchronize(self.device)
-            torch.cuda.reset_peak_memory_stats(self.device)
-            self._start = torch.cuda.memory_allocated(self.device) / 2**20
-            return self
-        try:  # return freed heap to the OS so the baseline RSS is the live memory
-            ctypes.CDLL("libc.so.6").malloc_trim(0)
-        except (OSError, AttributeError):
-            pass
-        if self.method.startswith("VmHWM"):
-            with open("/proc/self/clear_refs", "w") as f:
-                f.write("5")
-            self._start = self._status_kb("VmRSS") / 1024
-        else:
-            self._start = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        return None
-
-    def peak_mb(self) -> float:
-        """Peak growth in MiB since `__enter__`."""
-        import torch
-
-        if self.device.type == "cuda":
-            torch.cuda.synchronize(self.device)
-            return torch.cuda.max_memory_allocated(self.device) / 2**20 - self._start
-        if self.method.startswith("VmHWM"):
-            return max(0.0, self._status_kb("VmHWM") / 1024 - self._start)
-        return max(0.0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 - self._start)
 
 
 # ----------------------------------------------------------------------------------- measuring

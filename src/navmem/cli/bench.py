@@ -1,7 +1,7 @@
-"""`navmem bench {sim,memory}`: print benchmark figures as JSON lines.
+"""`navmem bench {sim,memory,train,gpu,frames}`: print benchmark figures as JSON.
 
-Each benchmark module defines `add_arguments(parser)` and `run(args) -> int`; they load lazily
-because the memory benchmark imports torch and transformers. Before a benchmark runs, its numeric
+Each benchmark module of `navmem.bench` defines `add_arguments(parser)` and `run(args) -> int`;
+they import torch and transformers only inside `run`. Before a benchmark runs, its numeric
 flags are checked against `BOUNDS` (an unbounded `--steps` or `--resolutions 1000000` would
 allocate before failing) and its list flags parsed, so bad input ends with one line.
 """
@@ -19,6 +19,9 @@ HELP = "run a benchmark and print one JSON line per measurement"
 BENCHMARKS = {
     "sim": "navmem.bench.sim",
     "memory": "navmem.bench.memory",
+    "train": "navmem.bench.train",
+    "gpu": "navmem.bench.gpu",
+    "frames": "navmem.bench.frames",
 }
 
 # benchmark -> flag dest -> (lowest, highest) accepted value; None values (defaults) are not checked.
@@ -46,6 +49,19 @@ BOUNDS: dict[str, dict[str, tuple[float, float]]] = {
         "seed": (0, 2**63 - 1),
         "threads": (1, 1024),
     },
+    "train": {"rates": (1, 64), "frames": (1, 100_000), "repeats": (1, 1000)},
+    "gpu": {
+        "rate": (1, 64),
+        "train_frames": (1, 100_000),
+        "decision_frames": (1, 100_000),
+        "height": (16, 4096),
+        "width": (16, 4096),
+        "steps": (1, 1000),
+        "repeats": (1, 1000),
+        "answer_tokens": (1, 4096),
+        "time_limit": (1, 86_400),
+    },
+    "frames": {"houses": (1, 1000), "episodes": (1, 1000), "size": (16, 2048), "steps": (1, 100_000)},
 }
 RESOLUTION_RANGE = (16, 2048)
 _DEVICE = re.compile(r"^(auto|cpu|cuda(:\d+)?|mps)$")

@@ -32,7 +32,7 @@ exists and redoes a half-written shard from scratch; with the tables spread over
 there is no single step that makes a house complete. HF ``datasets`` reads the tables by glob
 (``data/*/samples.parquet``).
 
-Why PNG bytes inside a per-house parquet file. ``benchmarks/bench_frames.py`` (400 frames of 128x128
+Why PNG bytes inside a per-house parquet file. ``navmem bench frames`` (400 frames of 128x128
 follower walks in houses 0-1, 2 shared CPU cores) measured, per frame:
 
     option              bytes  on disk  random read  max error

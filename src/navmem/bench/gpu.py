@@ -1,14 +1,14 @@
-"""Real-size efficiency on a GPU (seed 000, Tab. 3 shape): training step and decision cost vs memory length.
+"""astra at real size on a GPU: training step and decision cost vs memory length, AstraNav-Memory's Tab. 3 shape.
 
-Architectures are the seed's — Qwen2.5-VL-3B and DINOv3-ViT-B/16 configurations with **random
+Architectures are the paper's — Qwen2.5-VL-3B and DINOv3-ViT-B/16 configurations with **random
 weights** (nothing is downloaded) — with the 16x compression tokenizer (30 tokens per 720x640
 frame). For memories of 50/100/200 frames it measures one full training step (forward, backward,
 AdamW; bf16, gradient checkpointing on the language model) and its peak GPU memory; for 50/100/200/500
 frames the seconds of one streaming decision (question + greedy answer on the KV cache) and of a
 full recompute. One JSON line per measurement, a summary line last.
 
-    python benchmarks/gpu_memory.py              # needs CUDA; prints {"skipped": ...} without it
-    python benchmarks/gpu_memory.py --dry-run    # tiny configs on CPU: checks the code path
+    navmem bench gpu              # needs CUDA; prints {"skipped": ...} without it
+    navmem bench gpu --dry-run    # tiny configs on CPU: checks the code path
 
 It stops starting new measurements after `--time-limit` seconds (default 420, so the whole run
 stays under 8 minutes) and says which were skipped.
@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 import time
 from typing import Any
 
@@ -183,9 +182,8 @@ def decision_cells(nav: Any, prompt: Prompt, frames: list[int], args: argparse.N
         mem.load(prefix, [])
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Run the GPU measurements (or the CPU dry run); 0 on success or a clean skip."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of `navmem bench gpu`."""
     parser.add_argument("--dry-run", action="store_true", help="tiny configs on CPU, small frames")
     parser.add_argument("--rate", type=int, default=16)
     parser.add_argument("--train-frames", type=int, nargs="+", default=[50, 100, 200])
@@ -196,8 +194,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3, help="timed decisions per length (after one warm-up)")
     parser.add_argument("--answer-tokens", type=int, default=16)
     parser.add_argument("--time-limit", type=float, default=420.0, help="start no new measurement after this (s)")
-    args = parser.parse_args(argv)
 
+
+def run(args: argparse.Namespace) -> int:
+    """Run the GPU measurements (or the CPU dry run); 0 on success or a clean skip."""
     import torch
 
     if args.dry_run:
@@ -221,7 +221,3 @@ def main(argv: list[str] | None = None) -> int:
     train_step_cells(nav, prompt, args.train_frames, args, device, t0)
     emit({"kind": "summary", "total_s": time.perf_counter() - t0})
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

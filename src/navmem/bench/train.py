@@ -1,17 +1,17 @@
-"""Seed 000's Tab. 3 shape on CPU: seconds per training iteration and peak memory, per (rate, memory) configuration.
+"""astra training step on CPU: seconds per iteration and peak memory per (rate, memory), AstraNav-Memory's Tab. 3 shape.
 
 Real training steps of the `astra-cpu` policy (`navmem.policies.astra.trainable.TrainableAstra`, the tiny
 random Qwen2.5-VL and DINOv3 at the recipe's 400 x 352 frames): one sample per step whose memory
 holds `--frames` frames, its prompt built by the recipe's own collator (pose text before every frame,
 candidate frontiers listed, the answer labelled), then forward, backward and an AdamW step. Every
 figure is the median of `--repeats` steps after one warm-up step; peak memory is the growth of the
-process's peak resident set over the configuration (`navmem.bench.memory.PeakMemory`). One JSON line
+process's peak resident set over the configuration (`navmem.bench.peak.PeakMemory`). One JSON line
 per configuration, then a table.
 
-    python benchmarks/astra_train_cpu.py                    # rates 4, 16, 64 x memories 50, 100, 200
-    python benchmarks/astra_train_cpu.py --rates 16 --frames 50 --repeats 3
+    navmem bench train                                      # rates 4, 16, 64 x memories 50, 100, 200
+    navmem bench train --rates 16 --frames 50 --repeats 3
 
-The real-size counterpart (Qwen2.5-VL-3B, DINOv3-ViT-B/16, random weights) is `benchmarks/gpu_memory.py`.
+The real-size counterpart (Qwen2.5-VL-3B, DINOv3-ViT-B/16, random weights) is `navmem bench gpu`.
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ def measure(rate: int, frames: int, repeats: int) -> dict[str, Any]:
     """Median seconds of a training iteration and peak memory growth for one configuration."""
     import torch
 
-    from navmem.bench.memory import PeakMemory
+    from navmem.bench.peak import PeakMemory
     from navmem.policies.astra.processing import AstraCollator
     from navmem.policies.astra.trainable import TrainableAstra
     from navmem.train.recipes.astra_cpu import RECIPE
@@ -68,12 +68,15 @@ def measure(rate: int, frames: int, repeats: int) -> dict[str, Any]:
             "peak_mem_mb": mb, "repeats": repeats, "threads": torch.get_num_threads()}
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--rates", type=int, nargs="+", default=[4, 16, 64])
-    parser.add_argument("--frames", type=int, nargs="+", default=[50, 100, 200])
-    parser.add_argument("--repeats", type=int, default=3)
-    args = parser.parse_args()
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of `navmem bench train`."""
+    parser.add_argument("--rates", type=int, nargs="+", default=[4, 16, 64], help="compression rates")
+    parser.add_argument("--frames", type=int, nargs="+", default=[50, 100, 200], help="frames in the sample's memory")
+    parser.add_argument("--repeats", type=int, default=3, help="timed steps per configuration (after one warm-up)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Measure every (rate, frames) configuration: a JSON line each, then the markdown table."""
     rows = []
     for rate in args.rates:
         for frames in args.frames:
@@ -86,7 +89,3 @@ def main() -> int:
         print(f"| {r['rate']}x | {r['frames']} | {r['tokens_per_frame']} | {r['context_tokens']} | "
               f"{r['s_per_iter']:.2f} | {r['peak_mem_mb']:.0f} |")
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

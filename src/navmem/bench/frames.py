@@ -1,4 +1,4 @@
-"""Frame storage options for the dataset store, measured on real renders: prints one JSON object.
+"""frame storage options for the dataset store (PNG in parquet, image files, mp4), measured on real renders.
 
 Frames: shortest-path walks through generated houses (the follower between random navigable
 points), rendered by the embedded simulator, the kind of frames every pipeline stores. Options:
@@ -12,12 +12,14 @@ points), rendered by the embedded simulator, the kind of frames every pipeline s
 
 Figures per option: bytes per frame, encode ms per frame, sequential read ms per frame (whole
 episodes), random single-frame read ms, max absolute pixel error, PSNR (dB), and whether encoding
-twice gives identical bytes. Usage: ``python benchmarks/bench_frames.py [--houses 2] [--size 128]`` (PyAV: ``pip install -e ".[bench]"``).
+twice gives identical bytes, printed as one JSON object. Usage: ``navmem bench frames [--houses 2] [--size 128]``
+(the mp4 options need PyAV: ``pip install -e ".[bench]"``).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import io
 import json
 import math
@@ -30,17 +32,17 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from navmem.data.shard import Shard
-from navmem.data.store import finalise_dataset, open_dataset, write_shard
 from navmem.scene.house import scene_id_for_seed
-from navmem.sim.base import AgentState, SimConfig
-from navmem.sim.embedded import EmbeddedSimulator
 
 GOP = 32
+NO_AV = 'PyAV is not installed (pip install -e ".[bench]")'
 
 
 def render_walks(houses: int, episodes: int, size: int, steps: int, seed: int = 0) -> dict[str, np.ndarray]:
     """episode id -> (N, size, size, 3) frames of follower walks in houses 0..houses-1."""
+    from navmem.sim.base import AgentState, SimConfig
+    from navmem.sim.embedded import EmbeddedSimulator
+
     sim = EmbeddedSimulator(SimConfig(width=size, height=size))
     walks: dict[str, np.ndarray] = {}
     for house in range(houses):
@@ -135,6 +137,10 @@ def _measure(walks: dict[str, np.ndarray], encode: Callable[[str, np.ndarray], i
 
 def bench(houses: int, episodes: int, size: int, steps: int) -> dict:
     """Run every option over the same frames; returns the JSON-ready figures."""
+    from navmem.data.shard import Shard
+    from navmem.data.store import finalise_dataset, open_dataset, write_shard
+
+    has_av = importlib.util.find_spec("av") is not None  # PyAV is the optional `bench` extra
     walks = render_walks(houses, episodes, size, steps)
     n = sum(len(v) for v in walks.values())
     rng = np.random.default_rng(0)
@@ -161,7 +167,7 @@ def bench(houses: int, episodes: int, size: int, steps: int) -> dict:
                                                lambda base=base: list(base.rglob("*.*")))
             f0 = next(iter(walks.values()))[0]
             results[f"{ext}_files"]["deterministic"] = _image_bytes(f0, fmt) == _image_bytes(f0, fmt)
-        for name, lossless in (("mp4_lossy", False), ("mp4_lossless", True)):
+        for name, lossless in (("mp4_lossy", False), ("mp4_lossless", True)) if has_av else ():
             blobs: dict[str, bytes] = {}
 
             def enc(eid: str, frames: np.ndarray, blobs: dict = blobs, lossless: bool = lossless) -> int:
@@ -200,19 +206,21 @@ def bench(houses: int, episodes: int, size: int, steps: int) -> dict:
     raw = size * size * 3
     for r in results.values():
         r["compression_ratio"] = raw / r["bytes_per_frame"]
-    return {"frames": n, "size": size, "houses": houses, "episodes": len(walks), "results": results}
+    out = {"frames": n, "size": size, "houses": houses, "episodes": len(walks), "results": results}
+    if not has_av:
+        out["skipped"] = {"mp4_lossy": NO_AV, "mp4_lossless": NO_AV}
+    return out
 
 
-def main() -> None:
-    """Parse options, run, print JSON."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of `navmem bench frames`."""
     parser.add_argument("--houses", type=int, default=2)
     parser.add_argument("--episodes", type=int, default=4, help="episodes per house")
     parser.add_argument("--size", type=int, default=128)
     parser.add_argument("--steps", type=int, default=80, help="follower step cap per episode")
-    args = parser.parse_args()
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run every option and print the figures as one JSON object."""
     print(json.dumps(bench(args.houses, args.episodes, args.size, args.steps), indent=2))
-
-
-if __name__ == "__main__":
-    main()
+    return 0
