@@ -6,7 +6,8 @@ import json
 
 import pytest
 
-from navmem.data.loader import _SampleTable, listed_frontiers
+from navmem.data.loaders.coordinate import listed_frontiers
+from navmem.data.loaders.samples import SampleTable
 from navmem.errors import NavmemError
 
 
@@ -35,7 +36,7 @@ class _Reader:
 
 @pytest.mark.parametrize("k, expected", [(1, list(range(10))), (3, [0, 3, 6, 9]), (4, [1, 5, 9]), (20, [9])])
 def test_memory_banked_every_k_steps_counts_back_from_the_current_frame(k, expected) -> None:
-    table = _SampleTable(_Reader(), lambda c, i: True, None, None)
+    table = SampleTable(_Reader(), lambda c, i: True, None, None)
     _, memory = table.row_and_memory(0, 0, 0, None, bank_every=k)
     assert memory == expected and memory[-1] == 9
 

@@ -13,7 +13,7 @@ from navmem.agents.mapping import MapConfig, OccupancyMap
 from navmem.data.frontier import FRONTIER_SNAP, FrontierConfig, generate_shard
 from navmem.data.goals import NEAR_DISTANCE, describe_object, goal_candidates
 from navmem.data.moveto import EXCLUDED_CATEGORIES, snap_goal
-from navmem.data.shard import EPISODE_COLUMNS, SAMPLE_COLUMNS, STEP_COLUMNS
+from navmem.data.store.shard import EPISODE_COLUMNS, SAMPLE_COLUMNS, STEP_COLUMNS
 from navmem.errors import NavmemError
 from navmem.policies.coordinates import parse_coordinate
 from navmem.scene.generate import generate_house

@@ -23,8 +23,9 @@ import pytest
 from data_helpers import damage_shard
 
 from navmem.data.generation import GenerationSummary, PipelineSpec, generate_dataset, resolve_pipeline
-from navmem.data.shard import Shard
-from navmem.data.store import open_dataset, shard_dir
+from navmem.data.store.shard import Shard
+from navmem.data.store.dataset import open_dataset
+from navmem.data.store.layout import shard_dir
 from navmem.errors import NavmemError
 from navmem.scene.house import scene_id_for_seed, seed_from_scene_id
 from navmem.sim.base import AgentState

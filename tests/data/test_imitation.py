@@ -13,7 +13,7 @@ import torch.nn.functional as F
 from data_helpers import module_sim
 
 from navmem.agents.baselines import RandomAgent
-from navmem.data import store
+from navmem.data.store.write import write_shard
 from navmem.data.imitation import (
     PIPELINE,
     BcConfig,
@@ -30,7 +30,7 @@ from navmem.data.imitation import (
     inflection_flags,
     inflection_weights,
 )
-from navmem.data.imitation_loader import (
+from navmem.data.loaders.imitation import (
     ChainedReader,
     EpisodeBatchSampler,
     ImitationDataset,
@@ -38,7 +38,7 @@ from navmem.data.imitation_loader import (
     collate_imitation,
     weighted_action_loss,
 )
-from navmem.data.shard import EPISODE_COLUMNS, SAMPLE_COLUMNS, STEP_COLUMNS
+from navmem.data.store.shard import EPISODE_COLUMNS, SAMPLE_COLUMNS, STEP_COLUMNS
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, AgentState
 from navmem.sim.follower import ShortestPathFollower
@@ -111,7 +111,7 @@ def test_shard_rows_follow_the_store_contract(shard, tmp_path) -> None:
         assert info["instructions"]["rnav"].startswith("move to the ")
     assert any(json.loads(r["info_json"])["instructions"]["vlmb"] != json.loads(r["info_json"])["instructions"]["rnav"]
                for r in shard.episodes)  # some sentences were enriched
-    record = store.write_shard(tmp_path, shard)  # the store's own cross-table checks accept it
+    record = write_shard(tmp_path, shard)  # the store's own cross-table checks accept it
     assert record["samples"] == len(shard.samples) and record["frames"] == len(shard.steps)
 
 

@@ -12,7 +12,7 @@ from data_helpers import episode_steps, module_sim, visible_objects
 
 from navmem.data.lifelong import LifelongConfig, generate_shard
 from navmem.data.moveto import snap_goal
-from navmem.data.shard import SAMPLE_COLUMNS
+from navmem.data.store.shard import SAMPLE_COLUMNS
 from navmem.errors import NavmemError
 from navmem.policies.coordinates import parse_coordinate
 from navmem.scene.house import scene_id_for_seed

@@ -13,15 +13,10 @@ import numpy as np
 import pytest
 import torch
 
-from navmem.data.loader import (
-    ActionCollator,
-    ActionDataset,
-    CoordinateDataset,
-    choose_memory_length,
-    make_dataloader,
-    slice_memory,
-)
-from navmem.data.shard import Shard
+from navmem.data.loaders.action import ActionCollator, ActionDataset
+from navmem.data.loaders.coordinate import CoordinateDataset
+from navmem.data.loaders.samples import choose_memory_length, make_dataloader, slice_memory
+from navmem.data.store.shard import Shard
 from navmem.errors import NavmemError
 from navmem.policies.astra.processing import AstraCollator, navigator_frame_size
 from navmem.policies.astra.prompt import GOAL_IMAGE_TEXT, IGNORE_INDEX, format_pose
@@ -251,10 +246,13 @@ def test_missing_pose_is_a_clear_error(tok):
 
 # ----------------------------------------------------------------------------------- the store
 def test_reads_through_the_dataset_store(tmp_path, shard, tok):
-    store = pytest.importorskip("navmem.data.store")
-    store.write_shard(tmp_path, shard)
-    store.finalise_dataset(tmp_path, [shard.scene_id], {"pipeline": "test", "config": {}, "scene_ids": [shard.scene_id]})
-    stored = store.open_dataset(tmp_path)
+    from navmem.data.store.dataset import open_dataset
+    from navmem.data.store.manifest import finalise_dataset
+    from navmem.data.store.write import write_shard
+
+    write_shard(tmp_path, shard)
+    finalise_dataset(tmp_path, [shard.scene_id], {"pipeline": "test", "config": {}, "scene_ids": [shard.scene_id]})
+    stored = open_dataset(tmp_path)
 
     class Stub:  # navigator_frame_size only asks a navigator for its fixed frame size
         config = type("C", (), {"frame_size": None})()

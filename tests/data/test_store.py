@@ -11,9 +11,13 @@ import pyarrow.parquet as pq
 import pytest
 from data_helpers import SHARD_DAMAGE, damage_shard
 
-from navmem.data import store
-from navmem.data.shard import SAMPLE_COLUMNS, Shard
-from navmem.data.store import finalise_dataset, open_dataset, shard_dir, write_shard
+from navmem.data.store.layout import FORMAT_VERSION
+from navmem.data.store.write import remove_stale_temporaries, verify_shard
+from navmem.data.store.shard import SAMPLE_COLUMNS, Shard
+from navmem.data.store.dataset import open_dataset
+from navmem.data.store.layout import shard_dir
+from navmem.data.store.manifest import finalise_dataset
+from navmem.data.store.write import write_shard
 from navmem.errors import NavmemError
 from navmem.scene.house import scene_id_for_seed
 
@@ -76,7 +80,7 @@ def test_round_trip_tables_frames_and_manifest(dataset: tuple[Path, dict[int, Sh
     np.testing.assert_array_equal(ds.frame("ep-4-0", 33), shards[4].frames["ep-4-0"][33])
     assert ds.frames("ep-4-0", []).shape == (0, 16, 16, 3)
     info = ds.info
-    assert info["format_version"] == store.FORMAT_VERSION and info["pipeline"] == "test"
+    assert info["format_version"] == FORMAT_VERSION and info["pipeline"] == "test"
     assert info["counts"] == {"scenes": 2, "episodes": 4, "steps": 160, "samples": 10, "frames": 160}
     assert info["rejected"] == {"too small": 11, "not unique": 2}
     assert info["splits"] == {"train": 2, "val_unseen": 2}
@@ -180,7 +184,7 @@ def test_stale_temporaries_are_removed_and_existing_shards_kept(tmp_path: Path) 
     stale = tmp_path / "data" / ".tmp-shard-house_00006.123"
     stale.mkdir()
     (stale / "steps.parquet").write_bytes(b"half")
-    assert store.remove_stale_temporaries(tmp_path) == [stale] and not stale.exists()
+    assert remove_stale_temporaries(tmp_path) == [stale] and not stale.exists()
     # A second writer of a finished shard (an orphan) keeps the existing copy.
     assert write_shard(tmp_path, make_shard(5)) == first
     assert [p.name for p in (tmp_path / "data").iterdir()] == ["shard-house_00005"]
@@ -204,15 +208,15 @@ def test_tables_load_with_hf_datasets(dataset: tuple[Path, dict[int, Shard]], tm
 @pytest.mark.parametrize("damage", SHARD_DAMAGE)
 def test_verify_shard_finds_every_kind_of_damage(tmp_path: Path, damage: str) -> None:
     record = write_shard(tmp_path, make_shard(3))
-    assert store.verify_shard(tmp_path, S(3)) is None
+    assert verify_shard(tmp_path, S(3)) is None
     assert record["files"]["samples.parquet"]["rows"] == len(make_shard(3).samples)
     name = damage_shard(shard_dir(tmp_path, S(3)), damage)
-    problem = store.verify_shard(tmp_path, S(3))
+    problem = verify_shard(tmp_path, S(3))
     assert problem is not None
     assert name in problem
     # A fresh write replaces the damaged copy instead of keeping it.
     write_shard(tmp_path, make_shard(3))
-    assert store.verify_shard(tmp_path, S(3)) is None
+    assert verify_shard(tmp_path, S(3)) is None
 
 
 @pytest.mark.parametrize("scene", ["../up", ".hidden", "a/b", "", "x" * 201], ids=["dotdot", "dot", "slash", "empty", "long"])

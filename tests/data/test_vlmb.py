@@ -13,7 +13,7 @@ from data_helpers import module_sim
 
 from navmem.data.chat import ChatSettings
 from navmem.data.enrich import rule_violation
-from navmem.data.shard import EPISODE_COLUMNS, SAMPLE_COLUMNS, STEP_COLUMNS
+from navmem.data.store.shard import EPISODE_COLUMNS, SAMPLE_COLUMNS, STEP_COLUMNS
 from navmem.data.validate import VALIDATOR_SYSTEM
 from navmem.data.vlmb import VlmbConfig, episode_from_row, generate_shard, shard_summary
 from navmem.errors import NavmemError

@@ -29,7 +29,7 @@ def vlmb_dataset(tmp_path_factory) -> Path:
 
 def test_export_has_lerobots_layout_and_loads_with_datasets(vlmb_dataset: Path, tmp_path: Path, monkeypatch) -> None:
     from navmem.cli.main import main
-    from navmem.data.store import open_dataset
+    from navmem.data.store.dataset import open_dataset
 
     monkeypatch.setenv("HF_DATASETS_OFFLINE", "1")
     datasets = pytest.importorskip("datasets")

@@ -55,7 +55,7 @@ def test_recipe_states_its_frame_size_and_tokens_per_frame():
 
 
 def test_data_mixes_both_pipelines_with_the_decision_settings(trained):
-    from navmem.data.store import open_dataset
+    from navmem.data.store.dataset import open_dataset
 
     for name in ("frontier", "lifelong"):
         ds = open_dataset(trained / "data" / name)
@@ -123,7 +123,7 @@ def test_bad_frame_sizes_and_settings_are_refused():
 
 def test_min_target_fraction_reaches_both_pipelines(trained):
     """The recipe's seen-target fraction is what both pipelines generate with (default: their own 0.004)."""
-    from navmem.data.store import open_dataset
+    from navmem.data.store.dataset import open_dataset
     from navmem.train.recipes.astra_cpu import AstraDataConfig, pipeline_configs
 
     for name in ("frontier", "lifelong"):

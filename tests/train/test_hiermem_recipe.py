@@ -75,7 +75,7 @@ def test_gpu_recipes_use_the_seed_setting_and_estimate_resources():
 
 
 def test_chunks_hold_consecutive_steps_of_one_rollout(tmp_path):
-    from navmem.data.imitation_loader import ImitationDataset
+    from navmem.data.loaders.imitation import ImitationDataset
     from navmem.train.recipes.hiermem_data import CachedReader, HierMemDataConfig, episode_chunks, generate_cache
 
     root = generate_cache(HierMemDataConfig(**{**DATA, "houses": "3:4"}), 32, tmp_path / "data")
@@ -174,7 +174,7 @@ def test_bad_settings_are_refused():
 
 
 def test_pushed_rollouts_reach_states_the_follower_avoids_and_the_follower_labels_them(tmp_path):
-    from navmem.data.imitation_loader import ImitationDataset
+    from navmem.data.loaders.imitation import ImitationDataset
     from navmem.data.semantic_labels import semantic_classes
     from navmem.train.recipes.hiermem_cpu import _drop_noisy
     from navmem.train.recipes.hiermem_data import CachedReader, HierMemDataConfig, _forward_pusher, generate_cache

@@ -137,8 +137,10 @@ def _measure(walks: dict[str, np.ndarray], encode: Callable[[str, np.ndarray], i
 
 def bench(houses: int, episodes: int, size: int, steps: int) -> dict:
     """Run every option over the same frames; returns the JSON-ready figures."""
-    from navmem.data.shard import Shard
-    from navmem.data.store import finalise_dataset, open_dataset, write_shard
+    from navmem.data.store.shard import Shard
+    from navmem.data.store.dataset import open_dataset
+    from navmem.data.store.manifest import finalise_dataset
+    from navmem.data.store.write import write_shard
 
     has_av = importlib.util.find_spec("av") is not None  # PyAV is the optional `bench` extra
     walks = render_walks(houses, episodes, size, steps)

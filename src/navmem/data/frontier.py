@@ -44,7 +44,7 @@ import numpy as np
 from navmem.agents.mapping import MapConfig, OccupancyMap
 from navmem.data.goals import GOAL_KINDS, ExplorationGoal, goal_candidates, pick_goal
 from navmem.data.moveto import split_of
-from navmem.data.shard import Shard
+from navmem.data.store.shard import Shard
 from navmem.errors import NavmemError
 from navmem.policies.coordinates import format_answer, world_to_map
 from navmem.scene.house import scene_seed
@@ -403,7 +403,7 @@ def explore_episode(explorer: Explorer, goal: ExplorationGoal, rng: np.random.Ge
 
 def sample_row(episode_id: str, index: int, pipeline: str, goal: ExplorationGoal, decision: SubgoalDecision,
                memory: list[int], target_action: int, goal_image_frame: int, extra: dict) -> dict:
-    """One `samples` row for a decision (see `navmem.data.shard`)."""
+    """One `samples` row for a decision (see `navmem.data.store.shard`)."""
     x, y = world_to_map(decision.point)
     return {
         "sample_id": f"{episode_id}_{index:04d}",

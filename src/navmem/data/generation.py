@@ -36,8 +36,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from navmem.data import store
-from navmem.data.shard import Shard, check_scene_id
+from navmem.data.store.layout import info_path, read_json, shard_dir
+from navmem.data.store.manifest import finalise_dataset
+from navmem.data.store.write import EncodedShard, encode_shard, remove_stale_temporaries, verify_shard, write_encoded_shard
+from navmem.data.store.shard import Shard, check_scene_id
 from navmem.errors import NavmemError
 from navmem.files import atomic_write_json, dumps_json, file_lock
 from navmem.sim.base import SimConfig, Simulator, SimulatorFactory
@@ -165,7 +167,7 @@ class GenerationSummary:
 
 
 # ----------------------------------------------------------------------------- worker side
-def _shard_task(spec: PipelineSpec, config: Any, sim: Simulator, scene_id: str) -> store.EncodedShard:
+def _shard_task(spec: PipelineSpec, config: Any, sim: Simulator, scene_id: str) -> EncodedShard:
     """Generate and encode one scene's shard; runs in a worker (the engine has loaded the scene)."""
     try:
         shard = spec.shard(scene_id, config, sim)
@@ -174,7 +176,7 @@ def _shard_task(spec: PipelineSpec, config: Any, sim: Simulator, scene_id: str) 
     if not isinstance(shard, Shard) or shard.scene_id != scene_id:
         raise NavmemError(f"pipeline {spec.name}: generate_shard({scene_id!r}) must return a Shard of that "
                           f"scene, got {type(shard).__name__} {getattr(shard, 'scene_id', '')!r}")
-    return store.encode_shard(shard)
+    return encode_shard(shard)
 
 
 # ----------------------------------------------------------------------------- driver side
@@ -182,11 +184,11 @@ def _check_job(out: Path, job: dict) -> None:
     """Write meta/generation.json on the first run; on a rerun insist on the same job."""
     path = out / "meta" / "generation.json"
     finished = list((out / "data").glob("shard-*")) if (out / "data").is_dir() else []
-    if not path.is_file() or (not finished and store.read_json(path) != job):
+    if not path.is_file() or (not finished and read_json(path) != job):
         # Nothing finished yet (e.g. the first try failed on a bad option): the new job may replace it.
         atomic_write_json(path, job)
         return
-    previous = store.read_json(path)
+    previous = read_json(path)
     if previous != job:
         diff = sorted(k for k in set(previous) | set(job) if previous.get(k) != job.get(k))
         raise NavmemError(f"{path}: {out} holds a different generation job (differs in {', '.join(diff)}); "
@@ -218,13 +220,13 @@ def _unfinished(out: Path, scenes: list[str], log: Callable[[str], None]) -> tup
     """Scenes still to generate, and how many of them had a damaged shard (now deleted)."""
     todo, rebuilt = [], 0
     for scene in scenes:
-        if not store.shard_dir(out, scene).exists():
+        if not shard_dir(out, scene).exists():
             todo.append(scene)
             continue
-        problem = store.verify_shard(out, scene)
+        problem = verify_shard(out, scene)
         if problem is not None:
             log(f"shard of scene {scene} is damaged ({problem}); rebuilding it")
-            shutil.rmtree(store.shard_dir(out, scene))
+            shutil.rmtree(shard_dir(out, scene))
             todo.append(scene)
             rebuilt += 1
     return todo, rebuilt
@@ -277,14 +279,14 @@ def generate_dataset(
         raise NavmemError(f"{out}: cannot create the dataset directory ({exc.strerror or exc})") from None
     with file_lock(out / ".lock", f"{out}: another `navmem generate` is writing this dataset (lock {out / '.lock'})"):
         _check_job(out, job)
-        store.remove_stale_temporaries(out)
+        remove_stale_temporaries(out)
         todo, rebuilt = _unfinished(out, scenes, say)
         if todo:  # the manifest's presence means "complete": withdraw it while shards are missing
-            store.info_path(out).unlink(missing_ok=True)
+            info_path(out).unlink(missing_ok=True)
         start = time.perf_counter()
         generated = _run_shards(spec, config, sim_factory, todo, out, engine, progress)
         seconds = time.perf_counter() - start
-        info = store.finalise_dataset(out, scenes, job)
+        info = finalise_dataset(out, scenes, job)
     return GenerationSummary(
         out_dir=str(out), pipeline=spec.name, scenes=len(scenes), scenes_generated=len(todo),
         scenes_resumed=len(scenes) - len(todo), scenes_rebuilt=rebuilt, episodes=info["counts"]["episodes"],
@@ -306,8 +308,8 @@ def _run_shards(spec: PipelineSpec, config: Any, sim_factory: SimulatorFactory, 
                file=sys.stderr)
     totals: Counter[str] = Counter()
 
-    def done(task: Task, encoded: store.EncodedShard) -> bool:
-        record = store.write_encoded_shard(out, encoded)
+    def done(task: Task, encoded: EncodedShard) -> bool:
+        record = write_encoded_shard(out, encoded)
         records[task.scene_id] = record
         totals["samples"] += record["samples"]
         totals["rejected"] += sum(record["rejected"].values())

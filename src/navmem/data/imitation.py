@@ -16,7 +16,7 @@ the follower's label, the step index and the inflection flag (True at step 0 and
 differs from the previous label, as VLN-CE's `IWTrajectoryDataset` computes it). Inflection
 weighting (Krantz et al. 2020, VLN-CE) gives inflection samples weight w and the others 1, and
 normalises by the weights: an episode's loss is sum_t w_t l_t / sum_t w_t
-(`navmem.data.imitation_loader.weighted_action_loss`); `inflection_coefficient` gives VLN-CE's
+(`navmem.data.loaders.imitation.weighted_action_loss`); `inflection_coefficient` gives VLN-CE's
 choice of w, the inverse frequency of inflections.
 
 **Episodes.** Move-to episodes only, one goal each: Stage-1 R-Nav ("move to the X") and the
@@ -49,7 +49,7 @@ import numpy as np
 from navmem.data import vlmb
 from navmem.data.chat import ChatSettings
 from navmem.data.moveto import FOLLOWER_STEP_CAP, split_of
-from navmem.data.shard import EPISODE_COLUMNS, Shard
+from navmem.data.store.shard import EPISODE_COLUMNS, Shard
 from navmem.data.semantic_labels import category_grid, instance_classes, target_view
 from navmem.data.validate import FILTERS
 from navmem.errors import NavmemError
@@ -359,7 +359,7 @@ def dagger_shard(
 
 def bc_episodes(reader: Any, scene_id: str | None = None) -> list[BcEpisode]:
     """The trainable episodes recorded in a bc dataset's episode rows (round 0), optionally of one scene."""
-    from navmem.data.loader import table_columns
+    from navmem.data.loaders.samples import table_columns
 
     cols = table_columns(reader.episodes, ("episode_id", "scene_id", "pipeline", "info_json"), "episodes")
     out = []

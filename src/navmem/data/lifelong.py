@@ -50,7 +50,7 @@ from navmem.data.frontier import (
 )
 from navmem.data.goals import GOAL_KINDS, ExplorationGoal, pick_goal
 from navmem.data.moveto import split_of
-from navmem.data.shard import Shard
+from navmem.data.store.shard import Shard
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, AgentState, SimConfig, Simulator
 

@@ -38,7 +38,7 @@ from navmem.data.chat import ChatClient, ChatSettings
 from navmem.data.compose import compose_episode
 from navmem.data.enrich import ChatEnricher, Enricher, Enrichment, GroundTruthEnricher, Rejection, View
 from navmem.data.moveto import FOLLOWER_STEP_CAP, MoveToConfig, sample_house, split_of
-from navmem.data.shard import Shard
+from navmem.data.store.shard import Shard
 from navmem.data.validate import FILTERS, ValidationConfig, ValidationSummary, Validator
 from navmem.errors import NavmemError
 from navmem.scene.house import scene_seed

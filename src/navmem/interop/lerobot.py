@@ -51,7 +51,7 @@ def _features(height: int, width: int) -> dict[str, Any]:
 
 def _rows(root: Path, scene: str, instructions: dict[str, str], tasks: dict[str, int]) -> dict[str, list[Any]]:
     """One scene's steps joined to their PNG frames, grouped by episode in step order."""
-    from navmem.data.store import read_parquet, shard_dir
+    from navmem.data.store.layout import read_parquet, shard_dir
 
     steps = read_parquet(shard_dir(root, scene) / "steps.parquet").to_pylist()
     frames = read_parquet(shard_dir(root, scene) / "frames.parquet")
@@ -102,7 +102,7 @@ def _write_tasks(tasks: dict[str, int], path: Path) -> None:
 
 def export_lerobot(dataset_root: Path, out: Path, fps: int = 10) -> dict[str, Any]:
     """Write the navmem dataset at `dataset_root` as a new LeRobot v3.0 dataset `out`; returns its info.json."""
-    from navmem.data.store import open_dataset
+    from navmem.data.store.dataset import open_dataset
 
     dataset = open_dataset(Path(dataset_root))
     if int(fps) < 1:

@@ -91,7 +91,7 @@ class Recipe:
 def open_data_dir(path: Path) -> Any:
     """The finished navmem dataset at ``--data`` PATH; NavmemError for a missing or empty directory,
     a file, or a directory that is not a (complete) dataset."""
-    from navmem.data.store import open_dataset
+    from navmem.data.store.dataset import open_dataset
 
     path = Path(path)
     if not path.exists():

@@ -2,7 +2,7 @@
 
 It exists so the training loop, its CLI and its checkpoints are exercised end to end on CPU in
 seconds (`navmem train toy-cpu`), with a real model on real simulator data: the batches are
-`navmem.data.loader.ActionCollator` batches of vlmb steps (frames of the shortest-path follower's
+`navmem.data.loaders.action.ActionCollator` batches of vlmb steps (frames of the shortest-path follower's
 walk, the instruction, the follower's action) and the loss is cross-entropy over the four actions.
 
 * frames: the last `history` frames (left-padded with zeros and masked, so a sample's features do

@@ -1,6 +1,6 @@
 """Astra's processing: tokenizer checks, and the collator that turns model-agnostic samples into tensors.
 
-`navmem.data.loader.CoordinateDataset` yields samples that know nothing of a model: frames as float
+`navmem.data.loaders.coordinate.CoordinateDataset` yields samples that know nothing of a model: frames as float
 (N, 3, H, W) in [0, 1], the poses they were taken at, the instruction and the answer text.
 `AstraCollator` writes each sample as the seed's prompt in Qwen2.5-VL's chat layout
 (`navmem.policies.astra.prompt`), with as many image placeholders per frame as the navigator spends,
@@ -113,7 +113,7 @@ def _shared_frames(items: Sequence[dict[str, Any]]) -> tuple[Any, Any]:
 
 def navigator_frame_size(navigator: Any, reader: Any, frame_size: tuple[int, int] | None = None) -> tuple[int, int]:
     """The frame size to load samples at: the navigator's fixed one, else `frame_size`, else the stored one."""
-    from navmem.data.loader import stored_frame_size
+    from navmem.data.loaders.coordinate import stored_frame_size
 
     size = navigator.config.frame_size or frame_size or stored_frame_size(reader)
     return int(size[0]), int(size[1])

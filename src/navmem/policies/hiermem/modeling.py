@@ -337,11 +337,11 @@ class HierMemPolicy(nn.Module):
     def loss(self, batch: Mapping[str, Any]) -> Tensor:
         """Cross-entropy over the four action logits, weighted per sample (`weights`, e.g. inflection).
 
-        The normalisation is VLN-CE's (`navmem.data.imitation_loader.weighted_action_loss`): per
+        The normalisation is VLN-CE's (`navmem.data.loaders.imitation.weighted_action_loss`): per
         episode sum w·l / sum w, then the mean over episodes, when the batch has `episode_ids`;
         otherwise the batch is one group.
         """
-        from navmem.data.imitation_loader import weighted_action_loss
+        from navmem.data.loaders.imitation import weighted_action_loss
 
         if "actions" not in batch:
             raise NavmemError("batch has no 'actions': the samples need an 'action' label to compute a loss")

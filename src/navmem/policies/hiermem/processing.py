@@ -16,7 +16,7 @@ The text before `<history>` depends only on the instruction: the streaming state
 and values once per instruction.
 
 The collator takes model-agnostic samples — `frames` (a list of uint8 H×W×3 arrays, oldest first,
-the current one last; or a (T, 3, H, W) float tensor in [0, 1] as `navmem.data.loader.ActionDataset`
+the current one last; or a (T, 3, H, W) float tensor in [0, 1] as `navmem.data.loaders.action.ActionDataset`
 gives), `instruction`, `action` (an `Action`, its int or its name) and optionally `weight` — and
 encodes each distinct frame once per batch: samples of one episode share most of their frames, so
 frames are deduplicated (by `frame_ids` where the samples carry them, else by content hash) and every
@@ -181,7 +181,7 @@ class HierMemProcessor:
             indices = []
             for j, frame in enumerate(frames):
                 if ids is not None:
-                    # a stable (episode_id, frame index) id, as navmem.data.imitation_loader gives: no hashing
+                    # a stable (episode_id, frame index) id, as navmem.data.loaders.imitation gives: no hashing
                     key = repr((str(ids[j][0]), int(ids[j][1]))).encode()
                 else:
                     key = by_object.get(id(frame))

@@ -180,7 +180,7 @@ def _dataset_dirs(data_dir: Path) -> dict[str, Path]:
 
 def build_data(data: AstraDataConfig, policy: AstraTrainConfig, data_dir: Path | None, cache_dir: Path) -> DataBundle:
     """Decision samples of the train split to train on, of val_unseen for the held-out loss."""
-    from navmem.data.loader import CoordinateDataset
+    from navmem.data.loaders.coordinate import CoordinateDataset
     from navmem.policies.astra.processing import AstraCollator
 
     dirs = _dataset_dirs(Path(data_dir)) if data_dir is not None else generate_data(data, policy, Path(cache_dir))

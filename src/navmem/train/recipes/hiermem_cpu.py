@@ -37,7 +37,7 @@ from navmem.train.recipes.hiermem_data import HierMemDataConfig, episode_chunks,
 def build_data(data: HierMemDataConfig, policy: HierMemTrainConfig, data_dir: Path | None,
                cache_dir: Path) -> DataBundle:
     """Chunks of the train split's samples to train on, of val_unseen for the held-out loss."""
-    from navmem.data.imitation_loader import ImitationDataset
+    from navmem.data.loaders.imitation import ImitationDataset
     from navmem.train.recipes.hiermem_data import CachedReader
 
     reader: Any

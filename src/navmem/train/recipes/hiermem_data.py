@@ -167,7 +167,7 @@ def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:
 def house_shard(house: int, config: HierMemDataConfig, image_size: int, sim: Any) -> dict[str, Any]:
     """One house's rows and frames: the follower's rollouts and the noisy ones (module doc)."""
     from navmem.data.imitation import bc_episodes, generate_shard
-    from navmem.data.imitation_loader import ShardReader
+    from navmem.data.loaders.imitation import ShardReader
     from navmem.scene.house import scene_id_for_seed
 
     scene = scene_id_for_seed(int(house))

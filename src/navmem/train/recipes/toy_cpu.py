@@ -45,7 +45,7 @@ def generated_dataset(config: ToyDataConfig, cache_dir: Path) -> Path:
     """The vlmb dataset of `config` under `cache_dir`, generated (or resumed) unless already complete."""
     from navmem.cli.episodes import parse_house_range
     from navmem.data.generation import generate_dataset
-    from navmem.data.store import info_path
+    from navmem.data.store.layout import info_path
     from navmem.data.vlmb import VlmbConfig
     from navmem.scene.house import scene_id_for_seed
 
@@ -59,7 +59,7 @@ def generated_dataset(config: ToyDataConfig, cache_dir: Path) -> Path:
 
 def build_data(data: ToyDataConfig, policy: ToyPolicyConfig, data_dir: Path | None, cache_dir: Path) -> DataBundle:
     """Action samples of the train split to train on, of val_unseen for the held-out loss."""
-    from navmem.data.loader import ActionCollator, ActionDataset
+    from navmem.data.loaders.action import ActionCollator, ActionDataset
 
     root = Path(data_dir) if data_dir is not None else generated_dataset(data, cache_dir)
     dataset = open_data_dir(root)

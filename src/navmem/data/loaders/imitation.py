@@ -25,7 +25,7 @@ index) to dedup on; `collate_imitation` does it, and a policy's own collator may
 - `weighted_action_loss`: VLN-CE's inflection-weighted cross-entropy normalisation.
 
 **Reader**: anything with `samples`, `episodes` (pyarrow tables or lists of row dicts) and
-`frames(episode_id, indices)`, e.g. `navmem.data.store.open_dataset(root)`.
+`frames(episode_id, indices)`, e.g. `navmem.data.store.dataset.open_dataset(root)`.
 """
 
 from __future__ import annotations
@@ -43,8 +43,8 @@ from torch import Tensor
 from torch.utils.data import Dataset, Sampler
 
 from navmem.data.imitation import PIPELINE, inflection_coefficient, inflection_weights
-from navmem.data.loader import table_columns
-from navmem.data.shard import Shard
+from navmem.data.loaders.samples import table_columns
+from navmem.data.store.shard import Shard
 from navmem.errors import NavmemError
 
 FrameId = tuple[str, int]
