@@ -47,7 +47,7 @@ class VLMAgentConfig:
     planner: Planner = Planner.AUTO
     answer_mode: AnswerMode = AnswerMode.FREE
     instruction_in_prefix: bool = True  # the seed's layout; False puts it in the question suffix
-    # the decision sample's settings, as the checkpoint was trained (`data.loader` module doc):
+    # the decision sample's settings, as the checkpoint was trained (`data.loaders.coordinate` module doc):
     bank_every: int = 1  # memory keeps every k-th step's frame (and each decision's current one)
     max_frontiers: int = 0  # candidate frontiers of the agent's own map listed in the question (0: none)
     min_frontier_distance: float = 0.75  # frontiers nearer than this are not offered (as in the data)
