@@ -40,6 +40,8 @@ VERBS: dict[str, str] = {
     "train": "navmem.cli.train",
     "convert": "navmem.cli.convert",
     "scene": "navmem.cli.scene",
+    "sweep": "navmem.cli.sweep",
+    "report": "navmem.cli.report",
 }
 
 EXIT_BAD_INPUT = 2
