@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from navmem.agents.baselines import FrontierAgent, RandomAgent, category_of_instruction
-from navmem.agents.factory import AGENT_NAMES, build_agent
+from navmem.agents.factory import ACCEPTED_NAMES, AGENT_NAMES, build_agent, canonical_name
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, AgentState, Observation
 from navmem.agents.base import GoalSpec
@@ -48,9 +48,10 @@ def test_random_is_seeded_per_episode() -> None:
 
 
 def test_factory_names_and_error() -> None:
-    assert AGENT_NAMES == ("random", "oracle", "frontier", "frontier-memory", "frontier-random", "vlm", "hiermem")
+    assert AGENT_NAMES == ("random", "oracle", "frontier", "frontier-memory", "frontier-random", "astra", "hiermem")
+    assert ACCEPTED_NAMES == (*AGENT_NAMES, "vlm") and canonical_name("vlm") == "astra"
     assert isinstance(build_agent("random", None, 0), RandomAgent)
-    with pytest.raises(NavmemError, match="random, oracle, frontier"):
+    with pytest.raises(NavmemError, match=r"random, oracle, frontier.*\(vlm is an alias of astra\)"):
         build_agent("greedy", None, 0)
 
 

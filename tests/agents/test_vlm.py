@@ -115,7 +115,7 @@ def test_unparseable_answer_explores_and_is_counted(sim, episodes) -> None:
 
 
 def test_bad_config_and_order_are_clear_errors(sim, episodes) -> None:
-    with pytest.raises(NavmemError, match="planner='teleport' must be one of auto, follower, map"):
+    with pytest.raises(NavmemError, match="--set planner=teleport: expected one of auto, follower, map, got 'teleport'"):
         build_vlm_agent(sim, options={"rate": "4", "planner": "teleport"})
     agent = build_vlm_agent(None, options={"rate": "4", "planner": "map"})
     obs = sim.reset(episodes[0])
@@ -174,14 +174,14 @@ def test_options_are_parsed_into_typed_settings() -> None:
 @pytest.mark.parametrize(
     "options,message",
     [
-        ({"colour": "red"}, "unknown vlm agent option 'colour'; valid options: decide_every, "),
-        ({"decide_every": "often"}, "decide_every='often' must be an integer"),
+        ({"colour": "red"}, r"agent 'astra': --set colour=red: unknown key \(valid keys: answer_mode, bank_every, "),
+        ({"decide_every": "often"}, "decide_every=often: expected an integer, got 'often'"),
         ({"decide_every": "0"}, "decide_every must be >= 1"),
-        ({"reach_radius": "nan"}, "reach_radius='nan' must be a number"),
+        ({"reach_radius": "nan"}, "reach_radius=nan: expected a finite number, got 'nan'"),
         ({"snap_distance": "-1"}, "snap_distance must be a finite number > 0"),
-        ({"instruction_in_prefix": "maybe"}, "must be true or false"),
+        ({"instruction_in_prefix": "maybe"}, r"expected a boolean \(true or false\), got 'maybe'"),
         ({"rate": "8"}, r"rate 8 is not supported; expected one of \(1, 4, 16, 64\)"),
-        ({"rate": "fast"}, "rate='fast' must be one of"),
+        ({"rate": "fast"}, "rate=fast: expected an integer, got 'fast'"),
         ({"max_frames": "4", "evict_chunk": "9"}, r"evict_chunk must be in \[1, max_frames=4\]"),
     ],
     ids=["unknown", "not-int", "zero", "nan", "negative", "not-bool", "bad-rate", "rate-text", "chunk"],

@@ -7,8 +7,8 @@ import math
 import pytest
 
 from navmem.errors import NavmemError
-from navmem.train.config import (TrainConfig, apply_overrides, config_diff, config_hash, parse_assignments,
-                                 run_config)
+from navmem.config import parse_assignments
+from navmem.train.config import TrainConfig, apply_overrides, config_diff, config_hash, run_config
 from navmem.train.loop import lr_factor
 from navmem.train.recipes.toy_cpu import RECIPE
 

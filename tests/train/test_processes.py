@@ -15,7 +15,8 @@ import torch
 from train_helpers import HOUSES, SMALL_SETS, subprocess_env
 from safetensors.torch import load_file
 
-from navmem.train.config import apply_overrides, parse_assignments
+from navmem.config import parse_assignments
+from navmem.train.config import apply_overrides
 from navmem.train.loop import train
 from navmem.train.recipes.toy_cpu import RECIPE
 from navmem.train.report import read_metrics

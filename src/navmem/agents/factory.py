@@ -2,7 +2,7 @@
 
 Every builder has the signature `(sim, seed, checkpoint, options) -> Agent`: `checkpoint` is a
 path or None, `options` are strings (from `--set key=value`) that the builder parses into typed
-settings. Builders import their module lazily, so asking for "random" never imports torch.
+settings with `navmem.config`, the one settings parser. Builders import their module lazily, so asking for "random" never imports torch.
 `check_spec(spec)` refuses what can be refused without a simulator (an unknown name, a missing
 checkpoint, a checkpoint given to a baseline, unknown or malformed options), so the evaluation
 runner can call it before it writes anything; `build_agent(spec, sim, seed)` is what it calls
@@ -11,80 +11,28 @@ per episode.
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import types
-import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from navmem.agents.base import Agent, AgentSpec
+from navmem.config import check_keys, parse_settings, settings_of
 from navmem.errors import NavmemError
 from navmem.sim.base import Simulator
 
 Builder = Callable[[Simulator, int, "str | None", Mapping[str, str]], Agent]
 
-_TRUE = ("1", "true", "yes", "on")
-_FALSE = ("0", "false", "no", "off")
-
-
-def _parse_value(agent: str, key: str, text: str, hint: Any) -> Any:
-    """`text` as the type `hint` names (int, float, bool, str, or one of them | None)."""
-    optional = False
-    if typing.get_origin(hint) in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(hint) if a is not type(None)]
-        optional = len(args) < len(typing.get_args(hint))
-        hint = args[0] if len(args) == 1 else hint
-    where = f"agent {agent!r} option {key}={text!r}"
-    if optional and text.strip().lower() == "none":
-        return None
-    if hint is bool:
-        low = text.strip().lower()
-        if low in _TRUE or low in _FALSE:
-            return low in _TRUE
-        raise NavmemError(f"{where}: expected true or false")
-    if hint is int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise NavmemError(f"{where}: expected an integer") from None
-        if abs(value) > 2**53:
-            raise NavmemError(f"{where}: out of range")
-        return value
-    if hint is float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise NavmemError(f"{where}: expected a number") from None
-        if not math.isfinite(value) or abs(value) > 1e12:
-            raise NavmemError(f"{where}: expected a finite number of sensible size")
-        return value
-    if hint is str:
-        return text
-    raise NavmemError(f"{where}: this option cannot be set from the command line")
-
-
 def settable_fields(config_class: type) -> dict[str, Any]:
-    """Field name -> type hint of the scalar fields of a dataclass config (what `--set` may change)."""
-    hints = typing.get_type_hints(config_class)
-    out = {}
-    for f in dataclasses.fields(config_class):
-        hint = hints[f.name]
-        bare = [a for a in typing.get_args(hint) if a is not type(None)] or [hint]
-        if f.init and len(bare) == 1 and bare[0] in (int, float, bool, str):
-            out[f.name] = hint
-    return out
+    """Field name -> type hint of the settable top-level fields of a dataclass config (what `--set` may change)."""
+    return {key: setting.hint for key, setting in settings_of(config_class).items() if "." not in key}
 
 
 def parse_options(agent: str, options: Mapping[str, str], fields: Mapping[str, Any]) -> dict[str, Any]:
-    """Typed values of `options`; an unknown key is a NavmemError listing the valid ones."""
-    unknown = sorted(set(options) - set(fields))
-    if unknown:
-        valid = ", ".join(sorted(fields)) or "none"
-        raise NavmemError(f"agent {agent!r}: unknown option(s) {', '.join(unknown)}; valid options: {valid}")
-    return {k: _parse_value(agent, k, v, fields[k]) for k, v in sorted(options.items())}
+    """Typed values of `options` (`navmem.config` parses them); an unknown key or a bad value is a
+    NavmemError that names the agent, the key and the valid keys or the expected type."""
+    return parse_settings(fields, options, where=f"agent {agent!r}: ")
 
 
 def _no_checkpoint(agent: str, checkpoint: str | None) -> None:
@@ -143,14 +91,14 @@ def _frontier_builder(name: str) -> Builder:
     return build
 
 
-def _vlm_precheck(spec: AgentSpec) -> None:
+def _astra_precheck(spec: AgentSpec) -> None:
     from navmem.agents.vlm import parse_vlm_options
 
-    parse_vlm_options(spec.options, spec.checkpoint)
+    parse_vlm_options(spec.options, spec.checkpoint, agent=spec.name)
 
 
-def _vlm(sim: Simulator, seed: int, checkpoint: str | None, options: Mapping[str, str]) -> Agent:
-    # The compressed-memory navigator; without a checkpoint, the tiny random one (closed-loop smoke runs).
+def _astra(sim: Simulator, seed: int, checkpoint: str | None, options: Mapping[str, str]) -> Agent:
+    # AstraNav-Memory's compressed-memory navigator; without a checkpoint, the tiny random one (smoke runs).
     from navmem.agents.vlm import build_vlm_agent
 
     return build_vlm_agent(sim, seed, checkpoint, options)
@@ -166,10 +114,8 @@ def _hiermem_module() -> types.ModuleType:
 
 
 def _hiermem_precheck(spec: AgentSpec) -> None:
-    options = _hiermem_module().OPTIONS
-    unknown = sorted(set(spec.options) - set(options))
-    if unknown:
-        raise NavmemError(f"agent 'hiermem': unknown option(s) {', '.join(unknown)}; valid options: {', '.join(options)}")
+    # the values are read by the builder (a checkpoint decides which apply); the keys are checked here
+    check_keys(spec.options, _hiermem_module().OPTIONS, where=f"agent {spec.name!r}: ")
 
 
 def _hiermem(sim: Simulator, seed: int, checkpoint: str | None, options: Mapping[str, str]) -> Agent:
@@ -191,11 +137,22 @@ _AGENTS: dict[str, _Entry] = {
     "random": _Entry(_random, _random_fields, False),
     "oracle": _Entry(_oracle, dict, False),
     **{name: _Entry(_frontier_builder(name), _frontier_fields, False) for name in FRONTIER_PRESETS},
-    "vlm": _Entry(_vlm, None, True, _vlm_precheck),
+    "astra": _Entry(_astra, None, True, _astra_precheck),
     "hiermem": _Entry(_hiermem, None, True, _hiermem_precheck),
 }
 
 AGENT_NAMES: tuple[str, ...] = tuple(_AGENTS)
+# Other names an agent answers to: "vlm" was the compressed-memory navigator's first name, kept so that
+# old commands and run directories still work. A spec keeps the name it was given (a run records it,
+# and a resume compares it), so `--agent vlm` writes what it always wrote.
+ALIASES: dict[str, str] = {"vlm": "astra"}
+# Every name `--agent` accepts.
+ACCEPTED_NAMES: tuple[str, ...] = (*AGENT_NAMES, *ALIASES)
+
+
+def canonical_name(name: str) -> str:
+    """The agent a name stands for ("vlm" -> "astra"); unknown names come back unchanged."""
+    return ALIASES.get(name, name)
 
 
 def _as_spec(spec: AgentSpec | str) -> AgentSpec:
@@ -205,9 +162,10 @@ def _as_spec(spec: AgentSpec | str) -> AgentSpec:
 def check_spec(spec: AgentSpec | str) -> None:
     """Refuse a spec that cannot be built, without building it (no simulator, no model load)."""
     spec = _as_spec(spec)
-    entry = _AGENTS.get(spec.name)
+    entry = _AGENTS.get(canonical_name(spec.name))
     if entry is None:
-        raise NavmemError(f"unknown agent {spec.name!r}; choose one of: {', '.join(AGENT_NAMES)}")
+        aliases = "; ".join(f"{alias} is an alias of {name}" for alias, name in ALIASES.items())
+        raise NavmemError(f"unknown agent {spec.name!r}; choose one of: {', '.join(AGENT_NAMES)} ({aliases})")
     if not entry.takes_checkpoint:
         _no_checkpoint(spec.name, spec.checkpoint)
     elif spec.checkpoint is not None and not Path(spec.checkpoint).exists():
@@ -221,7 +179,7 @@ def check_spec(spec: AgentSpec | str) -> None:
 
 
 def build_agent(spec: AgentSpec | str, sim: Simulator, seed: int = 0) -> Agent:
-    """The agent of `spec` (a name of AGENT_NAMES is shorthand for a spec without checkpoint or options)."""
+    """The agent of `spec` (a name of ACCEPTED_NAMES is shorthand for a spec without checkpoint or options)."""
     spec = _as_spec(spec)
     check_spec(spec)
-    return _AGENTS[spec.name].build(sim, int(seed), spec.checkpoint, dict(spec.options))
+    return _AGENTS[canonical_name(spec.name)].build(sim, int(seed), spec.checkpoint, dict(spec.options))

@@ -1,18 +1,18 @@
 """The compressed-memory agent's settings (`VLMAgentConfig`) and their `--set key=value` parsing.
 
 Kept apart from the agent (`navmem.agents.vlm`) so that the agent module holds the behaviour only;
-`VLM_OPTIONS` lists every option `navmem eval --agent vlm --set ...` accepts.
+`VLM_OPTIONS` lists every option `navmem eval --agent astra --set ...` accepts.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, replace
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any
 
 from navmem.agents.mapping import MapConfig
+from navmem.config import parse_settings, replace_fields, settings_of
 from navmem.errors import NavmemError
 
 
@@ -89,75 +89,24 @@ class VLMAgentConfig:
             raise NavmemError(f"stop_margin must be a finite number >= 0, got {self.stop_margin}")
 
 
-def _parse_int(text: str) -> int:
-    return int(text)
+# Every VLMAgentConfig field but the map's geometry is an option (read by `navmem.config`, the one
+# settings parser), plus the tiny navigator's compression rate (a checkpoint carries its own).
+VLM_OPTIONS: tuple[str, ...] = (*(k for k in settings_of(VLMAgentConfig) if "." not in k), "rate")
 
 
-def _parse_optional_int(text: str) -> int | None:
-    return None if text.strip().lower() == "none" else int(text)
+def parse_vlm_options(options: Mapping[str, str], checkpoint: str | None = None,
+                      agent: str = "astra") -> tuple[VLMAgentConfig, int | None]:  # fmt: skip
+    """String options → (agent config, tiny navigator rate or None); NavmemError naming the bad key or
+    value (and `agent`, the name the agent was asked for by)."""
+    where = f"agent {agent!r}: "
+    fields = {k: v for k, v in settings_of(VLMAgentConfig).items() if "." not in k}
+    values = parse_settings({**fields, "rate": int}, options, where=where)
+    rate = values.pop("rate", None)
+    if rate is not None:
+        if checkpoint is not None:
+            raise NavmemError(f"{where}--set rate={options['rate']}: 'rate' is for the tiny navigator; "
+                              "a checkpoint carries its own")
+        from navmem.policies.astra.configuration import check_rate
 
-
-def _parse_float(text: str) -> float:
-    value = float(text)
-    if not math.isfinite(value):
-        raise ValueError("not finite")
-    return value
-
-
-def _parse_bool(text: str) -> bool:
-    lowered = text.strip().lower()
-    if lowered not in ("true", "false", "1", "0", "yes", "no"):
-        raise ValueError("not a boolean")
-    return lowered in ("true", "1", "yes")
-
-
-# option → (parser, what it takes); every VLMAgentConfig field but the map's geometry, plus the tiny
-# navigator's compression rate (a checkpoint carries its own).
-_FIELD_PARSERS: dict[str, tuple[Callable[[str], Any], str]] = {
-    "decide_every": (_parse_int, "an integer"),
-    "max_frames": (_parse_optional_int, "an integer or 'none'"),
-    "evict_chunk": (_parse_optional_int, "an integer or 'none'"),
-    "max_new_tokens": (_parse_int, "an integer"),
-    "reach_radius": (_parse_float, "a number"),
-    "stop_margin": (_parse_float, "a number"),
-    "snap_distance": (_parse_float, "a number"),
-    "lookahead": (_parse_float, "a number"),
-    "heading_tolerance_deg": (_parse_float, "a number"),
-    "planner": (Planner, "one of " + ", ".join(p.value for p in Planner)),
-    "answer_mode": (AnswerMode, "one of " + ", ".join(m.value for m in AnswerMode)),
-    "instruction_in_prefix": (_parse_bool, "true or false"),
-    "bank_every": (_parse_int, "an integer"),
-    "max_frontiers": (_parse_int, "an integer"),
-    "min_frontier_distance": (_parse_float, "a number"),
-    "clear_memory_per_subgoal": (_parse_bool, "true or false"),
-    "target_threshold": (_parse_float, "a number in [0, 1)"),
-    "current_views": (_parse_int, "an integer"),
-}
-VLM_OPTIONS: tuple[str, ...] = (*_FIELD_PARSERS, "rate")
-
-
-def parse_vlm_options(options: Mapping[str, str], checkpoint: str | None = None) -> tuple[VLMAgentConfig, int | None]:
-    """String options → (agent config, tiny navigator rate or None); NavmemError naming the bad key or value."""
-    values: dict[str, Any] = {}
-    rate = None
-    for key, text in options.items():
-        if key not in VLM_OPTIONS:
-            raise NavmemError(f"unknown vlm agent option {key!r}; valid options: {', '.join(VLM_OPTIONS)}")
-        if not isinstance(text, str):
-            raise NavmemError(f"vlm agent option {key}={text!r} must be given as text")
-        if key == "rate":
-            if checkpoint is not None:
-                raise NavmemError("vlm agent option 'rate' is for the tiny navigator; a checkpoint carries its own")
-            from navmem.policies.astra.configuration import RATES, check_rate
-
-            try:
-                rate = check_rate(int(text))
-            except ValueError:
-                raise NavmemError(f"vlm agent option rate={text!r} must be one of {RATES}") from None
-            continue
-        parser, takes = _FIELD_PARSERS[key]
-        try:
-            values[key] = parser(text)
-        except ValueError:
-            raise NavmemError(f"vlm agent option {key}={text!r} must be {takes}") from None
-    return replace(VLMAgentConfig(), **values), rate
+        rate = check_rate(rate)
+    return replace_fields(VLMAgentConfig(), values, where), rate

@@ -52,7 +52,8 @@ DEMO_TRAIN_SETTINGS = ("data.episodes_per_house=8", "data.eval_per_house=0", "tr
 def train_demo_policy(args: argparse.Namespace, out: Path) -> Path:
     """Train (or resume) the demo's hiermem-cpu run in `out`; its latest checkpoint."""
     from navmem.errors import NavmemError
-    from navmem.train.config import apply_overrides, parse_assignments
+    from navmem.config import parse_assignments
+    from navmem.train.config import apply_overrides
     from navmem.train.loop import train
     from navmem.train.recipe import resolve_recipe
 

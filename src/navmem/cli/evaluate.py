@@ -14,9 +14,11 @@ HELP = "evaluate an agent on episodes (resumable, parallel); writes results.json
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of the verb."""
-    parser.add_argument("--agent", required=True, help="agent name (random, oracle, frontier, frontier-memory, frontier-random, vlm, hiermem)")
+    parser.add_argument("--agent", required=True,
+                        help="agent name: random, oracle, frontier, frontier-memory, frontier-random, "
+                             "astra (AstraNav-Memory's navigator; vlm is an alias), hiermem (Move-to-Anything's)")
     parser.add_argument("--checkpoint", default=None,
-                        help="checkpoint of a trained policy (vlm, hiermem); run.json records it with a content hash")
+                        help="checkpoint of a trained policy (astra, hiermem); run.json records it with a content hash")
     parser.add_argument("--set", dest="options", metavar="KEY=VALUE", type=key_value, action="append", default=[],
                         help="an agent option, repeatable (e.g. --set decide_every=4); a wrong key lists the valid ones")
     parser.add_argument("--episodes", required=True, help="episodes file (.json.gz or .json)")

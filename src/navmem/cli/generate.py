@@ -14,11 +14,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import types
 import typing
 from dataclasses import dataclass
 from typing import Any
 
+from navmem.config import BadValue, parse_text, replace_fields, settings_of, unwrap_optional
 from navmem.errors import NavmemError
 
 HELP = "generate a training dataset (vlmb, frontier or lifelong) into DIR, sharded by scene, resumable"
@@ -36,66 +36,51 @@ class ConfigOption:
     many: bool  # a tuple/list field: several values
     default: Any
     help: str
+    bounds: tuple[Any, Any] | None = None  # the field's range (metadata "range"), checked as it is parsed
+
+    def parse(self, text: str) -> Any:
+        """One value of this option from its text, by `navmem.config` (the words of every `--set`)."""
+        try:
+            return parse_text(self.kind, text, self.bounds)
+        except BadValue as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def _unwrap_optional(hint: Any) -> Any:
-    if typing.get_origin(hint) in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(hint) if a is not type(None)]
-        if len(args) == 1:
-            return args[0]
-    return hint
+def _default(config_class: type, key: str) -> Any:
+    value = config_class()  # every pipeline config builds from its defaults
+    for part in key.split("."):
+        value = getattr(value, part)
+    return list(value) if isinstance(value, tuple) else value
 
 
-def config_options(config_class: type, prefix: str = "") -> list[ConfigOption]:
+def config_options(config_class: type) -> list[ConfigOption]:
     """The options of a dataclass config: its scalar, boolean and tuple-of-scalar fields except `seed`,
     and those of its nested dataclass fields (one level, dest "field__sub"); other fields keep defaults.
-    """
-    hints = typing.get_type_hints(config_class)
+    Which fields count and how their text reads is `navmem.config.settings_of`'s."""
     options = []
-    for f in dataclasses.fields(config_class):
-        if (f.name == "seed" and not prefix) or not f.init:
-            continue
-        hint = _unwrap_optional(hints.get(f.name))
-        if dataclasses.is_dataclass(hint) and not prefix:
-            options.extend(config_options(hint, prefix=f.name))
-            continue
-        origin = typing.get_origin(hint)
-        many = origin in (tuple, list)
+    for key, setting in settings_of(config_class, skip=("seed",)).items():
+        hint = unwrap_optional(setting.hint)[0]
+        many = typing.get_origin(hint) in (tuple, list)
         kind = typing.get_args(hint)[0] if many and typing.get_args(hint) else hint
         if kind not in _SCALARS + (bool,) or (many and kind is bool):
-            continue
-        default = f.default if f.default is not dataclasses.MISSING else (
-            f.default_factory() if f.default_factory is not dataclasses.MISSING else None)  # type: ignore[misc]
-        text = f.metadata.get("help", f.name.replace("_", " "))
-        dest = f"{prefix}__{f.name}" if prefix else f.name
+            continue  # enums, literals, bool tuples: no flag (their defaults stand)
+        default = _default(config_class, key)
+        default = tuple(default) if isinstance(default, list) else default
+        text = setting.help or key.rsplit(".", 1)[-1].replace("_", " ")
+        dest = key.replace(".", "__")
         options.append(ConfigOption(dest, "--" + dest.replace("__", "-").replace("_", "-"), kind, many, default,
-                                    f"{text} (default: {default})"))
+                                    f"{text} (default: {default})", setting.bounds))
     return options
 
 
 def build_config(config_class: type, overrides: dict[str, Any], seed: int | None) -> Any:
     """The config with `overrides` (field, or "field__sub" of a nested config, -> value) and `seed`."""
-    values = {k: v for k, v in overrides.items() if "__" not in k}
-    nested: dict[str, dict[str, Any]] = {}
-    for key, value in overrides.items():
-        if "__" in key:
-            parent, sub = key.split("__", 1)
-            nested.setdefault(parent, {})[sub] = value
-    names = {f.name for f in dataclasses.fields(config_class)}
+    values = {key.replace("__", "."): tuple(v) if isinstance(v, list) else v for key, v in overrides.items()}
     if seed is not None:
-        if "seed" not in names:
+        if "seed" not in {f.name for f in dataclasses.fields(config_class)}:
             raise NavmemError(f"{config_class.__name__} has no seed field; --seed does not apply")
         values["seed"] = seed
-    hints = typing.get_type_hints(config_class)
-    for parent, subs in nested.items():
-        values[parent] = build_config(_unwrap_optional(hints[parent]), subs, None)
-    for name, value in list(values.items()):
-        if typing.get_origin(_unwrap_optional(hints.get(name))) is tuple and isinstance(value, list):
-            values[name] = tuple(value)
-    try:
-        return config_class(**values)
-    except (TypeError, ValueError) as exc:
-        raise NavmemError(f"bad option for {config_class.__name__}: {exc}") from None
+    return replace_fields(config_class(), values)
 
 
 def parse_houses(text: str) -> list[str]:
@@ -138,7 +123,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             if opt.kind is bool:
                 group.add_argument(opt.flag, dest=opt.dest, action=argparse.BooleanOptionalAction, help=opt.help)
             else:
-                group.add_argument(opt.flag, dest=opt.dest, type=opt.kind, nargs="+" if opt.many else None,
+                group.add_argument(opt.flag, dest=opt.dest, type=opt.parse, nargs="+" if opt.many else None,
                                    metavar=opt.kind.__name__.upper(), help=opt.help)
 
 

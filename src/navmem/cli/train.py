@@ -42,7 +42,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.recipe:
         raise NavmemError("give a recipe (navmem train --list shows them)")
     recipe = resolve_recipe(args.recipe)
-    from navmem.train.config import apply_overrides, parse_assignments, run_config
+    from navmem.config import parse_assignments
+    from navmem.train.config import apply_overrides, run_config
 
     recipe = recipe.with_sections(apply_overrides(recipe.sections(), parse_assignments(args.assignments)))
     if args.show_config:

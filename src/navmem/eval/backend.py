@@ -55,8 +55,8 @@ class Backend:
 
 
 def default_backend() -> Backend:
-    """The embedded simulator and the agents of `navmem.agents.factory.AGENT_NAMES`."""
-    from navmem.agents.factory import AGENT_NAMES
+    """The embedded simulator and the agents of `navmem.agents.factory.ACCEPTED_NAMES` (aliases included)."""
+    from navmem.agents.factory import ACCEPTED_NAMES
     from navmem.eval.preflight import check_episodes_playable
 
-    return Backend(embedded_simulator, baseline_agent, tuple(AGENT_NAMES), check_episodes_playable, check_agent_spec)
+    return Backend(embedded_simulator, baseline_agent, tuple(ACCEPTED_NAMES), check_episodes_playable, check_agent_spec)

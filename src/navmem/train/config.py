@@ -2,9 +2,10 @@
 
 A run's config is three dataclass sections, flattened to dotted keys for the command line:
 ``policy.*`` (the policy's own config), ``data.*`` (the data builder's) and ``train.*`` (`TrainConfig`:
-optimiser, schedule and loop). `apply_overrides` parses ``--set`` values by the field's type, so a
-wrong type or an unknown key is refused with the key named. `config_hash` hashes the canonical JSON of
-the whole config; a resume compares it and `config_diff` names the keys that differ.
+optimiser, schedule and loop). `apply_overrides` parses ``--set`` values with `navmem.config`, the one
+settings parser, so a wrong type or an unknown key is refused in the same words as everywhere.
+`config_hash` hashes the canonical JSON of the whole config; a resume compares it and `config_diff`
+names the keys that differ.
 
 The time budget (``--minutes``) is not part of the config: it only decides when a run stops and
 checkpoints, never what it computes, so a run resumed with another budget still trains identically.
@@ -13,14 +14,12 @@ checkpoints, never what it computes, so a run resumed with another budget still 
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import hashlib
 import json
-import types
-import typing
 from dataclasses import dataclass, field
 from typing import Any
 
+from navmem.config import Setting, apply_settings, check_keys, settings_of
 from navmem.errors import NavmemError
 
 PRECISIONS = ("auto", "fp32", "bf16")
@@ -83,14 +82,6 @@ class TrainConfig:
 
 
 # ----------------------------------------------------------------------------- flat keys
-def _unwrap_optional(hint: Any) -> tuple[Any, bool]:
-    if typing.get_origin(hint) in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(hint) if a is not type(None)]
-        if len(args) == 1:
-            return args[0], True
-    return hint, False
-
-
 def config_to_json(config: Any) -> dict:
     """A dataclass config as plain JSON values (tuples become lists)."""
     return json.loads(json.dumps(dataclasses.asdict(config)))
@@ -157,97 +148,18 @@ def config_diff(old: dict, new: dict) -> list[str]:
 
 
 # ----------------------------------------------------------------------------- --set
-_TRUE = ("true", "1", "yes", "on")
-_FALSE = ("false", "0", "no", "off")
-
-
-def _parse_scalar(kind: type, text: str, key: str) -> Any:
-    try:
-        if kind is bool:
-            low = text.strip().lower()
-            if low in _TRUE:
-                return True
-            if low in _FALSE:
-                return False
-            raise ValueError
-        if kind is int:
-            return int(text)
-        if kind is float:
-            return float(text)
-        if kind is str:
-            return text
-    except ValueError:
-        raise NavmemError(f"--set {key}={text}: expected a value of type {kind.__name__}") from None
-    raise NavmemError(f"--set {key}: a field of type {kind} cannot be set from the command line")
-
-
-def parse_value(hint: Any, text: str, key: str) -> Any:
-    """`text` as a value of the field type `hint` (int, float, bool, str, tuples of them, Optional)."""
-    kind, optional = _unwrap_optional(hint)
-    if optional and text.strip().lower() in ("none", "null"):
-        return None
-    if typing.get_origin(kind) in (tuple, list):
-        args = [a for a in typing.get_args(kind) if a is not Ellipsis] or [str]
-        parts = [p for p in text.split(",") if p.strip()] if text.strip() else []
-        if len(args) > 1 and len(parts) != len(args):
-            raise NavmemError(f"--set {key}={text}: expected {len(args)} comma-separated values")
-        values = [_parse_scalar(args[min(i, len(args) - 1)], p.strip(), key) for i, p in enumerate(parts)]
-        return tuple(values)
-    return _parse_scalar(kind, text, key)
-
-
-def settable_keys(sections: dict[str, Any]) -> dict[str, tuple[str, str | None, Any]]:
-    """dotted key -> (section, nested field or None, type hint) for every settable field."""
-    out: dict[str, tuple[str, str | None, Any]] = {}
-    for name in SECTIONS:
-        config = sections[name]
-        hints = typing.get_type_hints(type(config))
-        for f in dataclasses.fields(config):
-            if not f.init:
-                continue
-            hint = hints[f.name]
-            inner, _ = _unwrap_optional(hint)
-            if dataclasses.is_dataclass(inner):
-                for sub_name, sub_hint in typing.get_type_hints(inner).items():
-                    out[f"{name}.{f.name}.{sub_name}"] = (name, f.name, sub_hint)
-            else:
-                out[f"{name}.{f.name}"] = (name, None, hint)
-    return out
-
-
-def parse_assignments(items: list[str]) -> dict[str, str]:
-    """["train.lr=0.01", ...] -> {"train.lr": "0.01"}; NavmemError for an item without '='."""
-    out: dict[str, str] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise NavmemError(f"--set {item!r}: expected key=value, e.g. train.lr=3e-4")
-        out[key.strip()] = value
-    return out
+def settable_keys(sections: dict[str, Any]) -> dict[str, Setting]:
+    """dotted key ("train.lr", "policy.base.hidden") -> its `Setting`, for every settable field of the sections."""
+    return {f"{name}.{key}": setting for name in SECTIONS
+            for key, setting in settings_of(type(sections[name])).items()}
 
 
 def apply_overrides(sections: dict[str, Any], assignments: dict[str, str]) -> dict[str, Any]:
-    """New section configs with every `key=value` applied; unknown keys and wrong types are refused."""
-    known = settable_keys(sections)
-    changes: dict[str, dict[str, Any]] = {name: {} for name in SECTIONS}
-    nested: dict[tuple[str, str], dict[str, Any]] = {}
-    for key, text in assignments.items():
-        if key not in known:
-            close = difflib.get_close_matches(key, list(known), n=3)
-            hint = f"; did you mean {', '.join(close)}?" if close else ""
-            raise NavmemError(f"--set {key}: unknown key{hint} (keys: {', '.join(sorted(known))})")
-        section, parent, hint_type = known[key]
-        value = parse_value(hint_type, text, key)
-        if parent is None:
-            changes[section][key.split(".", 1)[1]] = value
-        else:
-            nested.setdefault((section, parent), {})[key.rsplit(".", 1)[1]] = value
-    for (section, parent), values in nested.items():
-        changes[section][parent] = dataclasses.replace(getattr(sections[section], parent), **values)
+    """New section configs with every `key=value` applied; unknown keys and wrong types are refused
+    (`navmem.config` says how, in the same words as every other `--set`)."""
+    check_keys(assignments, settable_keys(sections))
     out = {}
     for name in SECTIONS:
-        try:
-            out[name] = dataclasses.replace(sections[name], **changes[name]) if changes[name] else sections[name]
-        except (TypeError, ValueError) as exc:
-            raise NavmemError(f"--set: bad value for the {name} config: {exc}") from None
+        mine = {k.split(".", 1)[1]: v for k, v in assignments.items() if k.split(".", 1)[0] == name}
+        out[name] = apply_settings(sections[name], mine, prefix=f"{name}.") if mine else sections[name]
     return out
