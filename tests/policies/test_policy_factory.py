@@ -27,9 +27,9 @@ def test_importing_the_factory_and_coordinates_loads_no_torch():
 
 def test_names_are_checked_and_listed():
     assert factory.POLICY_NAMES == ("astra", "hiermem")
-    assert factory.check_policy_name("astra") == "astra"
+    assert factory.known_policy_name("astra") == "astra"
     with pytest.raises(NavmemError, match="unknown policy 'qwen'; choose one of: astra, hiermem"):
-        factory.check_policy_name("qwen")
+        factory.known_policy_name("qwen")
     with pytest.raises(NavmemError, match="unknown policy 3"):
         factory.checkpoint_module(3)  # type: ignore[arg-type]
 

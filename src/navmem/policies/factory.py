@@ -26,8 +26,8 @@ POLICY_NAMES: tuple[str, ...] = tuple(_CHECKPOINT_MODULES)
 CONFIG_FILE = "config.json"
 
 
-def check_policy_name(name: object) -> str:
-    """`name` if it is a known policy family; NavmemError listing them otherwise."""
+def known_policy_name(name: object) -> str:
+    """`name` if it names a known policy family; NavmemError listing them otherwise."""
     if not isinstance(name, str) or name not in _CHECKPOINT_MODULES:
         raise NavmemError(f"unknown policy {name!r}; choose one of: {', '.join(POLICY_NAMES)}")
     return name
@@ -35,7 +35,7 @@ def check_policy_name(name: object) -> str:
 
 def checkpoint_module(name: str) -> ModuleType:
     """The `checkpoint` module of policy family `name`, imported now."""
-    module = _CHECKPOINT_MODULES[check_policy_name(name)]
+    module = _CHECKPOINT_MODULES[known_policy_name(name)]
     try:
         return importlib.import_module(module)
     except ModuleNotFoundError as exc:
@@ -90,6 +90,6 @@ def recorded_policy(directory: str | Path) -> str:
 def load_checkpoint(directory: str | Path, policy: str | None = None) -> Any:
     """Load the checkpoint at `directory` with the family it records; with `policy`, refuse any other."""
     name = recorded_policy(directory)
-    if policy is not None and name != check_policy_name(policy):
+    if policy is not None and name != known_policy_name(policy):
         raise NavmemError(f"checkpoint {directory} is a {name!r} policy, not {policy!r}")
     return checkpoint_module(name).load_checkpoint(directory)

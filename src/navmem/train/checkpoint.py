@@ -221,8 +221,8 @@ def read_checkpoint(path: Path) -> CheckpointInfo:
     return CheckpointInfo(path, manifest)
 
 
-def check_policy_name(info: CheckpointInfo, policy_name: str) -> None:
-    """NavmemError when the checkpoint holds another policy than `policy_name`."""
+def check_checkpoint_policy(info: CheckpointInfo, policy_name: str) -> None:
+    """Refuse a checkpoint that holds another policy than `policy_name` (NavmemError naming both)."""
     found = info.manifest.get("policy")
     if found != policy_name:
         raise NavmemError(f"{info.path}: a checkpoint of policy {found!r}, not of {policy_name!r}")
@@ -257,7 +257,7 @@ def load_policy(path: Path, policy_name: str, build_policy: Any, config_class: t
     A LoRA run's adapters are re-injected from the saved train config before loading.
     """
     info = read_checkpoint(path)
-    check_policy_name(info, policy_name)
+    check_checkpoint_policy(info, policy_name)
     saved = read_json(info.path / "policy.json")
     try:
         config = config_class(**_tuples(config_class, saved["config"]))

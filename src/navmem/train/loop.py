@@ -84,7 +84,7 @@ def check_resume(recipe: Recipe, out: Path, config: dict) -> ckpt.CheckpointInfo
     if latest is None:
         return None
     info = ckpt.read_checkpoint(latest)
-    ckpt.check_policy_name(info, recipe.policy_name)
+    ckpt.check_checkpoint_policy(info, recipe.policy_name)
     if info.manifest.get("config_hash") != config_hash(config, recipe.later_defaults):
         saved = ckpt.read_json(info.path / "config.json")
         diff = config_diff(saved, config) or ["(the saved config.json does not match its hash)"]
