@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from navmem.data.enrich import View
+from navmem.data.pipelines.enrich import View
 from navmem.data.moveto import MoveToConfig, sample_house
 from navmem.scene.house import scene_id_for_seed
 from navmem.sim.base import AgentState, SimConfig, quaternion_to_heading

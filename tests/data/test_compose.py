@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from navmem.data.compose import compose_episode, compose_instruction, split_composed
+from navmem.data.pipelines.compose import compose_episode, compose_instruction, split_composed
 from navmem.errors import NavmemError
 from navmem.tasks.episode import Episode, Goal
 

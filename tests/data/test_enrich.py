@@ -19,7 +19,15 @@ from data_helpers import start_views
 from PIL import Image
 
 from navmem.data.chat import ChatClient, ChatError, ChatSettings, backoff_delays
-from navmem.data.enrich import SYSTEM_PROMPT, ChatEnricher, Enrichment, GroundTruthEnricher, Rejection, View, rule_violation
+from navmem.data.pipelines.enrich import (
+    SYSTEM_PROMPT,
+    ChatEnricher,
+    Enrichment,
+    GroundTruthEnricher,
+    Rejection,
+    View,
+    rule_violation,
+)
 from navmem.scene.categories import CATEGORIES, COLORS, MATERIALS
 from navmem.sim.base import AgentState, forward_vector
 

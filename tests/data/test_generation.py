@@ -22,7 +22,8 @@ import numpy as np
 import pytest
 from data_helpers import damage_shard
 
-from navmem.data.generation import GenerationSummary, PipelineSpec, generate_dataset, resolve_pipeline
+from navmem.data.generation import GenerationSummary, generate_dataset
+from navmem.data.pipelines import PipelineSpec, resolve_pipeline
 from navmem.data.store.shard import Shard
 from navmem.data.store.dataset import open_dataset
 from navmem.data.store.layout import shard_dir

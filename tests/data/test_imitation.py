@@ -14,18 +14,13 @@ from data_helpers import module_sim
 
 from navmem.agents.baselines import RandomAgent
 from navmem.data.store.write import write_shard
-from navmem.data.imitation import (
-    PIPELINE,
-    BcConfig,
-    BcEpisode,
+from navmem.data.pipelines.bc import PIPELINE, BcConfig, BcEpisode, bc_episodes, dagger_shard, generate_shard
+from navmem.data.pipelines.imitation import (
     agent_policy,
-    bc_episodes,
     check_trainable,
     dagger_beta,
     dagger_rollout,
-    dagger_shard,
     expert_rollout,
-    generate_shard,
     inflection_coefficient,
     inflection_flags,
     inflection_weights,

@@ -12,15 +12,13 @@ import pytest
 from chat_server import ChatServer, Fail
 
 from navmem.cli.main import main
-from navmem.data.primitives import (
+from navmem.data.pipelines.primitive_stats import (
     CHAT_SYSTEM_PROMPT,
     ChatPrimitiveClassifier,
-    Primitive,
     analyse_instructions,
-    classify_clause,
     parse_chat_labels,
-    split_clauses,
 )
+from navmem.data.pipelines.primitives import Primitive, classify_clause, split_clauses
 from navmem.errors import NavmemError
 
 M, S, D, R = Primitive.MOVE, Primitive.SITUATION, Primitive.CHANGE_DIRECTION, Primitive.CHANGE_REGION

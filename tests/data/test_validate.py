@@ -13,8 +13,8 @@ from matplotlib.path import Path as MplPath
 from scipy.spatial import ConvexHull
 
 from navmem.data.chat import ChatClient, ChatSettings
-from navmem.data.enrich import Claim, Enrichment, GroundTruthEnricher, View
-from navmem.data.validate import (
+from navmem.data.pipelines.enrich import Claim, Enrichment, GroundTruthEnricher, View
+from navmem.data.pipelines.validate import (
     CHAT_REJECTED,
     CHAT_UNCLEAR,
     REASONS,

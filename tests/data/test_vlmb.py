@@ -12,10 +12,10 @@ from chat_server import ChatServer
 from data_helpers import module_sim
 
 from navmem.data.chat import ChatSettings
-from navmem.data.enrich import rule_violation
+from navmem.data.pipelines.enrich import rule_violation
 from navmem.data.store.shard import EPISODE_COLUMNS, SAMPLE_COLUMNS, STEP_COLUMNS
-from navmem.data.validate import VALIDATOR_SYSTEM
-from navmem.data.vlmb import VlmbConfig, episode_from_row, generate_shard, shard_summary
+from navmem.data.pipelines.validate import VALIDATOR_SYSTEM
+from navmem.data.pipelines.vlmb import VlmbConfig, episode_from_row, generate_shard, shard_summary
 from navmem.errors import NavmemError
 from navmem.scene.house import scene_id_for_seed
 from navmem.sim.base import Action, SimConfig

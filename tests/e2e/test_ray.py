@@ -17,10 +17,11 @@ from pathlib import Path
 import pytest
 
 ray = pytest.importorskip("ray")
-pytest.importorskip("navmem.data.vlmb")
+pytest.importorskip("navmem.data.pipelines.vlmb")
 pytest.importorskip("navmem.agents.factory")
 
-from navmem.data.generation import generate_dataset, resolve_pipeline  # noqa: E402
+from navmem.data.generation import generate_dataset  # noqa: E402
+from navmem.data.pipelines import resolve_pipeline  # noqa: E402
 from navmem.eval.runner import EvalConfig, evaluate  # noqa: E402
 from navmem.sim.base import SimConfig  # noqa: E402
 

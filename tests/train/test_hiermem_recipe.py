@@ -132,7 +132,7 @@ def test_training_checkpoints_and_the_agent_acts_from_latest(trained):
 
     # it acts in the simulator on an episode of a cached house
     reader = CachedReader(trained / "data")
-    from navmem.data.imitation import bc_episodes
+    from navmem.data.pipelines.bc import bc_episodes
 
     episode = bc_episodes(reader)[0].episode
     sim = EmbeddedSimulator(SimConfig(width=64, height=64))
@@ -205,7 +205,7 @@ def test_pushed_rollouts_reach_states_the_follower_avoids_and_the_follower_label
 
 
 def test_dagger_rolls_out_the_checkpoint_and_the_follower_labels_every_state(trained, tmp_path):
-    from navmem.data.imitation import make_expert
+    from navmem.data.pipelines.imitation import make_expert
     from navmem.sim.base import SimConfig
     from navmem.sim.embedded import EmbeddedSimulator
     from navmem.tasks.episode import Episode

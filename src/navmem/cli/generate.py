@@ -106,7 +106,7 @@ def _common(parser: argparse.ArgumentParser) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """One sub-command per pipeline, each with the common options and those of its config."""
-    from navmem.data.generation import PIPELINES, resolve_pipeline
+    from navmem.data.pipelines import PIPELINES, resolve_pipeline
 
     sub = parser.add_subparsers(dest="pipeline", metavar="{" + ",".join(PIPELINES) + "}", required=True)
     for name in PIPELINES:
@@ -129,7 +129,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Build the config, generate (or resume), print the closing summary."""
-    from navmem.data.generation import generate_dataset, resolve_pipeline
+    from navmem.data.generation import generate_dataset
+    from navmem.data.pipelines import resolve_pipeline
 
     spec = resolve_pipeline(args.pipeline)
     houses = parse_houses(args.houses)

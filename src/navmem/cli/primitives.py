@@ -2,7 +2,7 @@
 
 FILE is in the VLN-CE layout, `{"episodes": [{"instruction": {"instruction_text": ...}, ...}, ...]}`,
 gzip-compressed (`*.json.gz`, as VLN-CE ships R2R and RxR) or plain JSON. Clauses are classified by the
-documented rules of `navmem.data.primitives`, or by a chat model with `--chat-base-url`.
+documented rules of `navmem.data.pipelines.primitives`, or by a chat model with `--chat-base-url`.
 """
 
 from __future__ import annotations
@@ -97,13 +97,13 @@ def _chat_complete(args: argparse.Namespace) -> Callable[[list[dict]], str]:
 
 def run(args: argparse.Namespace) -> int:
     """Read, classify, print the table (or JSON)."""
-    from navmem.data.primitives import (
-        PRIMITIVES,
+    from navmem.data.pipelines.primitive_stats import (
         ChatPrimitiveClassifier,
         analyse_instructions,
         format_table,
         rule_classifier,
     )
+    from navmem.data.pipelines.primitives import PRIMITIVES
 
     if args.limit is not None and args.limit < 1:
         raise NavmemError(f"--limit must be >= 1, got {args.limit}")

@@ -18,15 +18,14 @@ of `navmem.workers` (local processes or Ray, one simulator each, built from the 
 
 Because every shard depends only on (scene id, config) and the manifest holds no timings, a killed
 and resumed run yields the same dataset as an uninterrupted one, for any worker count and either
-backend. Pipelines are found through the plain `PIPELINES` table (name -> module, config class),
-imported only when used.
+backend. Pipelines are found through the plain table `navmem.data.pipelines.PIPELINES` (name ->
+builder), imported only when used.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-import importlib
 import shutil
 import sys
 import time
@@ -36,47 +35,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from navmem.data.pipelines import PipelineSpec, resolve_pipeline
 from navmem.data.store.layout import info_path, read_json, shard_dir
 from navmem.data.store.manifest import finalise_dataset
-from navmem.data.store.write import EncodedShard, encode_shard, remove_stale_temporaries, verify_shard, write_encoded_shard
 from navmem.data.store.shard import Shard, check_scene_id
+from navmem.data.store.write import EncodedShard, encode_shard, remove_stale_temporaries, verify_shard, write_encoded_shard
 from navmem.errors import NavmemError
 from navmem.files import atomic_write_json, dumps_json, file_lock
 from navmem.sim.base import SimConfig, Simulator, SimulatorFactory
 from navmem.workers import EngineConfig, Task, check_engine, run_tasks
 
 MAX_SCENES = 1_000_000  # a bound checked before anything is allocated per scene
-
-# pipeline name -> (module, config class); each module defines generate_shard(scene_id, config, sim).
-PIPELINES: dict[str, tuple[str, str]] = {
-    "vlmb": ("navmem.data.vlmb", "VlmbConfig"),
-    "frontier": ("navmem.data.frontier", "FrontierConfig"),
-    "lifelong": ("navmem.data.lifelong", "LifelongConfig"),
-    "bc": ("navmem.data.imitation", "BcConfig"),
-}
-
-
-@dataclass(frozen=True)
-class PipelineSpec:
-    """A pipeline: its name, its shard function ``shard(scene_id, config, sim)`` and its config type."""
-
-    name: str
-    shard: Callable[[str, Any, Simulator], Shard]
-    config_class: type
-
-
-def resolve_pipeline(name: str) -> PipelineSpec:
-    """The pipeline called `name`, imported now; NavmemError for an unknown or missing one."""
-    if name not in PIPELINES:
-        raise NavmemError(f"unknown pipeline {name!r}; choose one of: {', '.join(PIPELINES)}")
-    module_name, class_name = PIPELINES[name]
-    try:
-        module = importlib.import_module(module_name)
-    except ModuleNotFoundError as exc:
-        if exc.name != module_name:
-            raise
-        raise NavmemError(f"pipeline {name!r}: module {module_name} is not available in this install") from None
-    return PipelineSpec(name, getattr(module, "generate_shard"), getattr(module, class_name))
 
 
 def sim_config_of(config: Any) -> SimConfig:
@@ -263,7 +232,7 @@ def generate_dataset(
         sim_factory = embedded_factory(sim_config)
     job = {
         "pipeline": spec.name,
-        "config_class": f"{spec.config_class.__module__}.{spec.config_class.__qualname__}",
+        "config_class": spec.config_name,
         "config": config_to_json(config),
         "sim_config": config_to_json(sim_config),
         "scene_ids": scenes,

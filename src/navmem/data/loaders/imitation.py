@@ -8,7 +8,7 @@ index) to dedup on; `collate_imitation` does it, and a policy's own collator may
 
 - `ImitationDataset(reader)`: item i is one sample: `frames` (a list of (H, W, 3) uint8 arrays,
   oldest first, the current frame last), `frame_ids`, `instruction`, `action` (the expert label),
-  `step`, `inflection`, `weight` (inflection weighting, `navmem.data.imitation`), `episode_id`,
+  `step`, `inflection`, `weight` (inflection weighting, `navmem.data.pipelines.imitation`), `episode_id`,
   `sample_id`. A small per-dataset cache keeps the decoded frames of the last few episodes, so the
   samples of one batch decode each frame once (per DataLoader worker).
 - `EpisodeBatchSampler`: a batch sampler whose epoch e is a fixed function of (seed, e): each
@@ -42,7 +42,8 @@ import torch.nn.functional as F
 from torch import Tensor
 from torch.utils.data import Dataset, Sampler
 
-from navmem.data.imitation import PIPELINE, inflection_coefficient, inflection_weights
+from navmem.data.pipelines.bc import PIPELINE
+from navmem.data.pipelines.imitation import inflection_coefficient, inflection_weights
 from navmem.data.loaders.samples import table_columns
 from navmem.data.store.shard import Shard
 from navmem.errors import NavmemError

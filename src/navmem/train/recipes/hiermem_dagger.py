@@ -9,7 +9,7 @@ from exactly the drift that policy makes.
 With ``data.dagger_checkpoint`` set, `generate_dagger_cache` samples ``data.dagger_episodes`` fresh
 VLMB move-to episodes in every *train* house of ``data.dagger_houses`` (another seed than the
 behaviour-cloning episodes), rolls each out once (``data.dagger_step_cap`` steps at most) with the
-`hiermem` agent of that checkpoint (`navmem.data.imitation.dagger_shard`), and caches the houses in
+`hiermem` agent of that checkpoint (`navmem.data.pipelines.bc.dagger_shard`), and caches the houses in
 ``RUN/dagger/houses`` exactly as `hiermem_data` caches the behaviour-cloning ones (the record names
 the checkpoint and a digest of its weights, so another checkpoint never reuses it). Rollout ids end
 ``_d1``. The recipe serves these chunks beside the behaviour-cloning ones, repeated so that they make
@@ -90,8 +90,9 @@ def _agent(sim: Any, checkpoint: str) -> Any:
 def dagger_house_shard(house: int, config: Any, image_size: int, sim: Any, checkpoint: str,
                        round_index: int = 1) -> dict[str, Any]:
     """One house's DAgger rollouts (module doc), as `hiermem_data.house_shard` returns them."""
-    from navmem.data import vlmb
-    from navmem.data.imitation import _bc_episode_of_vlmb_row, agent_policy, dagger_shard
+    from navmem.data.pipelines import vlmb
+    from navmem.data.pipelines.bc import bc_episode_of_vlmb_row, dagger_shard
+    from navmem.data.pipelines.imitation import agent_policy
     from navmem.scene.house import scene_id_for_seed
     from navmem.train.recipes.hiermem_data import _plain, resize_frames
 
@@ -99,7 +100,7 @@ def dagger_house_shard(house: int, config: Any, image_size: int, sim: Any, check
     bc = dataclasses.replace(config.bc(), seed=int(config.seed) + SEED_OFFSET + 100 * (int(round_index) - 1),
                              episodes_per_house=int(config.dagger_episodes), instructions="rnav",
                              step_cap=int(config.dagger_step_cap))
-    episodes = [_bc_episode_of_vlmb_row(r) for r in vlmb.generate_shard(scene, bc.vlmb_config(), sim).episodes]
+    episodes = [bc_episode_of_vlmb_row(r) for r in vlmb.generate_shard(scene, bc.vlmb_config(), sim).episodes]
     agent = _agent(sim, str(Path(checkpoint).resolve()))
     tag = dagger_tag(round_index)
     # dagger_shard's beta is p ** round: round 1 with p = beta gives beta itself

@@ -1,11 +1,11 @@
 """The hiermem recipes' data: behaviour cloning (plus noise-injected rollouts) cached per house, served in episode chunks.
 
 **Generation** (no ``--data``). For every house of ``data.houses`` the `bc` pipeline's shard
-function (`navmem.data.imitation.generate_shard`: VLMB Stage 1-2 episodes, cross-validated, rolled
+function (`navmem.data.pipelines.bc.generate_shard`: VLMB Stage 1-2 episodes, cross-validated, rolled
 out by the shortest-path follower; R-Nav and VLMB instructions) renders at ``data.render_size``
 (128, what `navmem eval` renders), then ``data.noisy_rollouts`` more rollouts of every episode in
 which a random turn or step replaces the follower's action with probability ``data.noise`` (a
-DAgger rollout with a random policy, `navmem.data.imitation.dagger_shard`): the follower labels
+DAgger rollout with a random policy, `navmem.data.pipelines.bc.dagger_shard`): the follower labels
 every visited state, so the data shows how to recover from the drift a learned policy makes. Frames
 are then resized to the policy's input size with the processor's own resize (so training sees what
 evaluation feeds the model) and cached in ``RUN/data/houses/house_NNNNN.npz`` (atomic; a rerun skips
@@ -98,7 +98,7 @@ class HierMemDataConfig:
 
     def bc(self) -> Any:
         """The bc pipeline's config."""
-        from navmem.data.imitation import BcConfig
+        from navmem.data.pipelines.bc import BcConfig
 
         return BcConfig(seed=self.seed, episodes_per_house=self.episodes_per_house, frame_size=self.render_size,
                         instructions=self.instructions, cross_validate=self.cross_validate,
@@ -140,7 +140,7 @@ def _forward_pusher(episode_id: str, seed: int) -> Any:
 def _perturbed_shard(scene: str, episodes: list[Any], bc: Any, sim: Any, mover: Any, noise: float,
                      suffix: str) -> Any:
     """One perturbed rollout per episode, `mover` replacing the follower with probability `noise`; ids end `suffix`."""
-    from navmem.data.imitation import dagger_shard
+    from navmem.data.pipelines.bc import dagger_shard
 
     shard = dagger_shard(scene, episodes, bc, sim, lambda ep: mover(ep.episode_id, bc.seed), round_index=1,
                          p=1.0 - noise)
@@ -166,7 +166,7 @@ def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:
 
 def house_shard(house: int, config: HierMemDataConfig, image_size: int, sim: Any) -> dict[str, Any]:
     """One house's rows and frames: the follower's rollouts and the noisy ones (module doc)."""
-    from navmem.data.imitation import bc_episodes, generate_shard
+    from navmem.data.pipelines.bc import bc_episodes, generate_shard
     from navmem.data.loaders.imitation import ShardReader
     from navmem.scene.house import scene_id_for_seed
 

@@ -46,7 +46,7 @@ def generated_dataset(config: ToyDataConfig, cache_dir: Path) -> Path:
     from navmem.cli.episodes import parse_house_range
     from navmem.data.generation import generate_dataset
     from navmem.data.store.layout import info_path
-    from navmem.data.vlmb import VlmbConfig
+    from navmem.data.pipelines.vlmb import VlmbConfig
     from navmem.scene.house import scene_id_for_seed
 
     if not info_path(cache_dir).is_file():

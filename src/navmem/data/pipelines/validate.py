@@ -32,7 +32,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from navmem.data.chat import ChatClient, system_message, user_message
-from navmem.data.enrich import (
+from navmem.data.pipelines.enrich import (
     MATERIAL_WORDS,
     Claim,
     Enrichment,
@@ -40,8 +40,8 @@ from navmem.data.enrich import (
     GroundTruthEnricher,
     View,
     category_mentions,
-    pixel_counts,
 )
+from navmem.data.pipelines.scene_facts import pixel_counts
 from navmem.errors import NavmemError
 from navmem.scene.categories import COLORS, ROOM_KINDS
 from navmem.scene.house import House

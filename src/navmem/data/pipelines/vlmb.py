@@ -35,11 +35,11 @@ from typing import Any
 import numpy as np
 
 from navmem.data.chat import ChatClient, ChatSettings
-from navmem.data.compose import compose_episode
-from navmem.data.enrich import ChatEnricher, Enricher, Enrichment, GroundTruthEnricher, Rejection, View
+from navmem.data.pipelines.compose import compose_episode
+from navmem.data.pipelines.enrich import ChatEnricher, Enricher, Enrichment, GroundTruthEnricher, Rejection, View
 from navmem.data.moveto import FOLLOWER_STEP_CAP, MoveToConfig, sample_house, split_of
 from navmem.data.store.shard import Shard
-from navmem.data.validate import FILTERS, ValidationConfig, ValidationSummary, Validator
+from navmem.data.pipelines.validate import FILTERS, ValidationConfig, ValidationSummary, Validator
 from navmem.errors import NavmemError
 from navmem.scene.house import scene_seed
 from navmem.sim.base import Action, AgentState, SceneGraph, SimConfig, Simulator, quaternion_to_heading
