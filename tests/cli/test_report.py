@@ -27,6 +27,11 @@ def _as_sweep(root: Path, experiment: str) -> Path:
     return root
 
 
+def test_ablation_table_from_the_sweep_directory(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    root = _as_sweep(ablation_runs(tmp_path / "abl"), "hiermem_ablations.toml")
+    assert _report(capsys, str(root)) == (DATA / "ablation.md").read_text()
+
+
 def test_table4_from_the_sweep_directory_and_from_runs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     expected = (DATA / "table4.md").read_text()
     root = table4_runs(tmp_path / "grid")

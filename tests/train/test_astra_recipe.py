@@ -268,3 +268,24 @@ def test_runs_from_before_the_later_settings_keep_their_hash():
     assert old != config and config_hash(old, recipe.later_defaults) == config_hash(config, recipe.later_defaults)
     changed = {**config, "data": {**config["data"], "min_target_fraction": 0.02}}
     assert config_hash(changed, recipe.later_defaults) != config_hash(config, recipe.later_defaults)
+
+
+def test_navmem_calibrate_target_reads_the_answers_and_picks_the_best_f05(trained, tmp_path, capsys):
+    import json
+
+    from navmem.cli.main import main
+
+    out = tmp_path / "target.json"
+    assert main(["calibrate", "target", str(trained / "checkpoints" / "latest"), str(trained / "data"),
+                 "--chunks", "5", "--json", str(out)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    result = json.loads(lines[-1])
+    assert json.loads(out.read_text())["target_threshold"] == result["target_threshold"]
+    kinds = result["kinds"]
+    read = sum(k["answers"] for k in kinds.values())
+    assert read >= 5  # the decisions of 5 chunks
+    assert result["answers"] <= read and result["targets"] == kinds.get("target", {}).get("answers", 0)
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines if line.startswith("| 0.")]
+    f05 = [float(r[4]) for r in rows]
+    assert result["f05"] == pytest.approx(max(f05), abs=5e-4)
+    assert lines[-2] == f"best F0.5 {max(f05):.3f} at target_threshold={result['target_threshold']:.2f}"

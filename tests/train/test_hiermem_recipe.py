@@ -271,3 +271,24 @@ def test_init_from_starts_a_fresh_run_from_the_checkpoints_weights(trained, tmp_
     bad["train"] = dataclasses.replace(s["train"], init_from=str(tmp_path / "nowhere"))
     with pytest.raises(NavmemError, match="init_from"):
         train(small_recipe().with_sections(bad), tmp_path / "ft2", data_dir=trained / "data", progress=False)
+
+
+def test_navmem_calibrate_stop_prints_the_table_and_writes_the_best_f1(trained, capsys):
+    from navmem.cli.main import main
+    from navmem.policies.hiermem.calibration import THRESHOLDS
+
+    checkpoint = trained / "checkpoints" / "latest"
+    assert main(["calibrate", "stop", str(checkpoint), str(trained / "data"), "--exclude-houses", "0:1"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    result = json.loads(lines[-1])
+    written = json.loads((trained / "calibration_stop.json").read_text())
+    assert written == {**result, "calibrate": "stop", "checkpoint": str(checkpoint.resolve())}
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines[3:-1]]
+    assert [float(r[0]) for r in rows] == list(THRESHOLDS)
+    f1 = [float(r[4]) for r in rows]
+    assert result["f1"] == pytest.approx(max(f1), abs=5e-4)
+    assert float(rows[f1.index(max(f1))][0]) == result["stop_threshold"]  # the lowest T of the best F1
+    assert lines[0].startswith(f"{result['samples']} held-out samples ({result['stops']} STOP)")
+    # every val_unseen house excluded: nothing left to calibrate on, one line
+    assert main(["calibrate", "stop", str(checkpoint), str(trained / "data"), "--exclude-houses", "0:5"]) == 2
+    assert "no held-out chunk outside houses 0:5" in capsys.readouterr().err

@@ -7,7 +7,7 @@ With `stop_threshold` T the agent stops as soon as P(stop) >= T and otherwise ta
 STOP is the rarest label (about 8 % of the follower's), so a policy that ranks the goal's states
 above the rest can still leave P(stop) below the argmax's bar everywhere and never stop. T is
 calibrated on held-out samples of houses outside the evaluation's, never on its episodes
-(`scripts/hiermem_stop_threshold.py`).
+(`navmem calibrate stop`).
 Multi-step episodes keep the memory across sub-goals: a new sub-goal's instruction (its own, or the
 episode's when it has none) only rebuilds the prefix cache.
 

@@ -56,7 +56,7 @@ class VLMAgentConfig:
     # a target answer stands only when the model gives the target kind at least this probability against
     # the frontier kind (teacher-forced, `kind_prefix_ids`); below it the decision is a frontier one.
     # 0: off, the greedy kind stands (the seed's reading). Pick it on held-out samples
-    # (scripts/astra_answers.py --kind-threshold), never on the evaluation episodes.
+    # (`navmem calibrate target`), never on the evaluation episodes.
     target_threshold: float = 0.0
     map: MapConfig = field(default_factory=MapConfig)
 

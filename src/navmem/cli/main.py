@@ -40,6 +40,7 @@ VERBS: dict[str, str] = {
     "train": "navmem.cli.train",
     "convert": "navmem.cli.convert",
     "scene": "navmem.cli.scene",
+    "calibrate": "navmem.cli.calibrate",
     "sweep": "navmem.cli.sweep",
     "report": "navmem.cli.report",
 }

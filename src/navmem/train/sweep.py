@@ -57,7 +57,6 @@ from navmem.files import atomic_write_json, atomic_write_text
 
 PLAN = "sweep.json"
 DONE = ".done"
-CALIBRATION = "calibration.json"
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 _FIELD = re.compile(r"\{([A-Za-z0-9_.]+)\}")
 _TOP_KEYS = {"report", "description", "train", "calibrate", "eval", "cell"}
@@ -190,9 +189,11 @@ def stages(sweep: Sweep, out: Path, cell: Cell, episodes: str | None, data: str 
     checkpoint = str(run / "checkpoints" / "latest")
     if sweep.calibrate is not None:
         source = data if data and sweep.train.get("data", True) and cell.data else str(run / "data")
-        args = ["calibrate", sweep.calibrate["what"], checkpoint, source, "--json", str(run / CALIBRATION),
+        args = ["calibrate", sweep.calibrate["what"], checkpoint, source,
                 *_strings(sweep.calibrate.get("args", []), "[calibrate] args")]
-        result.append(Stage(cell.name, "calibrate", tuple(args), run / CALIBRATION))
+        from navmem.train.calibrate import calibration_path
+
+        result.append(Stage(cell.name, "calibrate", tuple(args), calibration_path(run, sweep.calibrate["what"])))
 
     def value(key: str) -> str | None:
         if key == "cell":

@@ -5,7 +5,7 @@ would stop on and the precision, recall and F1 of those stops against the labels
 `best_threshold` picks the T of the best F1 (recall weighs as much as precision: a state just before
 the follower's STOP is labelled a move but lies inside the goal's radius, so the labels understate
 the precision of a closed-loop stop). `rank_auc` is the probability that a STOP sample's P(stop)
-ranks above a non-STOP one's. `scripts/hiermem_stop_threshold.py` runs them on a checkpoint.
+ranks above a non-STOP one's. `navmem calibrate stop` runs them on a checkpoint (`navmem.train.calibrate`).
 """
 
 from __future__ import annotations

@@ -217,24 +217,16 @@ def _stock_tokenizer(policy: AstraTrainConfig) -> Any:
 
 def answer_accuracy(policy: Any, ctx: EvalContext, batches: int = 8) -> dict[str, Any]:
     """Held-out answer loss, and the share of val samples whose greedy answer tokens are all right."""
-    import torch
     from accelerate.utils import send_to_device
 
+    from navmem.policies.astra.calibration import read_answers
     from navmem.train.batches import fixed_batches
 
     if ctx.data.val is None:
         return {}
-    losses, right, total = [], 0, 0
-    with torch.no_grad():
-        for batch in fixed_batches(ctx.data.val, ctx.data.collate, 1, batches):
-            batch = send_to_device(batch, ctx.device)
-            out = policy.forward_batch(batch)
-            losses.append(float(out.loss))
-            pred = out.logits[:, :-1].argmax(-1)
-            gold = batch["labels"][:, 1:]
-            mask = gold != -100
-            right += int(((pred == gold) | ~mask).all(dim=1).sum())
-            total += int(gold.shape[0])
+    reading = read_answers(policy.forward_batch, (send_to_device(batch, ctx.device) for batch in
+                                                  fixed_batches(ctx.data.val, ctx.data.collate, 1, batches)))
+    losses, right, total = reading.losses, sum(reading.exact), len(reading.exact)
     return {"val_answer_loss": sum(losses) / max(len(losses), 1), "val_exact_answers": right / max(total, 1),
             "val_samples": total}
 
