@@ -6,7 +6,7 @@ CLI does not pay gymnasium's import for every verb.
 
 | id | episodes |
 | --- | --- |
-| ``navmem/MoveTo-v0`` | VLMB/R-Nav move-to (seed 001, A.1): "move to the X", 3 m radius |
+| ``navmem/MoveTo-v0`` | VLMB/R-Nav move-to (Move-to-Anything, A.1): "move to the X", 3 m radius |
 | ``navmem/MoveToChain-v0`` | composed move-to chains of ``segments`` sub-goals (3 by default) |
 | ``navmem/PointGoal-v0`` | geodesic point goals on a house, or on a real floor plan (``floor_plan=PATH.npy``) |
 | ``navmem/ObjectNav-v0`` | find a category by name (open vocabulary), 1 m of a view point (`tasks/objectnav.py`) |

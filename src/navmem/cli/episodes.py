@@ -1,6 +1,6 @@
 """`navmem episodes`: sample evaluation episodes into DIR/episodes.json.gz (+ DIR/frames/).
 
-Tasks: `moveto` (VLMB Stage-1 move-to, seed 001 A.1; a frame per segment), `objectnav` (find a
+Tasks: `moveto` (Move-to-Anything's VLMB Stage-1 move-to, A.1; a frame per segment), `objectnav` (find a
 category by name, `tasks/objectnav.py`), `lifelong` (GOAT-style sub-tasks in a row,
 `tasks/lifelong.py`; a frame per image goal) and `pointgoal` (geodesic point goals on one scene
 file, `--scene`: an occupancy map .npy at `--cell-size`, or a GLB/glTF scene or stage config; the

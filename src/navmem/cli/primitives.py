@@ -1,4 +1,4 @@
-"""`navmem primitives FILE`: the seed's Tab. 7 — navigation primitives of R2R/RxR instructions.
+"""`navmem primitives FILE`: Move-to-Anything's Tab. 7 — navigation primitives of R2R/RxR instructions.
 
 FILE is in the VLN-CE layout, `{"episodes": [{"instruction": {"instruction_text": ...}, ...}, ...]}`,
 gzip-compressed (`*.json.gz`, as VLN-CE ships R2R and RxR) or plain JSON. Clauses are classified by the
@@ -17,7 +17,7 @@ from navmem.cli.argtypes import float_in, int_in
 from navmem.errors import NavmemError
 from navmem.tasks.jsonfile import read_json
 
-HELP = "classify R2R/RxR instruction clauses into navigation primitives and print the seed's Tab. 7"
+HELP = "classify R2R/RxR instruction clauses into navigation primitives and print Move-to-Anything's Tab. 7"
 
 # RxR's longest instructions hold a few thousand characters; clause splitting grows faster than
 # linearly with length, so one pathological instruction could stall the whole table.

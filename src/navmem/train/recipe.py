@@ -24,18 +24,18 @@ from navmem.train.config import TrainConfig
 # recipe name -> (module defining RECIPE, one-line summary shown when the module is absent).
 RECIPES: dict[str, tuple[str, str]] = {
     "toy-cpu": ("navmem.train.recipes.toy_cpu",
-                "a small CNN action policy on vlmb move-to steps; trains in seconds on CPU"),
+                "a small CNN action policy on Move-to-Anything's VLMB move-to steps; trains in seconds on CPU"),
     "hiermem-cpu": ("navmem.train.recipes.hiermem_cpu",
-                    "the hierarchical-memory policy, tiny configs, <= 15 min on 2 CPU cores"),
+                    "Move-to-Anything's hierarchical-memory policy, tiny configs, <= 15 min on 2 CPU cores"),
     "astra-cpu": ("navmem.train.recipes.astra_cpu",
-                  "the compressed-memory navigator, tiny configs, 400x352 frames at 16x (12 tokens), <= 30 min on "
-                  "2 CPU cores"),
+                  "AstraNav-Memory's compressed-memory navigator, tiny configs, 400x352 frames at 16x (12 tokens), "
+                  "<= 30 min on 2 CPU cores"),
     "astra-3b": ("navmem.train.recipes.astra_3b",
-                 "seed 000's setting: Qwen2.5-VL-3B + frozen DINOv3-ViT-B/16, 16x, 720x640, lr 1e-5, 2 epochs; GPUs"),
+                 "AstraNav-Memory's setting: Qwen2.5-VL-3B + frozen DINOv3-ViT-B/16, 16x, 720x640, lr 1e-5, 2 epochs; GPUs"),
     "hiermem-7b": ("navmem.train.recipes.hiermem_7b",
-                   "the seed's setting on LLaVA-OneVision-Qwen2-7B (frozen SigLIP, Adam 3e-5, W=8, M=1568); GPUs"),
+                   "Move-to-Anything's setting on LLaVA-OneVision-Qwen2-7B (frozen SigLIP, Adam 3e-5, W=8, M=1568); GPUs"),
     "hiermem-0.5b": ("navmem.train.recipes.hiermem_0_5b",
-                     "the seed's setting on LLaVA-OneVision-Qwen2-0.5B (frozen SigLIP, Adam 3e-5, W=8, M=1568); GPUs"),
+                     "Move-to-Anything's setting on LLaVA-OneVision-Qwen2-0.5B (frozen SigLIP, Adam 3e-5, W=8, M=1568); GPUs"),
 }
 
 

@@ -1,11 +1,11 @@
-"""`astra-3b`: seed 000's training setting, for GPUs: Qwen2.5-VL-3B with a frozen DINOv3-ViT-B/16 and the 16x compressor.
+"""`astra-3b`: AstraNav-Memory's training setting, for GPUs: Qwen2.5-VL-3B with a frozen DINOv3-ViT-B/16 and the 16x compressor.
 
-The seed (§4, "Implementation details") trains the compression tokenizer and the language model
+AstraNav-Memory (§4, "Implementation details") trains the compression tokenizer and the language model
 (Qwen's own vision blocks are replaced by the frozen DINOv3 features and stay as released) at lr 1e-5
 with a 5% warm-up for 2 epochs over the mixed frontier + lifelong data, at 720 x 640 frames (30
 tokens a frame at 16x). Here: ``train.epochs=2``, ``train.warmup_ratio=0.05`` (resolved to steps
 once the data is built), bf16 where the GPU has it, gradient checkpointing on the language model,
-AdamW without weight decay; the data as `astra-cpu` builds it, on 1000 train houses, at the seed's
+AdamW without weight decay; the data as `astra-cpu` builds it, on 1000 train houses, at the paper's
 frame size, memories of up to 100 frames banked every 4 steps, and the released code's four views
 90 degrees apart at each decision pose (``data.current_views=4``). ``policy.vlm`` and ``policy.backbone``
 name the released weights (hub ids or local directories; nothing is downloaded on these machines),
@@ -34,7 +34,7 @@ TEXT_TOKENS = 160  # system prompt, instruction, frontier list, question and ans
 
 RECIPE = Recipe(
     name="astra-3b",
-    summary="seed 000's setting: Qwen2.5-VL-3B + frozen DINOv3-ViT-B/16, 16x, 720x640, lr 1e-5, 2 epochs; GPUs",
+    summary="AstraNav-Memory's setting: Qwen2.5-VL-3B + frozen DINOv3-ViT-B/16, 16x, 720x640, lr 1e-5, 2 epochs; GPUs",
     policy_name=POLICY_NAME,
     build_policy=TrainableAstra,
     policy=AstraTrainConfig(base="stock", rate=16, frame_height=720, frame_width=640, lm_training="full",

@@ -1,8 +1,8 @@
-"""`astra-cpu`: the compressed-memory navigator on tiny random configs, trained on 2 CPU cores (seed 000).
+"""`astra-cpu`: AstraNav-Memory's compressed-memory navigator on tiny random configs, trained on 2 CPU cores.
 
 No weights can be downloaded here, so the navigator starts from the tiny random Qwen2.5-VL (its
 language model 128 wide, 4 layers) and DINOv3 (`navmem.policies.astra.tiny`); the backbone stays
-frozen (as the seed's DINOv3), the compressor, Qwen's vision blocks and the language model train
+frozen (as AstraNav-Memory's DINOv3), the compressor, Qwen's vision blocks and the language model train
 (900 steps of 4 decisions at lr 1e-3). Frames are 400 x 352 (height x width:
 720 x 640's aspect), which the 16x compressor turns into 12 tokens a frame (4x: 42, 64x: 4).
 
@@ -11,7 +11,7 @@ Data (`data` section), generated on the train houses of ``data.houses`` into RUN
 and/or ``lifelong/`` datasets, as RUN/data does, or one such dataset):
 
 - the frontier pipeline (OVON-style object search, `data/frontier.py`) and the lifelong pipeline
-  (GOAT-style memories, `data/lifelong.py`), mixed as the seed mixes them;
+  (GOAT-style memories, `data/lifelong.py`), mixed as AstraNav-Memory mixes them;
 - the decision sample as the released code builds it (`data.loader`): memory frames banked every
   ``bank_every`` steps (the current one always kept), at most ``memory`` of them, the pose text before
   each, and the decision's candidate frontiers listed with their coordinates (``max_frontiers``);
@@ -20,7 +20,7 @@ and/or ``lifelong/`` datasets, as RUN/data does, or one such dataset):
   memory frame; `astra-3b` turns it on).
 
 Evaluation at the end: the held-out answer loss and exact-answer accuracy on val_unseen samples, and
-closed loop `navmem eval --agent vlm --checkpoint RUN/checkpoints/latest --set planner=map` on
+closed loop `navmem eval --agent astra --checkpoint RUN/checkpoints/latest --set planner=map` on
 ``data.eval_per_house`` object-goal episodes (`tasks/objectnav.py`) of each val_unseen house of
 ``data.eval_houses``, at the recipe's frame size; SR and SPL with their 95% intervals and the share
 of answers that parsed go to RUN/eval.json (the full run under RUN/eval/closed_loop_<step>).
@@ -252,10 +252,11 @@ def eval_episodes(data: AstraDataConfig, policy: AstraTrainConfig, root: Path) -
 
 def closed_loop(checkpoint: Path, episodes: Path, out: Path, policy: AstraTrainConfig,
                 data: AstraDataConfig) -> dict[str, Any]:
-    """`navmem eval --agent vlm --checkpoint CHECKPOINT --set planner=map` on `episodes`: the headline metrics."""
+    """`navmem eval --agent astra --checkpoint CHECKPOINT --set planner=map` on `episodes`: the headline metrics."""
     from navmem.sim.base import SimConfig
     from navmem.train.closed_loop import closed_loop as run_closed_loop
 
+    # "vlm", the astra agent's first name: the eval run records it, so runs made before keep their files
     return run_closed_loop("vlm", checkpoint, episodes, out, data.eval_workers, options={"planner": "map"},
                            extra=("answers",), max_steps=data.eval_max_steps,
                            sim=SimConfig(width=policy.frame_width, height=policy.frame_height))
@@ -282,7 +283,8 @@ LATER_DEFAULTS = {"data": {"current_views": 0, "min_target_fraction": 0.004},
 
 RECIPE = Recipe(
     name="astra-cpu",
-    summary="the compressed-memory navigator, tiny configs, 400x352 frames at 16x (12 tokens), <= 30 min on 2 CPU cores",
+    summary=("AstraNav-Memory's compressed-memory navigator, tiny configs, 400x352 frames at 16x (12 tokens), "
+             "<= 30 min on 2 CPU cores"),
     policy_name=POLICY_NAME,
     build_policy=TrainableAstra,
     # a 128-wide, 4-layer language model at lr 1e-3: the 64-wide, 2-layer one at 5e-4 never learned

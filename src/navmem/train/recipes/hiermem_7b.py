@@ -1,4 +1,4 @@
-"""`hiermem-7b`: the seed's setting on LLaVA-OneVision-Qwen2-7B, for GPUs (see `hiermem_gpu`)."""
+"""`hiermem-7b`: Move-to-Anything's setting on LLaVA-OneVision-Qwen2-7B, for GPUs (see `hiermem_gpu`)."""
 
 from navmem.train.recipes.hiermem_gpu import describe, gpu_recipe
 

@@ -1,7 +1,7 @@
 """`hiermem-cpu`: the hierarchical-memory policy on tiny random LLaVA-OneVision configs, trained on 2 CPU cores.
 
 No weights can be downloaded here, so the whole model starts at random and trains, the SigLIP tower
-included (the seed freezes a pretrained one). Frames are small (``policy.image_size``, 48 px by
+included (Move-to-Anything freezes a pretrained one). Frames are small (``policy.image_size``, 48 px by
 default), the memory short (W = ``policy.window``, M = ``policy.long_term`` slots). On a shared
 machine run it with ``OMP_NUM_THREADS=1``: two intra-op threads on two busy cores made a step 20x
 slower (docs/hiermem_runs.md, run 1).
@@ -159,7 +159,7 @@ def evaluate(policy: Any, ctx: EvalContext) -> dict[str, Any]:
 
 RECIPE = Recipe(
     name="hiermem-cpu",
-    summary="the hierarchical-memory policy, tiny configs, <= 15 min on 2 CPU cores",
+    summary="Move-to-Anything's hierarchical-memory policy, tiny configs, <= 15 min on 2 CPU cores",
     policy_name=POLICY_NAME,
     build_policy=TrainableHierMem,
     # docs/hiermem_runs.md: 48 px, a prompt without fixed words, R-Nav instructions (runs 2-3); the

@@ -1,6 +1,6 @@
-"""The seed's setting for GPUs (`hiermem-7b`, `hiermem-0.5b`), and what hardware it needs, from a meta-device build.
+"""Move-to-Anything's setting for GPUs (`hiermem-7b`, `hiermem-0.5b`), and what hardware it needs, from a meta-device build.
 
-Move-to-Anything (seed `001_…`, §4.2) fine-tunes LLaVA-Video-7B (LLaVA-OneVision's architecture:
+Move-to-Anything (§4.2) fine-tunes LLaVA-Video-7B (LLaVA-OneVision's architecture:
 SigLIP-so400m + projector + Qwen2) with the SigLIP tower frozen, Adam at lr 3e-5, a short-term
 window of W = 8 frames and M = 1568 long-term slots (read as slots: `HierMemConfig`'s default), at
 384² (196 tokens a frame). The recipes need a stock LLaVA-OneVision directory at ``policy.base``
@@ -32,7 +32,7 @@ TEXT_TOKENS = 96  # system prompt, task, instruction and question, about
 
 
 def gpu_recipe(size: str) -> Recipe:
-    """`hiermem-<size>`: the seed's setting on LLaVA-OneVision-Qwen2-<size> (module doc)."""
+    """`hiermem-<size>`: Move-to-Anything's setting on LLaVA-OneVision-Qwen2-<size> (module doc)."""
     policy = HierMemTrainConfig(base=f"models/llava-onevision-qwen2-{size}-ov-hf", window=8, long_term=1568,
                                 long_term_unit="slots", train_vision_tower=False, image_size=384)
     data = HierMemDataConfig(houses="0:1000", episodes_per_house=8, render_size=384, noisy_rollouts=0,
@@ -48,7 +48,7 @@ def gpu_recipe(size: str) -> Recipe:
 
 def summary(size: str) -> str:
     """The recipe's one line."""
-    return (f"the seed's setting on LLaVA-OneVision-Qwen2-{size} (frozen SigLIP, Adam 3e-5, W=8, M=1568); "
+    return (f"Move-to-Anything's setting on LLaVA-OneVision-Qwen2-{size} (frozen SigLIP, Adam 3e-5, W=8, M=1568); "
             "GPUs, needs policy.base")
 
 

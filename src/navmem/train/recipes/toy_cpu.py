@@ -92,7 +92,7 @@ def evaluate(policy: ToyActionPolicy, ctx: EvalContext) -> dict[str, Any]:
 
 RECIPE = Recipe(
     name="toy-cpu",
-    summary="a small CNN action policy on vlmb move-to steps; trains in seconds on CPU",
+    summary="a small CNN action policy on Move-to-Anything's VLMB move-to steps; trains in seconds on CPU",
     policy_name=POLICY_NAME,
     build_policy=ToyActionPolicy,
     policy=ToyPolicyConfig(),
