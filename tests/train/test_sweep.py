@@ -97,6 +97,8 @@ def test_a_grid_runs_each_cell_as_a_normal_run_and_resumes(sweep_file: Path, epi
     ("[train]\nrecipe = 'toy-cpu'\n[[cell]]\nname = 'a'\n[[cell]]\nname = 'a'\n", "listed twice"),
     ("[train]\nrecipe = 'toy-cpu'\nsteps = 3\n[[cell]]\nname = 'a'\n", "unknown key 'steps'"),
     ("[train\n", "not valid TOML"),
+    ("[train]\nrecipe = 'toy-cpu'\n[[cell]]\nname = 'a'\nset = ['train.stepz=3']\n", "cell a: --set train.stepz=3: unknown key"),
+    ("[train]\nrecipe = 'toy-cpu'\n[[cell]]\nname = 'a'\nset = ['train.steps=ten']\n", "expected an integer"),
 ])
 def test_a_bad_sweep_file_is_one_line(text: str, words: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = tmp_path / "bad.toml"
@@ -117,3 +119,13 @@ def test_eval_fields_come_from_the_cell_and_its_calibration(tmp_path: Path) -> N
     assert ev.args[ev.args.index("--checkpoint") + 1] == str(tmp_path / "c" / "checkpoints" / "latest")
     dry = stages(sweep, tmp_path, sweep.cells[0], "E", None)[-1]
     assert "t={calibrate.stop_threshold}" in dry.args
+
+
+@pytest.mark.parametrize("name, cells, per_cell", [("hiermem_ablations.toml", 7, ["train", "calibrate", "eval"]),
+                                                   ("astra_table4.toml", 6, ["train", "eval", "eval"])])
+def test_the_experiment_files_resolve_against_their_recipes(name: str, cells: int, per_cell: list[str],
+                                                             tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = Path(__file__).resolve().parents[2] / "experiments" / name
+    assert main(["sweep", str(path), "--out", str(tmp_path / "grid"), "--episodes", str(path), "--dry-run"]) == 0
+    verbs = [line.split()[1] for line in capsys.readouterr().out.splitlines()]
+    assert verbs == per_cell * cells

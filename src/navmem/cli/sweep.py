@@ -33,9 +33,6 @@ def run(args: argparse.Namespace) -> int:
     from navmem.errors import NavmemError
     from navmem.train.sweep import load_sweep, run_sweep
 
-    for assignment in args.assignments:
-        if "=" not in assignment:
-            raise NavmemError(f"--set {assignment!r}: expected KEY=VALUE")
     sweep = load_sweep(args.file, tuple(args.assignments))
     absolute = {k: os.path.abspath(v) if v else None for k, v in (("episodes", args.episodes), ("data", args.data))}
     for name, path in absolute.items():

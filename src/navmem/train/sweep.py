@@ -225,6 +225,24 @@ def stages(sweep: Sweep, out: Path, cell: Cell, episodes: str | None, data: str 
     return result
 
 
+def check_settings(sweep: Sweep) -> None:
+    """Every cell's training overrides resolve against its recipe (an unknown key or a wrong value is
+    refused, naming the cell, before any cell runs)."""
+    if sweep.train is None:
+        return
+    from navmem.config import parse_assignments
+    from navmem.train.config import apply_overrides
+    from navmem.train.recipe import resolve_recipe
+
+    recipe = resolve_recipe(sweep.train["recipe"])
+    for cell in sweep.cells:
+        sets = (*sweep.train.get("set", []), *cell.sets, *sweep.extra_sets)
+        try:
+            apply_overrides(recipe.sections(), parse_assignments(sets))
+        except NavmemError as exc:
+            raise NavmemError(f"{sweep.path}: cell {cell.name}: {exc}") from None
+
+
 def plan_record(sweep: Sweep) -> dict[str, Any]:
     """What OUT/sweep.json holds: the file, the report table and the cells."""
     return {"sweep": str(sweep.path), "report": sweep.report, "description": sweep.description,
@@ -247,6 +265,7 @@ def run_sweep(sweep: Sweep, out: str | Path, episodes: str | None = None, data: 
     """Run (or resume) every cell's stages; 0 when all finished, 1 at the first failing stage.
     `dry_run` prints the commands and runs nothing."""
     out = Path(out)
+    check_settings(sweep)
     if dry_run:
         for cell in sweep.cells:
             for stage in stages(sweep, out, cell, episodes, data):
