@@ -190,7 +190,7 @@ def paths(tmp_path) -> dict[str, str]:
     """Placeholders of the cases: a fresh --out, an existing file, valid episodes and VLN-CE files."""
     from real_episodes import sample_real_episodes
 
-    from navmem.tasks.episode import save_episodes
+    from navmem.episode import save_episodes
 
     eps = tmp_path / "episodes.json.gz"
     save_episodes(eps, sample_real_episodes(1, 0))
@@ -277,7 +277,7 @@ def _eval_argv(eps: str, out: Path, *extra: str) -> list[str]:
 def three_episodes(tmp_path) -> str:
     from real_episodes import sample_real_episodes
 
-    from navmem.tasks.episode import save_episodes
+    from navmem.episode import save_episodes
 
     path = tmp_path / "three.json.gz"
     save_episodes(path, sample_real_episodes(3, 0))
@@ -374,7 +374,7 @@ def _default_sigint() -> None:
 def test_ctrl_c_during_eval_leaves_a_resumable_run(tmp_path):
     from real_episodes import sample_real_episodes
 
-    from navmem.tasks.episode import save_episodes
+    from navmem.episode import save_episodes
 
     # Twelve long episodes: after the first result lands there is still work for seconds, so the
     # interrupt arrives mid-run even when a loaded machine delays this process.

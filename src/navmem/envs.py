@@ -32,8 +32,7 @@ IDS = ("navmem/MoveTo-v0", "navmem/MoveToChain-v0", "navmem/PointGoal-v0", "navm
 
 
 def _houses(houses: str, split: str) -> list[int]:
-    from navmem.cli.episodes import parse_house_range
-    from navmem.data.moveto import houses_of_split
+    from navmem.scene.splits import houses_of_split, parse_house_range
 
     seeds = houses_of_split(list(parse_house_range(houses)), split)
     if not seeds:
@@ -53,7 +52,7 @@ def make_moveto(houses: str = "0:10", split: str = "train", per_house: int = 2, 
                 render_mode: str | None = None) -> Any:
     """A `NavmemEnv` over move-to episodes (sampled, or read from `episodes`)."""
     from navmem.data.moveto import MoveToConfig, sample_moveto
-    from navmem.tasks.episode import load_episodes
+    from navmem.episode import load_episodes
 
     config = SimConfig(width=int(width), height=int(height))
     if episodes is not None:
@@ -98,7 +97,7 @@ def make_objectnav(houses: str = "0:10", split: str = "train", per_house: int = 
                    width: int = 128, height: int = 128, max_steps: int = 500, episodes: str | None = None,
                    render_mode: str | None = None) -> Any:
     """A `NavmemEnv` over object-goal episodes (sampled, or read from `episodes`)."""
-    from navmem.tasks.episode import load_episodes
+    from navmem.episode import load_episodes
     from navmem.tasks.objectnav import ObjectNavConfig, sample_objectnav
 
     config = SimConfig(width=int(width), height=int(height))
@@ -111,7 +110,7 @@ def make_lifelong(houses: str = "0:10", split: str = "train", per_house: int = 1
                   min_subtasks: int = 5, max_subtasks: int = 10, width: int = 128, height: int = 128,
                   max_steps: int = 5000, episodes: str | None = None, render_mode: str | None = None) -> Any:
     """A `NavmemEnv` over lifelong episodes (sampled, or read from `episodes`); every STOP moves on."""
-    from navmem.tasks.episode import load_episodes
+    from navmem.episode import load_episodes
     from navmem.tasks.lifelong import LifelongTaskConfig, sample_lifelong
 
     config = SimConfig(width=int(width), height=int(height))

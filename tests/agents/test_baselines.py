@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from navmem.agents.base import GoalSpec
 from navmem.agents.baselines import FrontierAgent, RandomAgent, category_of_instruction
 from navmem.agents.factory import ACCEPTED_NAMES, AGENT_NAMES, build_agent, canonical_name
+from navmem.episode import Episode, Goal
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, AgentState, Observation
-from navmem.agents.base import GoalSpec
-from navmem.tasks.episode import Episode, Goal
 
 
 def _episode(episode_id: str = "e0") -> Episode:
@@ -101,8 +101,8 @@ def test_oracle_succeeds_single_and_chained(sim, episodes) -> None:
 def test_oracle_heads_for_the_nearest_view_point_of_an_object_goal(sim, tmp_path) -> None:
     """ObjectNav and GOAT goals have many targets; read from habitat's layouts a goal's `position` is its
     first instance's, not the nearest view point: the oracle still walks the shortest path to the nearest."""
+    from navmem.episode import save_episodes
     from navmem.interop.convert import convert, read
-    from navmem.tasks.episode import save_episodes
     from navmem.tasks.lifelong import LifelongTaskConfig, sample_lifelong
     from navmem.tasks.objectnav import ObjectNavConfig, sample_objectnav
 
@@ -156,8 +156,8 @@ def test_frontier_reaches_goals_without_the_goal_position(sim, episodes) -> None
 
 
 def test_a_kept_map_forgets_the_obstacles_it_guessed_from_collisions() -> None:
-    from navmem.agents.mapping import OCCUPIED, UNKNOWN, OccupancyMap
     from navmem.sim.base import SimConfig
+    from navmem.sim.occupancy import OCCUPIED, UNKNOWN, OccupancyMap
 
     omap = OccupancyMap((0.0, 0.0, 0.0), SimConfig())
     omap.mark_occupied(1.0, 1.0)

@@ -6,9 +6,9 @@ import pytest
 
 from navmem.agents.base import GoalSpec
 from navmem.agents.hiermem import HierMemAgent, build_hiermem_agent
+from navmem.episode import Episode
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, SimConfig
-from navmem.tasks.episode import Episode
 
 generate = pytest.importorskip("navmem.scene.generate")
 embedded = pytest.importorskip("navmem.sim.embedded")

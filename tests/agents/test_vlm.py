@@ -13,13 +13,13 @@ import math
 import numpy as np
 import pytest
 
+from navmem.agents.base import GoalSpec
 from navmem.agents.vlm import VLM_OPTIONS, Planner, VLMAgent, VLMAgentConfig, build_vlm_agent, parse_vlm_options
+from navmem.episode import Episode, Goal
 from navmem.errors import NavmemError
 from navmem.policies.astra.memory import Decision
 from navmem.policies.coordinates import format_answer, world_to_map
 from navmem.sim.base import Action, SimConfig
-from navmem.agents.base import GoalSpec
-from navmem.tasks.episode import Episode, Goal
 
 generate = pytest.importorskip("navmem.scene.generate")
 embedded = pytest.importorskip("navmem.sim.embedded")

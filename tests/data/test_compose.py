@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from navmem.data.pipelines.compose import compose_episode, compose_instruction, split_composed
+from navmem.episode import Episode, Goal
 from navmem.errors import NavmemError
-from navmem.tasks.episode import Episode, Goal
 
 
 def _episode(n: int) -> Episode:

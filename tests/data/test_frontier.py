@@ -9,16 +9,15 @@ import numpy as np
 import pytest
 from data_helpers import episode_steps, module_sim, step_pose, visible_objects
 
-from navmem.agents.mapping import MapConfig, OccupancyMap
 from navmem.data.frontier import FRONTIER_SNAP, FrontierConfig, generate_shard
-from navmem.data.goals import NEAR_DISTANCE, describe_object, goal_candidates
-from navmem.data.moveto import EXCLUDED_CATEGORIES, snap_goal
 from navmem.data.store.shard import EPISODE_COLUMNS, SAMPLE_COLUMNS, STEP_COLUMNS
 from navmem.errors import NavmemError
 from navmem.policies.coordinates import parse_coordinate
 from navmem.scene.generate import generate_house
 from navmem.scene.house import scene_id_for_seed
 from navmem.sim.base import Action, AgentState, SimConfig
+from navmem.sim.occupancy import MapConfig, OccupancyMap
+from navmem.tasks.goals import EXCLUDED_CATEGORIES, NEAR_DISTANCE, describe_object, goal_candidates, snap_goal
 
 SIZE = 64
 HOUSES = (4, 9)

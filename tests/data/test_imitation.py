@@ -13,7 +13,13 @@ import torch.nn.functional as F
 from data_helpers import module_sim
 
 from navmem.agents.baselines import RandomAgent
-from navmem.data.store.write import write_shard
+from navmem.data.loaders.imitation import (
+    ChainedReader,
+    EpisodeBatchSampler,
+    ImitationDataset,
+    ShardReader,
+    collate_imitation,
+)
 from navmem.data.pipelines.bc import PIPELINE, BcConfig, BcEpisode, bc_episodes, dagger_shard, generate_shard
 from navmem.data.pipelines.imitation import (
     agent_policy,
@@ -25,20 +31,14 @@ from navmem.data.pipelines.imitation import (
     inflection_flags,
     inflection_weights,
 )
-from navmem.data.loaders.imitation import (
-    ChainedReader,
-    EpisodeBatchSampler,
-    ImitationDataset,
-    ShardReader,
-    collate_imitation,
-    weighted_action_loss,
-)
 from navmem.data.store.shard import EPISODE_COLUMNS, SAMPLE_COLUMNS, STEP_COLUMNS
+from navmem.data.store.write import write_shard
+from navmem.episode import Goal
 from navmem.errors import NavmemError
+from navmem.policies.action_loss import weighted_action_loss
 from navmem.sim.base import Action, AgentState
 from navmem.sim.follower import ShortestPathFollower
 from navmem.sim.motion import MotionModel
-from navmem.tasks.episode import Goal
 
 SIZE = 64
 SCENE = "house_00003"

@@ -11,12 +11,12 @@ import pytest
 from data_helpers import episode_steps, module_sim, visible_objects
 
 from navmem.data.lifelong import LifelongConfig, generate_shard
-from navmem.data.moveto import snap_goal
 from navmem.data.store.shard import SAMPLE_COLUMNS
 from navmem.errors import NavmemError
 from navmem.policies.coordinates import parse_coordinate
 from navmem.scene.house import scene_id_for_seed
 from navmem.sim.base import SimConfig
+from navmem.tasks.goals import snap_goal
 
 SIZE = 32  # cheap frames: the 500-step memories need long trajectories
 HOUSE = 4

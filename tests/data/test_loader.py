@@ -14,11 +14,11 @@ import pytest
 import torch
 
 from navmem.data.loaders.action import ActionCollator, ActionDataset
-from navmem.data.loaders.coordinate import CoordinateDataset
+from navmem.data.loaders.coordinate import CoordinateDataset, navigator_frame_size
 from navmem.data.loaders.samples import choose_memory_length, make_dataloader, slice_memory
 from navmem.data.store.shard import Shard
 from navmem.errors import NavmemError
-from navmem.policies.astra.processing import AstraCollator, navigator_frame_size
+from navmem.policies.astra.processing import AstraCollator
 from navmem.policies.astra.prompt import GOAL_IMAGE_TEXT, IGNORE_INDEX, format_pose
 from navmem.policies.astra.tiny import tiny_navigator, tiny_tokenizer
 

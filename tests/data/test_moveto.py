@@ -9,17 +9,12 @@ import numpy as np
 import pytest
 
 from navmem.cli.main import main
-from navmem.data.moveto import (
-    EXCLUDED_CATEGORIES,
-    MoveToConfig,
-    houses_of_split,
-    sample_moveto,
-    split_of,
-)
+from navmem.data.moveto import MoveToConfig, sample_moveto
+from navmem.episode import load_episodes
 from navmem.errors import NavmemError
 from navmem.scene.house import scene_id_for_seed
 from navmem.sim.base import Action, AgentState, SimConfig, quaternion_to_heading
-from navmem.tasks.episode import load_episodes
+from navmem.tasks.goals import EXCLUDED_CATEGORIES
 
 generate = pytest.importorskip("navmem.scene.generate")
 embedded = pytest.importorskip("navmem.sim.embedded")
@@ -136,15 +131,6 @@ def test_frames_are_start_views(single, sim) -> None:
     episode = single.episodes[0]
     facts = _replay(_in_house(sim, episode), episode)
     assert np.array_equal(single.frames[episode.episode_id][0], facts[0][5])
-
-
-def test_split_rule() -> None:
-    assert [split_of(s) for s in range(10)] == ["train"] * 4 + ["val_unseen"] + ["train"] * 4 + ["val_unseen"]
-    assert houses_of_split(range(0, 15), "val_unseen") == [4, 9, 14]
-    assert houses_of_split(range(3, 6), "train") == [3, 5]
-    assert houses_of_split(range(3, 6), "all") == [3, 4, 5]
-    with pytest.raises(NavmemError, match="split"):
-        houses_of_split(range(3), "test")
 
 
 def test_cli_is_deterministic(tmp_path: Path, capsys) -> None:

@@ -93,7 +93,7 @@ def _real_episodes_file(tmp_path, count: int, seed: int):
         from real_episodes import sample_real_episodes
     finally:
         sys.path.pop(0)
-    from navmem.tasks.episode import save_episodes
+    from navmem.episode import save_episodes
 
     episodes = tmp_path / "episodes.json.gz"
     save_episodes(episodes, sample_real_episodes(count, 1, seed=seed))

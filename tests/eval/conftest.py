@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 from real_episodes import sample_real_episodes
 
-from navmem.tasks.episode import save_episodes
+from navmem.episode import save_episodes
 
 
 @pytest.fixture(scope="session")

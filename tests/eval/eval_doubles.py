@@ -11,11 +11,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from navmem.agents.base import AgentSpec, GoalSpec
+from navmem.episode import Episode, Goal
 from navmem.errors import NavmemError
 from navmem.eval.backend import Backend
 from navmem.sim.base import Action, AgentState, Observation, SimConfig, forward_vector, quaternion_to_heading
-from navmem.agents.base import AgentSpec, GoalSpec
-from navmem.tasks.episode import Episode, Goal
 
 HALF = 20.0  # the plane is the square |x|, |z| <= HALF; moves that would leave it are blocked
 

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from navmem.tasks.episode import Episode, Goal
+from navmem.episode import Episode, Goal
 
 REAL_HOUSE_SEED = 9  # a small house: the simulator rebuilds it from the scene id
 

@@ -7,12 +7,12 @@ import dataclasses
 import numpy as np
 import pytest
 
+from navmem.episode import save_episodes
 from navmem.errors import NavmemError
 from navmem.eval.runner import EvalConfig, evaluate
 from navmem.scene.generate import generate_house
 from navmem.sim.base import SimConfig
 from navmem.sim.navgrid import NavGrid
-from navmem.tasks.episode import save_episodes
 
 from real_episodes import REAL_HOUSE_SEED, sample_real_episodes
 

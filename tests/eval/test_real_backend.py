@@ -109,7 +109,7 @@ def test_cli_errors_are_one_line(real_episodes_file, tmp_path):
 def test_frontier_agent_one_vs_two_workers(tmp_path):
     from real_episodes import sample_real_episodes
 
-    from navmem.tasks.episode import save_episodes
+    from navmem.episode import save_episodes
 
     path = tmp_path / "few.json.gz"
     save_episodes(path, sample_real_episodes(3, 1, seed=2))

@@ -7,10 +7,10 @@ import math
 import pytest
 from eval_doubles import PlaneSim, ScriptAgent, WalkerAgent, make_episode
 
+from navmem.episode import Episode
 from navmem.errors import NavmemError
 from navmem.eval.rollout import run_episode, shortest_path_length
 from navmem.sim.base import Action, SimConfig
-from navmem.tasks.episode import Episode
 from navmem.tasks.metrics import navigation_error, path_length, spl, success
 
 

@@ -9,10 +9,10 @@ from pathlib import Path
 import pytest
 from eval_doubles import BACKEND, episode_set
 
+from navmem.episode import save_episodes
 from navmem.errors import NavmemError
 from navmem.eval.runner import EvalConfig, evaluate
 from navmem.sim.base import SimConfig
-from navmem.tasks.episode import save_episodes
 from navmem.workers import TaskFailedError
 
 CONFIG = EvalConfig(agent="walker", seed=5, max_steps=200, sim=SimConfig(width=8, height=8))

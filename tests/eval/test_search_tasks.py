@@ -10,11 +10,11 @@ import pytest
 
 from navmem.agents.base import GoalSpec
 from navmem.agents.baselines import FrontierAgent, FrontierAgentConfig
-from navmem.data.goals import goal_candidates, render_goal_image
+from navmem.episode import Goal
 from navmem.eval.rollout import goal_distance, run_episode
 from navmem.sim.base import Action, AgentState, SimConfig
 from navmem.sim.embedded import EmbeddedSimulator
-from navmem.tasks.episode import Goal
+from navmem.tasks.goals import goal_candidates, render_goal_image
 from navmem.tasks.lifelong import LifelongTaskConfig, sample_lifelong
 from navmem.tasks.metrics import EpisodeResult, SubgoalResult, aggregate, subtask_summary
 
@@ -142,9 +142,9 @@ def test_random_frontier_agent_is_deterministic_per_episode(sim, lifelong_episod
 def test_eval_refuses_goals_missing_what_they_show(tmp_path, lifelong_episode, kind, field, message) -> None:
     from dataclasses import replace
 
+    from navmem.episode import save_episodes
     from navmem.errors import NavmemError
     from navmem.eval.runner import EvalConfig, evaluate
-    from navmem.tasks.episode import save_episodes
 
     subs = [dict(s) for s in lifelong_episode.info["subtasks"]]
     subs[1]["kind"] = kind

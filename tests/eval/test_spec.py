@@ -17,11 +17,11 @@ from eval_doubles import BACKEND, episode_set
 
 from navmem.agents.base import AgentSpec
 from navmem.agents.factory import build_agent, check_spec
+from navmem.episode import save_episodes
 from navmem.errors import NavmemError
 from navmem.eval.config import EvalConfig, checkpoint_sha256
 from navmem.eval.runner import evaluate
 from navmem.sim.base import SimConfig
-from navmem.tasks.episode import save_episodes
 
 SIM = SimConfig(width=8, height=8)
 

@@ -11,9 +11,9 @@ import interop_fixtures as fixtures
 import interop_readers as readers
 import pytest
 
+from navmem.episode import load_episodes
 from navmem.errors import NavmemError
 from navmem.interop.convert import convert, read, write
-from navmem.tasks.episode import load_episodes
 
 REF = Path(__file__).resolve().parents[2] / ".." / "shared" / "ref" / "r2r_vlnce_sample.json.gz"
 
@@ -91,7 +91,7 @@ def _moveto_episodes(segments: int = 1):
 
 
 def test_navmem_moveto_exports_pass_published_readers(tmp_path: Path) -> None:
-    from navmem.tasks.episode import save_episodes
+    from navmem.episode import save_episodes
 
     episodes = _moveto_episodes()
     (tmp_path / "own").mkdir()
@@ -112,7 +112,7 @@ def test_navmem_moveto_exports_pass_published_readers(tmp_path: Path) -> None:
 
 
 def test_navmem_chains_export_to_goat(tmp_path: Path) -> None:
-    from navmem.tasks.episode import save_episodes
+    from navmem.episode import save_episodes
 
     episodes = _moveto_episodes(segments=3)
     (tmp_path / "own").mkdir()
@@ -126,8 +126,8 @@ def test_navmem_chains_export_to_goat(tmp_path: Path) -> None:
 def test_navmem_objectnav_and_lifelong_export_each_instance(tmp_path: Path) -> None:
     """Every instance of an object goal becomes its own ObjectGoal with its own view points; lifelong
     sub-tasks keep their GOAT kind, descriptions and image cameras; reading back measures success the same."""
+    from navmem.episode import save_episodes
     from navmem.interop.instances import goal_instances
-    from navmem.tasks.episode import save_episodes
     from navmem.tasks.lifelong import LifelongTaskConfig, sample_lifelong
     from navmem.tasks.objectnav import ObjectNavConfig, sample_objectnav
 

@@ -330,8 +330,8 @@ def test_house_json_refuses_what_json_cannot_hold(text: str, expected: str) -> N
 def test_scene_seed_keeps_house_seeds_and_hashes_other_ids() -> None:
     import zlib
 
-    from navmem.data.moveto import split_of
     from navmem.scene.house import scene_id_for_seed, scene_seed
+    from navmem.scene.splits import split_of
 
     assert [scene_seed(scene_id_for_seed(s)) for s in (0, 7, 123456)] == [0, 7, 123456]
     assert scene_seed("mesh_kitchen") == zlib.crc32(b"mesh_kitchen")  # any backend's id gets a fixed key

@@ -172,7 +172,7 @@ def test_objectnav_episodes_on_an_annotated_scene_file(tmp_path: Path, capsys: p
                                                        annotated_room: tuple[str, Path]) -> None:
     """`navmem episodes --task objectnav --scene FILE`, then the oracle plays them through `navmem eval`."""
     from navmem.cli.main import main
-    from navmem.tasks.episode import load_episodes
+    from navmem.episode import load_episodes
 
     scene = str(annotated_room[1])
     out = tmp_path / "e"

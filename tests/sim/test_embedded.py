@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 
+from navmem.episode import Episode, Goal
 from navmem.errors import NavmemError
 from navmem.scene.house import House
 from navmem.sim.base import Action, AgentState, SimConfig, heading_to_quaternion
 from navmem.sim.embedded import EmbeddedSimulator
 from navmem.sim.motion import MotionModel
 from navmem.sim.navgrid import NavGrid
-from navmem.tasks.episode import Episode, Goal
 
 # The wall along z = 0 is 0.1 m thick: cells with centres at z <= 0.05 are blocked (the last at
 # z = 0.025), and a centre is navigable more than 0.18 m from it: from the cell [0.20, 0.25).

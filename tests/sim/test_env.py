@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
+from navmem.episode import Episode, Goal
 from navmem.errors import NavmemError
 from navmem.scene.house import House
 from navmem.sim.base import Action, SimConfig, heading_to_quaternion
 from navmem.sim.embedded import EmbeddedSimulator
 from navmem.sim.env import NavmemEnv
-from navmem.tasks.episode import Episode, Goal
 
 
 def _episodes(house: House) -> list[Episode]:

@@ -72,7 +72,7 @@ def test_bad_maps_are_refused(bad: np.ndarray, message: str) -> None:
 
 
 def test_an_episode_of_another_scene_is_refused() -> None:
-    from navmem.tasks.episode import Episode, Goal
+    from navmem.episode import Episode, Goal
 
     sim = FloorPlanSimulator(NavGrid.from_occupancy(np.ones((20, 20), bool), 0.1), "room")
     episode = Episode("e", "house_00001", (1.0, 0.0, 1.0), (0.0, 0.0, 0.0, 1.0), (Goal((1.5, 0.0, 1.5)),), "go")
@@ -101,7 +101,7 @@ def test_navmem_eval_plays_point_goals_on_scene_files(tmp_path: Path, capsys: py
                                                        scene: str, flags: list[str]) -> None:
     """`navmem episodes --task pointgoal --scene FILE`, then `navmem eval` on them as on houses."""
     from navmem.cli.main import main
-    from navmem.tasks.episode import load_episodes
+    from navmem.episode import load_episodes
 
     path = str(ASSETS / scene)
     assert main(["episodes", "--task", "pointgoal", "--scene", path, *flags, "--out", str(tmp_path / "e")]) == 0

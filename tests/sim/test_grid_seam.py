@@ -128,9 +128,9 @@ def test_frontier_data_on_the_grid_sim() -> None:
 @pytest.mark.parametrize("agent", ["oracle", "frontier"])
 def test_evaluation_runs_on_the_grid_sim(tmp_path, moveto_episodes, agent: str) -> None:
     """The whole harness (preflight, rollouts, metrics, report with its maps) over the protocol-only simulator."""
+    from navmem.episode import save_episodes
     from navmem.eval.backend import Backend, baseline_agent
     from navmem.eval.runner import EvalConfig, evaluate
-    from navmem.tasks.episode import save_episodes
 
     path = tmp_path / "episodes.json.gz"
     save_episodes(path, moveto_episodes)

@@ -9,10 +9,10 @@ import habitat_standin
 import numpy as np
 import pytest
 
+from navmem.episode import Episode, Goal
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, AgentState, SimConfig, heading_to_quaternion
 from navmem.sim.habitat import HabitatSimulator
-from navmem.tasks.episode import Episode, Goal
 
 MAP = Path(__file__).resolve().parents[2] / ".." / "shared" / "ref" / "habitat-sim-test-assets" / \
     "skokloster-castle_topdown_binary.npy"

@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from navmem.data.goals import GOAL_KINDS, IMAGE_INSTRUCTION
+from navmem.episode import load_episodes
 from navmem.errors import NavmemError
 from navmem.files import decode_png
 from navmem.sim.base import AgentState, SimConfig, quaternion_to_heading
 from navmem.sim.embedded import EmbeddedSimulator
 from navmem.sim.follower import ShortestPathFollower
-from navmem.tasks.episode import load_episodes
+from navmem.tasks.goals import GOAL_KINDS, IMAGE_INSTRUCTION
 from navmem.tasks.lifelong import LifelongTaskConfig, sample_lifelong, write_lifelong_dataset
 
 CONFIG = LifelongTaskConfig(size=64, min_subtasks=4, max_subtasks=6, revisit_share=0.5)

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
+from navmem.episode import episodes_to_bytes, load_episodes, save_episodes
 from navmem.errors import NavmemError
 from navmem.scene.categories import CATEGORIES, SYNONYMS, vocabulary
 from navmem.sim.base import AgentState, SimConfig
 from navmem.sim.embedded import EmbeddedSimulator
-from navmem.tasks.episode import episodes_to_bytes, load_episodes, save_episodes
 from navmem.tasks.objectnav import ObjectNavConfig, footprint_distance, sample_objectnav
 
 HOUSES = [4, 9, 14]

@@ -175,7 +175,7 @@ def test_bad_settings_are_refused():
 
 def test_pushed_rollouts_reach_states_the_follower_avoids_and_the_follower_labels_them(tmp_path):
     from navmem.data.loaders.imitation import ImitationDataset
-    from navmem.data.semantic_labels import semantic_classes
+    from navmem.sim.semantic_labels import semantic_classes
     from navmem.train.recipes.hiermem_cpu import _drop_noisy
     from navmem.train.recipes.hiermem_data import CachedReader, HierMemDataConfig, _forward_pusher, generate_cache
 
@@ -206,9 +206,9 @@ def test_pushed_rollouts_reach_states_the_follower_avoids_and_the_follower_label
 
 def test_dagger_rolls_out_the_checkpoint_and_the_follower_labels_every_state(trained, tmp_path):
     from navmem.data.pipelines.imitation import make_expert
+    from navmem.episode import Episode
     from navmem.sim.base import SimConfig
     from navmem.sim.embedded import EmbeddedSimulator
-    from navmem.tasks.episode import Episode
     from navmem.train.recipes.hiermem_dagger import generate_dagger_cache, repeat_for_share
     from navmem.train.recipes.hiermem_data import CachedReader, HierMemDataConfig
 

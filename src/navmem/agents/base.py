@@ -11,7 +11,7 @@ from navmem.sim.base import Action, Observation, Vec3
 if TYPE_CHECKING:
     import numpy as np
 
-    from navmem.tasks.episode import Episode, Goal
+    from navmem.episode import Episode, Goal
 
 
 @dataclass(frozen=True)

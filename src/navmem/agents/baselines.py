@@ -13,7 +13,7 @@ All three follow the multi-step convention of `agents/base.py`: no reset between
 * `FrontierAgent`: a classical modular agent (map, frontier exploration, detection, planning) that
   never reads the goal's position. Perception of *what* it sees is ground truth: the semantic
   observation's instance ids are mapped to categories through the simulator's `scene_graph()`, as a
-  perfect object detector would. *Where* things are comes only from depth and pose (`agents/mapping.py`).
+  perfect object detector would. *Where* things are comes only from depth and pose (`sim/occupancy.py`).
   What it looks for: on move-to episodes the category its instruction names; on the object-goal and
   lifelong benchmarks the goal's category, or the one instance a description or image goal means
   (`Goal.object_id`), as a perfect matcher of descriptions and images would. Its memory across the
@@ -34,12 +34,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from navmem.agents.mapping import CostField, MapConfig, OccupancyMap, Plan, backproject
-from navmem.errors import NavmemError
 from navmem.agents.base import GoalSpec
+from navmem.errors import NavmemError
 from navmem.scene.house import STRUCTURAL_CATEGORIES
 from navmem.sim.base import Action, AgentState, Observation, Simulator
 from navmem.sim.follower import ShortestPathFollower
+from navmem.sim.occupancy import CostField, MapConfig, OccupancyMap, Plan, backproject
 
 _MOVES = (Action.MOVE_FORWARD, Action.TURN_LEFT, Action.TURN_RIGHT)
 

@@ -12,7 +12,7 @@ target, and a target's coordinate stay the model's own greedy answer):
 - with a simulator (any `Simulator`): the shortest-path follower (`sim/follower.py`) towards the
   snapped point;
 - without one (or with planner="map"): fast marching over the agent's own occupancy map
-  (`navmem.agents.mapping`), from depth and pose only; a point beyond the mapped area is approached
+  (`navmem.sim.occupancy`), from depth and pose only; a point beyond the mapped area is approached
   through the map's frontier nearest to it until a path to it exists.
 
 It stops when the latest answer names the target and the agent is inside the goal's radius of that
@@ -47,11 +47,11 @@ from typing import Any
 import numpy as np
 
 from navmem.agents.base import GoalSpec
-from navmem.agents.mapping import OccupancyMap
 from navmem.agents.vlm_config import VLM_OPTIONS, AnswerMode, Planner, VLMAgentConfig, parse_vlm_options
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, AgentState, Observation, SimConfig, Simulator
 from navmem.sim.follower import ShortestPathFollower
+from navmem.sim.occupancy import OccupancyMap
 
 Vec3 = tuple[float, float, float]
 # the settings live in `navmem.agents.vlm_config`; these names stay importable from here

@@ -11,9 +11,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum
 
-from navmem.agents.mapping import MapConfig
 from navmem.config import parse_settings, replace_fields, settings_of
 from navmem.errors import NavmemError
+from navmem.sim.occupancy import MapConfig
 
 
 class AnswerMode(str, Enum):

@@ -51,8 +51,8 @@ DEMO_TRAIN_SETTINGS = ("data.episodes_per_house=8", "data.eval_per_house=0", "tr
 
 def train_demo_policy(args: argparse.Namespace, out: Path) -> Path:
     """Train (or resume) the demo's hiermem-cpu run in `out`; its latest checkpoint."""
-    from navmem.errors import NavmemError
     from navmem.config import parse_assignments
+    from navmem.errors import NavmemError
     from navmem.train.config import apply_overrides
     from navmem.train.loop import train
     from navmem.train.recipe import resolve_recipe
@@ -73,7 +73,7 @@ def train_demo_policy(args: argparse.Namespace, out: Path) -> Path:
 
 def unseen_house_seeds(count: int) -> list[int]:
     """The first `count` house seeds of the val_unseen split."""
-    from navmem.data.moveto import split_of
+    from navmem.scene.splits import split_of
 
     seeds: list[int] = []
     seed = 0
@@ -157,12 +157,12 @@ def set_aside_stale_run(run_dir: Path, config: Any, digest: str, num_episodes: i
 def run(args: argparse.Namespace) -> int:
     """Generate, evaluate, report."""
     from navmem.agents.base import AgentSpec
+    from navmem.episode import save_episodes
     from navmem.errors import NavmemError
     from navmem.eval.backend import default_backend
-    from navmem.files import atomic_write_json, atomic_write_text
     from navmem.eval.runner import EvalConfig, episodes_sha256, evaluate
+    from navmem.files import atomic_write_json, atomic_write_text
     from navmem.sim.base import SimConfig
-    from navmem.tasks.episode import save_episodes
 
     agents = [a.strip() for a in args.agents.split(",") if a.strip()]
     known = default_backend().agent_names

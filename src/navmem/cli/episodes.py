@@ -15,9 +15,8 @@ import math
 from pathlib import Path
 
 from navmem.errors import NavmemError
+from navmem.scene.splits import parse_house_range
 
-MAX_HOUSES = 100_000  # houses one command may sample: a longer range is a typo, refused before any work
-MAX_SEED = 2**31 - 1
 MAX_SEED_ARG = 2**63 - 1  # the sampling seed: any int numpy accepts
 
 HELP = "sample move-to, objectnav or lifelong episodes into DIR/episodes.json.gz and DIR/frames/"
@@ -25,31 +24,6 @@ TASKS = ("moveto", "objectnav", "lifelong", "pointgoal")
 # (min, max) geodesic metres per task when the flags are not given
 DEFAULT_DISTANCES = {"moveto": (3.0, 10.0), "objectnav": (5.0, 30.0), "lifelong": (2.0, 30.0), "pointgoal": (1.0, 30.0)}
 MAX_POINT_GOALS = 10_000
-
-
-def parse_house_range(text: str) -> range:
-    """'A:B' -> range(A, B) (B excluded, as Python slices); a single 'A' means just house A.
-
-    Bounded before anything is built from it: 0 <= A < B <= 2**31 - 1 and at most MAX_HOUSES houses.
-    """
-    parts = text.split(":")
-    try:
-        if len(parts) == 1:
-            a = int(parts[0])
-            b = a + 1
-        elif len(parts) == 2:
-            a, b = int(parts[0]), int(parts[1])
-        else:
-            raise ValueError
-    except ValueError:
-        raise NavmemError(f"--houses {text!r}: expected A:B with 0 <= A < B (house seeds A..B-1), e.g. 0:10") from None
-    if a < 0 or b < 0 or a > MAX_SEED or b > MAX_SEED + 1:
-        raise NavmemError(f"--houses {text!r}: house seeds must lie in 0..{MAX_SEED}")
-    if b <= a:
-        raise NavmemError(f"--houses {text!r} selects no house (B must be greater than A; B is excluded)")
-    if b - a > MAX_HOUSES:
-        raise NavmemError(f"--houses {text!r}: {b - a} houses is more than the {MAX_HOUSES} one run may sample")
-    return range(a, b)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -119,8 +93,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _run_pointgoal(args: argparse.Namespace) -> int:
     """Point goals on one scene file, named by its `navmem.sim.scenes` id."""
+    from navmem.episode import save_episodes
     from navmem.sim.scenes import SceneRouter, floor_plan_scene_id, scene_file
-    from navmem.tasks.episode import save_episodes
     from navmem.tasks.pointgoal import sample_pointgoal
 
     if args.scene is None or args.houses is not None:
@@ -145,10 +119,10 @@ def _run_pointgoal(args: argparse.Namespace) -> int:
 
 def _run_scene_objectnav(args: argparse.Namespace) -> int:
     """Object goals on one annotated scene file (HM3D or MP3D semantics beside a GLB; `scene/semantics.py`)."""
+    from navmem.episode import save_episodes
     from navmem.sim.base import SimConfig
     from navmem.sim.scenes import SceneRouter, scene_file
     from navmem.tasks import objectnav
-    from navmem.tasks.episode import save_episodes
 
     if args.houses is not None:
         raise NavmemError("--task objectnav --scene samples one scene file: give no --houses")
@@ -177,8 +151,8 @@ def _run_scene_objectnav(args: argparse.Namespace) -> int:
 
 def _check_common(args: argparse.Namespace, max_per_house: int) -> list[str]:
     """The flags every task shares, bounded before anything is sampled; the scene ids of the split."""
-    from navmem.data.moveto import houses_of_split
     from navmem.scene.house import scene_id_for_seed
+    from navmem.scene.splits import houses_of_split
 
     houses = parse_house_range(args.houses)
     if not 1 <= args.per_house <= max_per_house:
@@ -218,7 +192,7 @@ def _run_search_task(args: argparse.Namespace) -> int:
         _print_reports(result.reports)
         if not result.episodes:
             raise NavmemError(f"no valid episode found in houses {args.houses} (split {args.split}); nothing written")
-        from navmem.tasks.episode import save_episodes
+        from navmem.episode import save_episodes
 
         path = Path(args.out) / "episodes.json.gz"
         save_episodes(path, result.episodes)

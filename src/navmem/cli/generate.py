@@ -20,6 +20,7 @@ from typing import Any
 
 from navmem.config import BadValue, parse_text, replace_fields, settings_of, unwrap_optional
 from navmem.errors import NavmemError
+from navmem.scene.splits import parse_houses
 
 HELP = "generate a training dataset (vlmb, frontier or lifelong) into DIR, sharded by scene, resumable"
 
@@ -81,15 +82,6 @@ def build_config(config_class: type, overrides: dict[str, Any], seed: int | None
             raise NavmemError(f"{config_class.__name__} has no seed field; --seed does not apply")
         values["seed"] = seed
     return replace_fields(config_class(), values)
-
-
-def parse_houses(text: str) -> list[str]:
-    """'A:B' -> the scene ids of house seeds A..B-1; NavmemError for a malformed, empty or huge range
-    (bounded by `parse_house_range` before any list is built)."""
-    from navmem.cli.episodes import parse_house_range
-    from navmem.scene.house import scene_id_for_seed
-
-    return [scene_id_for_seed(seed) for seed in parse_house_range(text)]
 
 
 def _common(parser: argparse.ArgumentParser) -> None:

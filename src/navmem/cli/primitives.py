@@ -15,7 +15,7 @@ from pathlib import Path
 
 from navmem.cli.argtypes import float_in, int_in
 from navmem.errors import NavmemError
-from navmem.tasks.jsonfile import read_json
+from navmem.jsonfile import read_json
 
 HELP = "classify R2R/RxR instruction clauses into navigation primitives and print Move-to-Anything's Tab. 7"
 

@@ -1,11 +1,11 @@
 """OVON-style frontier-subgoal data (seed 000, "Task-Aligned End-to-End Training"; MTU3D's recipe).
 
-One episode: a goal (`data/goals.py`: OVON category, GOAT description or goal image), a start pose
+One episode: a goal (`tasks/goals.py`: OVON category, GOAT description or goal image), a start pose
 on the largest navigable island at a geodesic distance in [min_distance, max_distance] from the
 nearest target, from which no target is in view. The agent then explores:
 
 1. **Map.** An occupancy map of explored and unexplored space built from depth and pose
-   (`agents/mapping.OccupancyMap`). The episode opens with a full turn in place (`initial_spin`),
+   (`sim/occupancy.OccupancyMap`). The episode opens with a full turn in place (`initial_spin`),
    as exploration agents do, so the first decision sees frontiers all around.
 2. **Frontiers.** Traversable map cells next to unknown ones (`OccupancyMap.frontiers`), grouped
    into 8-connected clusters; each cluster is represented by its cell nearest to the cluster's
@@ -41,15 +41,15 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from navmem.agents.mapping import MapConfig, OccupancyMap
-from navmem.data.goals import GOAL_KINDS, ExplorationGoal, goal_candidates, pick_goal
-from navmem.data.moveto import split_of
 from navmem.data.store.shard import Shard
 from navmem.errors import NavmemError
 from navmem.policies.coordinates import format_answer, world_to_map
 from navmem.scene.house import scene_seed
+from navmem.scene.splits import split_of
 from navmem.sim.base import Action, AgentState, Observation, SimConfig, Simulator
 from navmem.sim.follower import ShortestPathFollower
+from navmem.sim.occupancy import MapConfig, OccupancyMap
+from navmem.tasks.goals import GOAL_KINDS, ExplorationGoal, goal_candidates, pick_goal
 
 Vec3 = tuple[float, float, float]
 FRONTIER_SNAP = 0.3  # metres: a map frontier cell must lie this close to the true navigable grid

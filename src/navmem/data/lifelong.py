@@ -3,7 +3,7 @@
 One episode is a run of `min_subtasks`..`max_subtasks` sub-tasks in one house with no reset: the
 agent, its occupancy map, its sightings and its frames carry over from one sub-task to the next,
 so a target seen during an earlier sub-task is walked to directly (GOAT's memory reuse). Sub-task
-goals cycle through GOAT's kinds (category, language description, goal image; `data/goals.py`),
+goals cycle through GOAT's kinds (category, language description, goal image; `tasks/goals.py`),
 prefer objects not yet used in the episode, and lie at least `min_distance` (geodesic) from where
 the previous sub-task ended. Each sub-task is explored exactly as in the frontier pipeline
 (`data/frontier.Explorer`, `explore_episode`): frontier sub-goals ranked by geodesic cost to the
@@ -48,11 +48,11 @@ from navmem.data.frontier import (
     start_shard,
     step_rows,
 )
-from navmem.data.goals import GOAL_KINDS, ExplorationGoal, pick_goal
-from navmem.data.moveto import split_of
 from navmem.data.store.shard import Shard
 from navmem.errors import NavmemError
+from navmem.scene.splits import split_of
 from navmem.sim.base import Action, AgentState, SimConfig, Simulator
+from navmem.tasks.goals import GOAL_KINDS, ExplorationGoal, pick_goal
 
 MEMORY_LENGTHS: tuple[int, ...] = (50, 100, 200, 500)
 

@@ -38,15 +38,16 @@ from __future__ import annotations
 import math
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from navmem.episode import MOVE_TO_RADIUS, Episode, Goal, save_episodes
 from navmem.errors import NavmemError
 from navmem.files import write_png
-from navmem.scene.house import STRUCTURAL_CATEGORIES, scene_id_for_seed, scene_seed
+from navmem.scene.house import scene_seed
+from navmem.scene.splits import as_scene_ids, split_of
 from navmem.sim.base import (
     Action,
     AgentState,
@@ -55,44 +56,17 @@ from navmem.sim.base import (
     SimulatorFactory,
     heading_to_quaternion,
 )
-from navmem.sim.follower import GOAL_SNAP, ShortestPathFollower
-from navmem.tasks.episode import MOVE_TO_RADIUS, Episode, Goal, save_episodes
-from navmem.tasks.sampling import scenes_with_simulator
-
-if TYPE_CHECKING:
-    from navmem.scene.house import SceneObject
+from navmem.sim.follower import ShortestPathFollower
+from navmem.tasks.goals import EXCLUDED_CATEGORIES, snap_goal
+from navmem.tasks.sampling import MoveToResult, SceneReport, scenes_with_simulator
 
 Vec3 = tuple[float, float, float]
 
-# Categories that are never goals: the building itself and the like (Habitat's uninformative classes).
-EXCLUDED_CATEGORIES: tuple[str, ...] = STRUCTURAL_CATEGORIES + (
-    "window", "rug", "carpet", "stairs", "railing", "beam", "column", "misc", "object", "unknown",
-)
 MIN_GOAL_DISTANCE = 3.0
 MAX_GOAL_DISTANCE = 10.0
 FOLLOWER_STEP_CAP = 150
-VAL_UNSEEN_MODULUS = 5  # scenes with scene_seed % 5 == 4 are held out: "val_unseen"
-SPLITS = ("train", "val_unseen")
 MAX_PER_HOUSE = 10_000  # episodes asked of one scene: more is a typo (the attempt budget grows with it)
 MAX_SEGMENTS = 100
-
-
-def split_of(scene: str | int) -> str:
-    """The split of a scene id (or a house seed): every fifth `scene_seed` (% 5 == 4) is val_unseen."""
-    if isinstance(scene, str):
-        key = scene_seed(scene)
-    else:
-        key = int(scene)
-        if key < 0:
-            raise NavmemError(f"house seed must be >= 0, got {scene}")
-    return "val_unseen" if key % VAL_UNSEEN_MODULUS == VAL_UNSEEN_MODULUS - 1 else "train"
-
-
-def houses_of_split(scenes: Sequence[str | int], split: str) -> list:
-    """The scene ids (or seeds) of `split` ("train", "val_unseen" or "all") among `scenes`."""
-    if split not in SPLITS + ("all",):
-        raise NavmemError(f"unknown split {split!r}; choose one of: train, val_unseen, all")
-    return [s for s in scenes if split == "all" or split_of(s) == split]
 
 
 @dataclass(frozen=True)
@@ -145,27 +119,6 @@ class Segment:
     visible_ids: list[int]
     room_id: int
     room_kind: str
-
-
-@dataclass
-class SceneReport:
-    """How sampling went in one scene."""
-
-    scene_id: str
-    split: str
-    requested: int
-    found: int = 0
-    attempts: int = 0
-    rejected: dict[str, int] = field(default_factory=dict)  # reason -> count
-
-
-@dataclass
-class MoveToResult:
-    """Episodes (with their frames, one per segment) and the per-house reports."""
-
-    episodes: list[Episode]
-    frames: dict[str, list[np.ndarray]]
-    reports: list[SceneReport]
 
 
 def _room_kind(graph: SceneGraph, room_id: int) -> str:
@@ -229,20 +182,6 @@ def sample_segment(
         geodesic_distance=dist,
     )
     return Segment(goal, path, end, obs.rgb.copy(), sorted(pixels), obj.room_id, _room_kind(graph, obj.room_id))
-
-
-def snap_goal(sim: Simulator, obj: SceneObject) -> Vec3 | None:
-    """The object's snapped navigable point p*, or None when snapping fails.
-
-    A snap that lands outside the object's own room (a painting whose wall is lined with furniture
-    snapping through the wall into the next room) also fails: p* must lie on the side the object is
-    seen from, or "move to the painting" would send the agent to another room.
-    """
-    p = sim.snap(tuple(obj.position), GOAL_SNAP)  # type: ignore[arg-type]
-    if p is None or obj.room_id < 0:
-        return p
-    room = sim.scene_graph().room_at(p[0], p[2])
-    return p if room is not None and room.room_id == obj.room_id else None
 
 
 class _StartSampler:
@@ -356,19 +295,6 @@ def _episode(
         geodesic_distance=float(sum(s.goal.geodesic_distance or 0.0 for s in chain)),
         info=info,
     )
-
-
-def as_scene_ids(scenes: Sequence[str | int]) -> list[str]:
-    """Scene ids; an int stands for the navmem house of that seed (`scene_id_for_seed`)."""
-    out = []
-    for s in scenes:
-        if isinstance(s, str):
-            out.append(s)
-        elif int(s) < 0:
-            raise NavmemError(f"house seed must be >= 0, got {s}")
-        else:
-            out.append(scene_id_for_seed(int(s)))
-    return out
 
 
 def sample_moveto(

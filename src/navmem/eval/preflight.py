@@ -14,9 +14,9 @@ import math
 from collections.abc import Sequence
 from itertools import groupby
 
+from navmem.episode import Episode
 from navmem.errors import NavmemError
 from navmem.sim.base import SceneGraph, SimConfig, Simulator, SimulatorFactory
-from navmem.tasks.episode import Episode
 
 
 def check_episodes_playable(

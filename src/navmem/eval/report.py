@@ -17,10 +17,10 @@ from typing import Any
 
 import numpy as np
 
+from navmem.episode import Episode
 from navmem.eval.backend import Backend
 from navmem.files import atomic_write_bytes, atomic_write_text, encode_png
 from navmem.sim.base import AgentState, Simulator
-from navmem.tasks.episode import Episode
 from navmem.tasks.metrics import EpisodeResult, navigation_error, spl, success
 
 REPORT_NAME = "report.md"

@@ -23,9 +23,9 @@ from typing import Any
 import numpy as np
 
 from navmem.agents.base import Agent, GoalSpec
+from navmem.episode import Episode, Goal, subtask_info
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, AgentState, Observation, Simulator
-from navmem.tasks.episode import Episode, Goal, subtask_info
 from navmem.tasks.metrics import EpisodeResult, SubgoalResult
 
 Vec3 = tuple[float, float, float]

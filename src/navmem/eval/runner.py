@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from navmem import __version__
+from navmem.episode import Episode, episodes_to_bytes, load_episodes
 from navmem.errors import NavmemError
 from navmem.eval.backend import Backend, default_backend
 from navmem.eval.config import RUN_KEY_FIELD, EvalConfig, run_config_record  # callers import EvalConfig from here too
@@ -43,7 +44,6 @@ from navmem.eval.runfiles import (
     run_lock,
 )
 from navmem.files import atomic_write_json, dumps_json
-from navmem.tasks.episode import Episode, episodes_to_bytes, load_episodes
 from navmem.tasks.metrics import BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, EpisodeResult, aggregate
 from navmem.workers import EngineConfig, Task, check_engine, run_tasks
 

@@ -26,12 +26,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from navmem.episode import Episode, load_episodes, save_episodes
 from navmem.errors import NavmemError
 from navmem.files import atomic_directory, atomic_write_json
 from navmem.interop import goat, objectnav, vlnce
 from navmem.interop.dataset_files import ContentFile, DatasetFiles, dataset_file, read_dataset, write_dataset
-from navmem.tasks.episode import Episode, load_episodes, save_episodes
-from navmem.tasks.jsonfile import read_json
+from navmem.jsonfile import read_json
 
 FORMATS = ("navmem", "vlnce-r2r", "vlnce-rxr", "objectnav", "ovon", "goat")
 STASH = "interop"

@@ -22,7 +22,7 @@ from typing import Any
 
 from navmem.errors import NavmemError
 from navmem.files import atomic_write_bytes
-from navmem.tasks.jsonfile import read_json
+from navmem.jsonfile import read_json
 
 CONTENT = "content"
 

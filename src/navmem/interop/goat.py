@@ -18,10 +18,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+from navmem.episode import Episode
 from navmem.errors import NavmemError
 from navmem.interop.instances import goal_instances, goal_record
 from navmem.interop.objectnav import goals_key, navmem_goal, object_goal
-from navmem.tasks.episode import Episode
 
 SUCCESS_DISTANCE = 1.0
 KINDS = ("object", "description", "image")

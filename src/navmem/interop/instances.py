@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from navmem.tasks.episode import Episode, subtask_info
+from navmem.episode import Episode, subtask_info
 
 Vec3 = tuple[float, float, float]
 

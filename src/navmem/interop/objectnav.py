@@ -22,9 +22,9 @@ import os
 from collections.abc import Sequence
 from typing import Any
 
+from navmem.episode import Episode
 from navmem.errors import NavmemError
 from navmem.interop.instances import Instance, goal_instances
-from navmem.tasks.episode import Episode
 
 SUCCESS_DISTANCE = 0.1  # habitat-lab's ObjectNav success distance, to the nearest view point
 IDENTITY = [0.0, 0.0, 0.0, 1.0]

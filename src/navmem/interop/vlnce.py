@@ -19,8 +19,8 @@ import re
 from collections.abc import Sequence
 from typing import Any
 
+from navmem.episode import Episode
 from navmem.errors import NavmemError
-from navmem.tasks.episode import Episode
 
 PAD, UNK = "<pad>", "<unk>"
 

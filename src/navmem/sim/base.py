@@ -19,8 +19,8 @@ import numpy as np
 from navmem.errors import NavmemError
 
 if TYPE_CHECKING:
+    from navmem.episode import Episode
     from navmem.scene.house import Door, Room, SceneObject
-    from navmem.tasks.episode import Episode
 
 Vec3 = tuple[float, float, float]
 Rect = tuple[float, float, float, float]  # (x0, z0, x1, z1) on the floor plane, bounds included

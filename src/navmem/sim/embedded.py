@@ -16,6 +16,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from navmem.episode import Episode
 from navmem.errors import NavmemError
 from navmem.scene.house import House, seed_from_scene_id
 from navmem.sim.base import (
@@ -33,7 +34,6 @@ from navmem.sim.grid_navigable import GridNavigable
 from navmem.sim.motion import MotionModel
 from navmem.sim.navgrid import NavGrid
 from navmem.sim.renderer import Renderer
-from navmem.tasks.episode import Episode
 
 Vec3 = tuple[float, float, float]
 RendererFactory = Callable[[House, SimConfig], Renderer]

@@ -26,9 +26,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from navmem.episode import MAX_COORDINATE, Episode
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, Observation, SimConfig, Simulator
-from navmem.tasks.episode import MAX_COORDINATE, Episode
 
 MAX_INSTRUCTION = 2048  # characters of instruction in an observation
 CHARSET = frozenset(chr(c) for c in range(32, 127))  # printable ASCII: what every policy tokenizer reads

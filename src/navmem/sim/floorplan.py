@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from navmem.episode import Episode
 from navmem.errors import NavmemError
 from navmem.scene.house import SceneObject
 from navmem.sim.base import (
@@ -34,7 +35,6 @@ from navmem.sim.follower import ShortestPathFollower
 from navmem.sim.grid_navigable import GridNavigable
 from navmem.sim.motion import MotionModel
 from navmem.sim.navgrid import NavGrid
-from navmem.tasks.episode import Episode
 
 Vec3 = tuple[float, float, float]
 MAX_MAP_CELLS = 50_000_000  # a 7 km x 7 km floor at 1 m, or 700 m square at 0.1 m: beyond any building

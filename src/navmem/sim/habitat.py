@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from navmem.episode import Episode
 from navmem.errors import NavmemError
 from navmem.sim.base import (
     Action,
@@ -39,7 +40,6 @@ from navmem.sim.base import (
     wrap_heading,
 )
 from navmem.sim.navgrid import as_points
-from navmem.tasks.episode import Episode
 
 Vec3 = tuple[float, float, float]
 AGENT_HEIGHT = 1.5

@@ -1,5 +1,1 @@
-"""Tasks: the Episode record (single- and multi-step), its files, and the navigation metrics."""
-
-from navmem.tasks.episode import Episode, Goal, load_episodes, save_episodes
-
-__all__ = ["Episode", "Goal", "load_episodes", "save_episodes"]
+"""Tasks: the benchmarks as episode samplers (move-to goals, point goal, objectnav, lifelong) and the navigation metrics."""

@@ -2,7 +2,7 @@
 
 Not the lifelong *training data* (`data/lifelong.py`, GOAT-1M's memories); this builds evaluation
 episodes. One episode is `min_subtasks`..`max_subtasks` sub-tasks, each one of GOAT's goal kinds,
-cycled from a random offset (`data/goals.py`): an object category (every instance counts), a
+cycled from a random offset (`tasks/goals.py`): an object category (every instance counts), a
 language description (one instance, described by the scene graph's checked facts) or an image goal
 (one instance, shown in a frame rendered from a pose in its room). Success is stopping within
 `success_radius` (1 m) of a target's view points (`tasks/objectnav.view_points`).
@@ -33,17 +33,11 @@ from pathlib import Path
 
 import numpy as np
 
-from navmem.data.goals import (
-    GOAL_KINDS,
-    IMAGE_INSTRUCTION,
-    category_instruction,
-    describe_object,
-    render_goal_image,
-)
-from navmem.data.moveto import SceneReport, as_scene_ids, split_of
+from navmem.episode import Episode, Goal, save_episodes
 from navmem.errors import NavmemError
 from navmem.files import write_png
 from navmem.scene.house import scene_seed
+from navmem.scene.splits import as_scene_ids, split_of
 from navmem.sim.base import (
     AgentState,
     Simulator,
@@ -51,14 +45,14 @@ from navmem.sim.base import (
     heading_to_quaternion,
 )
 from navmem.sim.follower import ShortestPathFollower
-from navmem.tasks.episode import Episode, Goal, save_episodes
+from navmem.tasks.goals import GOAL_KINDS, IMAGE_INSTRUCTION, category_instruction, describe_object, render_goal_image
 from navmem.tasks.objectnav import (
     CategoryTargets,
     ObjectNavConfig,
     category_targets,
     visible_ids,
 )
-from navmem.tasks.sampling import scenes_with_simulator
+from navmem.tasks.sampling import SceneReport, scenes_with_simulator
 
 Vec3 = tuple[float, float, float]
 

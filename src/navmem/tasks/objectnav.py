@@ -5,7 +5,7 @@ with the category's own name or, with probability `synonym_share`, one of its sy
 (`scene.categories.SYNONYMS`). Every reachable instance of the category is a target:
 
 1. **Instances.** The objects of the category that the move-to sampler accepts as goals (their
-   footprint centre snaps onto the largest island inside their own room, `data.goals.goal_candidates`).
+   footprint centre snaps onto the largest island inside their own room, `tasks.goals.goal_candidates`).
 2. **View points** (`view_points`): navigable points of the largest island within `view_radius`
    (1 m) of the instance's footprint (its oriented rectangle on the floor), inside the instance's
    own room (so a point behind a wall never counts), thinned to one per `view_spacing` lattice
@@ -30,11 +30,11 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from navmem.data.goals import article, goal_candidates
-from navmem.data.moveto import MoveToResult, SceneReport, as_scene_ids, split_of
+from navmem.episode import Episode, Goal
 from navmem.errors import NavmemError
 from navmem.scene.categories import SYNONYMS
 from navmem.scene.house import SceneObject, scene_seed
+from navmem.scene.splits import as_scene_ids, split_of
 from navmem.sim.base import (
     AgentState,
     Simulator,
@@ -42,8 +42,8 @@ from navmem.sim.base import (
     heading_to_quaternion,
 )
 from navmem.sim.scenes import scene_name
-from navmem.tasks.episode import Episode, Goal
-from navmem.tasks.sampling import scenes_with_simulator
+from navmem.tasks.goals import article, goal_candidates
+from navmem.tasks.sampling import MoveToResult, SceneReport, scenes_with_simulator
 
 Vec3 = tuple[float, float, float]
 

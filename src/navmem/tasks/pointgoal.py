@@ -13,10 +13,10 @@ import math
 
 import numpy as np
 
+from navmem.episode import Episode, Goal
 from navmem.errors import NavmemError
 from navmem.sim.base import heading_to_quaternion
 from navmem.sim.scenes import scene_name
-from navmem.tasks.episode import Episode, Goal
 
 POINT_GOAL_RADIUS = 1.0  # metres; the success radius this project's object and lifelong tasks use
 MAX_ATTEMPTS_PER_EPISODE = 200

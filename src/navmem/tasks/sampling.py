@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
 
+import numpy as np
+
+from navmem.episode import Episode
 from navmem.sim.base import SimConfig, Simulator, SimulatorFactory
 
 
@@ -21,3 +25,24 @@ def scenes_with_simulator(scene_ids: Sequence[str], size: int,
             yield scene_id, sim
     finally:
         sim.close()
+
+
+@dataclass
+class SceneReport:
+    """How sampling went in one scene."""
+
+    scene_id: str
+    split: str
+    requested: int
+    found: int = 0
+    attempts: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)  # reason -> count
+
+
+@dataclass
+class MoveToResult:
+    """Episodes (with their frames, one per segment) and the per-house reports."""
+
+    episodes: list[Episode]
+    frames: dict[str, list[np.ndarray]]
+    reports: list[SceneReport]

@@ -52,9 +52,9 @@ def calibrate_stop(checkpoint: str | Path, data: str | Path, exclude_houses: str
     """The hiermem stop threshold of best F1 on held-out chunks outside `exclude_houses` (module doc)."""
     import torch
 
-    from navmem.cli.episodes import parse_house_range
     from navmem.policies.hiermem.calibration import best_threshold, rank_auc, threshold_table
     from navmem.policies.hiermem.trainable import HierMemTrainConfig, load_train_checkpoint
+    from navmem.scene.splits import parse_house_range
     from navmem.train.recipes.hiermem_cpu import build_data
     from navmem.train.recipes.hiermem_data import HierMemDataConfig
 

@@ -7,11 +7,11 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from navmem.data.semantic_labels import target_view
 from navmem.errors import NavmemError
 from navmem.policies.hiermem.configuration import HierMemConfig
 from navmem.policies.hiermem.processing import TARGET_MIN_FRACTION, target_bin
 from navmem.policies.hiermem.tiny import tiny_policy
+from navmem.sim.semantic_labels import target_view
 
 
 def test_target_view_counts_the_goal_pixels_and_their_mean_column() -> None:
@@ -100,7 +100,7 @@ def _slow_category_grid(semantic, classes, cells):
     """`category_grid` cell by cell with Python counters (the independent computation)."""
     from collections import Counter
 
-    from navmem.data.semantic_labels import FURNITURE_MIN_FRACTION, STRUCTURE_CLASSES, semantic_classes
+    from navmem.sim.semantic_labels import FURNITURE_MIN_FRACTION, STRUCTURE_CLASSES, semantic_classes
 
     n = len(semantic_classes())
     first_structure = n - len(STRUCTURE_CLASSES)
@@ -125,7 +125,7 @@ def _slow_category_grid(semantic, classes, cells):
 
 
 def test_category_grid_matches_a_cell_by_cell_count() -> None:
-    from navmem.data.semantic_labels import category_grid
+    from navmem.sim.semantic_labels import category_grid
 
     rng = np.random.default_rng(3)
     semantic = rng.choice([-1, 4, 5, 6, 7], size=(36, 36), p=[0.1, 0.5, 0.3, 0.08, 0.02])
@@ -135,8 +135,8 @@ def test_category_grid_matches_a_cell_by_cell_count() -> None:
 
 
 def test_the_token_grid_pools_the_label_grid_furniture_first() -> None:
-    from navmem.data.semantic_labels import GRID
     from navmem.policies.hiermem.processing import pool_category_grid
+    from navmem.sim.semantic_labels import GRID
 
     cells = np.full((GRID, GRID), 52, np.uint8)  # wall everywhere
     cells[0, 0] = 9  # one furniture cell in the top-left token
@@ -149,7 +149,7 @@ def test_the_token_grid_pools_the_label_grid_furniture_first() -> None:
 
 
 def test_the_semantic_head_is_trained_on_the_current_frames_tokens(frames) -> None:
-    from navmem.data.semantic_labels import GRID
+    from navmem.sim.semantic_labels import GRID
 
     config = HierMemConfig(window=2, long_term=2, frame_size=32, train_vision_tower=True, aux_semantic_weight=1.0)
     policy = tiny_policy(config, seed=0).train()
@@ -170,7 +170,7 @@ def test_the_semantic_head_is_trained_on_the_current_frames_tokens(frames) -> No
 
 
 def test_the_tied_semantic_head_scores_tokens_against_the_class_names_word_embeddings(frames) -> None:
-    from navmem.data.semantic_labels import semantic_classes
+    from navmem.sim.semantic_labels import semantic_classes
 
     config = HierMemConfig(window=2, long_term=2, frame_size=32, aux_semantic_weight=1.0, aux_semantic_tied=True)
     policy = tiny_policy(config, seed=0)

@@ -166,3 +166,9 @@ def stored_frame_size(reader: SampleReader) -> tuple[int, int]:
             h, w = reader.frames(eid, [mem[0]]).shape[1:3]
             return int(h), int(w)
     raise NavmemError("cannot tell the frame size: no sample has a memory frame; pass frame_size=(H, W)")
+
+
+def navigator_frame_size(navigator: Any, reader: Any, frame_size: tuple[int, int] | None = None) -> tuple[int, int]:
+    """The frame size to load samples at: the navigator's fixed one, else `frame_size`, else the stored one."""
+    size = navigator.config.frame_size or frame_size or stored_frame_size(reader)
+    return int(size[0]), int(size[1])

@@ -22,7 +22,6 @@ index) to dedup on; `collate_imitation` does it, and a policy's own collator may
   run had left.
 - `ShardReader`: the reader protocol over in-memory `Shard`s (DAgger rounds before they are stored);
   `ChainedReader` serves several readers as one (DAgger aggregates every round's data).
-- `weighted_action_loss`: VLN-CE's inflection-weighted cross-entropy normalisation.
 
 **Reader**: anything with `samples`, `episodes` (pyarrow tables or lists of row dicts) and
 `frames(episode_id, indices)`, e.g. `navmem.data.store.dataset.open_dataset(root)`.
@@ -38,13 +37,12 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 from torch.utils.data import Dataset, Sampler
 
+from navmem.data.loaders.samples import table_columns
 from navmem.data.pipelines.bc import PIPELINE
 from navmem.data.pipelines.imitation import inflection_coefficient, inflection_weights
-from navmem.data.loaders.samples import table_columns
 from navmem.data.store.shard import Shard
 from navmem.errors import NavmemError
 
@@ -342,24 +340,3 @@ def collate_imitation(items: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "sample_ids": [it["sample_id"] for it in items],
         "episode_ids": [it["episode_id"] for it in items],
     }
-
-
-def weighted_action_loss(logits: Tensor, actions: Tensor, weights: Tensor | None = None,
-                         episode_ids: Sequence[str] | None = None) -> Tensor:
-    """Cross-entropy with VLN-CE's inflection-weighting normalisation.
-
-    VLN-CE computes, per trajectory, sum_t w_t l_t / sum_t w_t, then the mean over trajectories.
-    With `episode_ids` the same is done over the episodes present in the batch; without, the batch
-    is one group: sum_i w_i l_i / sum_i w_i. Weights of 1 give the plain mean cross-entropy.
-    """
-    losses = F.cross_entropy(logits, actions, reduction="none")
-    w = torch.ones_like(losses) if weights is None else weights.to(losses.dtype)
-    if episode_ids is None:
-        return (w * losses).sum() / w.sum()
-    if len(episode_ids) != losses.shape[0]:
-        raise NavmemError(f"{len(episode_ids)} episode ids for a batch of {losses.shape[0]}")
-    groups: dict[str, int] = {}
-    gid = torch.tensor([groups.setdefault(str(e), len(groups)) for e in episode_ids], device=losses.device)
-    num = torch.zeros(len(groups), dtype=losses.dtype, device=losses.device).index_add(0, gid, w * losses)
-    den = torch.zeros(len(groups), dtype=losses.dtype, device=losses.device).index_add(0, gid, w)
-    return (num / den).mean()

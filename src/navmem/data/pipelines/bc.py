@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from navmem.data.chat import ChatSettings
+from navmem.data.moveto import FOLLOWER_STEP_CAP
 from navmem.data.pipelines import vlmb
 from navmem.data.pipelines.imitation import (
     PolicyAct,
@@ -39,13 +40,13 @@ from navmem.data.pipelines.imitation import (
     dagger_rollout,
     expert_rollout,
 )
-from navmem.data.moveto import FOLLOWER_STEP_CAP, split_of
 from navmem.data.pipelines.validate import FILTERS
 from navmem.data.store.shard import EPISODE_COLUMNS, Shard
+from navmem.episode import Episode
 from navmem.errors import NavmemError
 from navmem.scene.house import seed_from_scene_id
+from navmem.scene.splits import split_of
 from navmem.sim.base import SimConfig
-from navmem.tasks.episode import Episode
 
 PIPELINE = "bc"
 INSTRUCTION_SOURCES = ("rnav", "vlmb")

@@ -18,8 +18,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import replace
 
+from navmem.episode import Episode
 from navmem.errors import NavmemError
-from navmem.tasks.episode import Episode
 
 THEN = ", then "
 

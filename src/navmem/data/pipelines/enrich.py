@@ -44,7 +44,6 @@ from typing import Protocol
 import numpy as np
 
 from navmem.data.chat import ChatClient, ChatSettings, system_message, user_message
-from navmem.data.moveto import EXCLUDED_CATEGORIES
 from navmem.data.pipelines.scene_facts import (
     camera_coords,
     colour_pixels,
@@ -58,6 +57,7 @@ from navmem.errors import NavmemError
 from navmem.scene.categories import CATEGORIES, MATERIALS
 from navmem.scene.house import SceneObject
 from navmem.sim.base import AgentState, SceneGraph
+from navmem.tasks.goals import EXCLUDED_CATEGORIES
 
 UNCERTAINTY_WORDS: tuple[str, ...] = (
     "maybe", "probably", "possibly", "perhaps", "around", "approximately", "roughly", "about", "seems",

@@ -16,7 +16,7 @@ the follower's label, the step index and the inflection flag (True at step 0 and
 differs from the previous label, as VLN-CE's `IWTrajectoryDataset` computes it). Inflection
 weighting (Krantz et al. 2020, VLN-CE) gives inflection samples weight w and the others 1, and
 normalises by the weights: an episode's loss is sum_t w_t l_t / sum_t w_t
-(`navmem.data.loaders.imitation.weighted_action_loss`); `inflection_coefficient` gives VLN-CE's
+(`navmem.policies.action_loss.weighted_action_loss`); `inflection_coefficient` gives VLN-CE's
 choice of w, the inverse frequency of inflections.
 
 The `bc` pipeline built on these rollouts is `navmem.data.pipelines.bc`.
@@ -32,11 +32,11 @@ from typing import Any, Protocol
 import numpy as np
 
 from navmem.data.moveto import FOLLOWER_STEP_CAP
-from navmem.data.semantic_labels import category_grid, instance_classes, target_view
+from navmem.episode import Episode
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, AgentState, Observation
 from navmem.sim.follower import ShortestPathFollower
-from navmem.tasks.episode import Episode
+from navmem.sim.semantic_labels import category_grid, instance_classes, target_view
 
 PolicyAct = Callable[[Observation], "Action | int | str"]
 
@@ -70,7 +70,7 @@ class Rollout:
     frames: list[np.ndarray] = field(default_factory=list)
     labels: list[Action] = field(default_factory=list)  # the follower's action from states[t]
     executed: list[Action] = field(default_factory=list)  # what the agent did at step t
-    # where the goal object is in frame t, and what its cells show (navmem.data.semantic_labels)
+    # where the goal object is in frame t, and what its cells show (navmem.sim.semantic_labels)
     target_fraction: list[float] = field(default_factory=list)  # of the frame's pixels
     target_x: list[float | None] = field(default_factory=list)  # mean column in [-1, 1]; None when unseen
     category_grids: list[np.ndarray] = field(default_factory=list)  # (GRID, GRID) semantic classes per frame

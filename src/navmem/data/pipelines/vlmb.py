@@ -35,16 +35,17 @@ from typing import Any
 import numpy as np
 
 from navmem.data.chat import ChatClient, ChatSettings
+from navmem.data.moveto import FOLLOWER_STEP_CAP, MoveToConfig, sample_house
 from navmem.data.pipelines.compose import compose_episode
 from navmem.data.pipelines.enrich import ChatEnricher, Enricher, Enrichment, GroundTruthEnricher, Rejection, View
-from navmem.data.moveto import FOLLOWER_STEP_CAP, MoveToConfig, sample_house, split_of
-from navmem.data.store.shard import Shard
 from navmem.data.pipelines.validate import FILTERS, ValidationConfig, ValidationSummary, Validator
+from navmem.data.store.shard import Shard
+from navmem.episode import Episode
 from navmem.errors import NavmemError
 from navmem.scene.house import scene_seed
+from navmem.scene.splits import split_of
 from navmem.sim.base import Action, AgentState, SceneGraph, SimConfig, Simulator, quaternion_to_heading
 from navmem.sim.follower import ShortestPathFollower
-from navmem.tasks.episode import Episode
 
 PIPELINE = "vlmb"
 ENRICHERS = ("ground_truth", "chat")

@@ -111,14 +111,6 @@ def _shared_frames(items: Sequence[dict[str, Any]]) -> tuple[Any, Any]:
     return torch.stack(unique), torch.tensor(index, dtype=torch.long)
 
 
-def navigator_frame_size(navigator: Any, reader: Any, frame_size: tuple[int, int] | None = None) -> tuple[int, int]:
-    """The frame size to load samples at: the navigator's fixed one, else `frame_size`, else the stored one."""
-    from navmem.data.loaders.coordinate import stored_frame_size
-
-    size = navigator.config.frame_size or frame_size or stored_frame_size(reader)
-    return int(size[0]), int(size[1])
-
-
 class NavProcessor:
     """The tokenizer a navigator speaks, checked for Qwen's special tokens. Saved inside a checkpoint."""
 

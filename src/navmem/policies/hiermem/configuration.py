@@ -25,7 +25,7 @@ not a frame's token, and gets neither.
 **Auxiliary target head** (training only; `aux_target_bins` > 0): a linear head on the same last
 hidden state as the action logits classifies where the goal object is in the current frame — not
 in view, or in which of `aux_target_bins` equal column bins its pixels' mean lies — from the
-simulator's instance masks (`navmem.data.semantic_labels.target_view`), weighted by `aux_weight` in the
+simulator's instance masks (`navmem.sim.semantic_labels.target_view`), weighted by `aux_weight` in the
 loss. A random vision tower gets a dense grounding signal from it ("which of the things in view does
 the instruction name, and where") that the sparse action labels give only indirectly. Inference
 never reads it.
@@ -33,7 +33,7 @@ never reads it.
 **Auxiliary semantic head** (training only; `aux_semantic_weight` > 0): a linear head on each
 current-frame visual token, before the language model, classifies the semantic class (nothing, one
 of the house generator's furniture categories, wall, door, floor, ceiling) that dominates the
-token's cell (`navmem.data.semantic_labels.category_grid`). It teaches a random tower what things look
+token's cell (`navmem.sim.semantic_labels.category_grid`). It teaches a random tower what things look
 like with a label per token rather than one per frame. With `aux_semantic_tied` the classes are
 scored against the LM's own word embeddings of their names, which puts a visual token and the word
 that names it in one space.
@@ -112,8 +112,8 @@ class HierMemConfig:
 
     @property
     def semantic_classes(self) -> int:
-        """Classes of the auxiliary semantic head (`navmem.data.semantic_labels.SEMANTIC_CLASSES`)."""
-        from navmem.data.semantic_labels import SEMANTIC_CLASSES
+        """Classes of the auxiliary semantic head (`navmem.sim.semantic_labels.SEMANTIC_CLASSES`)."""
+        from navmem.sim.semantic_labels import SEMANTIC_CLASSES
 
         return len(SEMANTIC_CLASSES)
 

@@ -337,11 +337,11 @@ class HierMemPolicy(nn.Module):
     def loss(self, batch: Mapping[str, Any]) -> Tensor:
         """Cross-entropy over the four action logits, weighted per sample (`weights`, e.g. inflection).
 
-        The normalisation is VLN-CE's (`navmem.data.loaders.imitation.weighted_action_loss`): per
+        The normalisation is VLN-CE's (`navmem.policies.action_loss.weighted_action_loss`): per
         episode sum w·l / sum w, then the mean over episodes, when the batch has `episode_ids`;
         otherwise the batch is one group.
         """
-        from navmem.data.loaders.imitation import weighted_action_loss
+        from navmem.policies.action_loss import weighted_action_loss
 
         if "actions" not in batch:
             raise NavmemError("batch has no 'actions': the samples need an 'action' label to compute a loss")
@@ -406,7 +406,7 @@ class HierMemPolicy(nn.Module):
 
 def _class_name_ids(tokenizer: Any) -> Tensor:
     """(classes, L) token ids of " <class name>" per semantic class, right-padded with -1."""
-    from navmem.data.semantic_labels import SEMANTIC_CLASSES
+    from navmem.sim.semantic_labels import SEMANTIC_CLASSES
 
     rows = [tokenizer(" " + name, add_special_tokens=False)["input_ids"] for name in SEMANTIC_CLASSES]
     out = torch.full((len(rows), max(len(r) for r in rows)), -1, dtype=torch.long)

@@ -36,10 +36,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from navmem.data.semantic_labels import pool_category_grid
 from navmem.errors import NavmemError
 from navmem.policies.hiermem.configuration import HierMemConfig
 from navmem.policies.hiermem.layout import HistoryLayout, history_layout, pooled_side, tokens_per_frame
+from navmem.sim.semantic_labels import pool_category_grid
 
 PROMPT_TEMPLATE = (
     "<|im_start|>system\n{system}<|im_end|>\n<|im_start|>user\n{task}{instruction}\n"

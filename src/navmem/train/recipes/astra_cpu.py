@@ -69,7 +69,7 @@ class AstraDataConfig:
     eval_max_steps: int = 500
 
     def __post_init__(self) -> None:
-        from navmem.cli.episodes import parse_house_range
+        from navmem.scene.splits import parse_house_range
 
         for name in ("houses", "lifelong_houses", "eval_houses"):
             parse_house_range(getattr(self, name))
@@ -159,8 +159,8 @@ def pipeline_configs(data: AstraDataConfig, policy: AstraTrainConfig) -> tuple[t
 
 def generate_data(data: AstraDataConfig, policy: AstraTrainConfig, root: Path) -> dict[str, Path]:
     """The frontier and lifelong datasets of `data` under `root` (made or finished now), at the policy's frame size."""
-    from navmem.cli.generate import parse_houses
     from navmem.data.generation import generate_dataset
+    from navmem.scene.splits import parse_houses
 
     made = {}
     for name, houses, config in pipeline_configs(data, policy):
@@ -233,10 +233,9 @@ def answer_accuracy(policy: Any, ctx: EvalContext, batches: int = 8) -> dict[str
 
 def eval_episodes(data: AstraDataConfig, policy: AstraTrainConfig, root: Path) -> Path:
     """The val_unseen object-goal episodes of the closed-loop evaluation (as `navmem episodes --task objectnav`)."""
-    from navmem.cli.episodes import parse_house_range
-    from navmem.data.moveto import houses_of_split
+    from navmem.episode import save_episodes
     from navmem.scene.house import scene_id_for_seed
-    from navmem.tasks.episode import save_episodes
+    from navmem.scene.splits import houses_of_split, parse_house_range
     from navmem.tasks.objectnav import ObjectNavConfig, sample_objectnav
 
     path = root / "episodes.json.gz"

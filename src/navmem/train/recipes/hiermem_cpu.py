@@ -28,9 +28,9 @@ from typing import Any
 
 from navmem.errors import NavmemError
 from navmem.policies.hiermem.trainable import POLICY_NAME, HierMemTrainConfig, TrainableHierMem, make_processor
+from navmem.train.chunks import FlattenChunks
 from navmem.train.config import TrainConfig
 from navmem.train.recipe import DataBundle, EvalContext, Recipe, open_data_dir
-from navmem.train.chunks import FlattenChunks
 from navmem.train.recipes.hiermem_data import HierMemDataConfig, episode_chunks, generate_cache, is_cache
 
 
@@ -104,8 +104,8 @@ def _drop_noisy(samples: Any) -> None:
 
 def eval_episodes(data: HierMemDataConfig, root: Path) -> Path:
     """The val_unseen move-to episodes of the closed-loop evaluation (as `navmem episodes` makes them)."""
-    from navmem.cli.episodes import parse_house_range
-    from navmem.data.moveto import MoveToConfig, houses_of_split, sample_moveto, write_moveto_dataset
+    from navmem.data.moveto import MoveToConfig, sample_moveto, write_moveto_dataset
+    from navmem.scene.splits import houses_of_split, parse_house_range
 
     path = root / "episodes.json.gz"
     if path.is_file():

@@ -126,8 +126,7 @@ def generate_dagger_cache(config: Any, image_size: int, root: Path, log: Any = N
 
     `checkpoint` defaults to the first of ``data.dagger_checkpoint``.
     """
-    from navmem.cli.episodes import parse_house_range
-    from navmem.data.moveto import houses_of_split
+    from navmem.scene.splits import houses_of_split, parse_house_range
     from navmem.train.recipes.hiermem_data import _house_path, _read_house, cache_houses, finished_record
 
     root = Path(root)

@@ -73,7 +73,7 @@ class HierMemDataConfig:
     eval_workers: int = 2
 
     def __post_init__(self) -> None:
-        from navmem.cli.episodes import parse_house_range
+        from navmem.scene.splits import parse_house_range
 
         for name in ("houses", "eval_houses"):
             if len(parse_house_range(getattr(self, name))) == 0:
@@ -166,8 +166,8 @@ def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:
 
 def house_shard(house: int, config: HierMemDataConfig, image_size: int, sim: Any) -> dict[str, Any]:
     """One house's rows and frames: the follower's rollouts and the noisy ones (module doc)."""
-    from navmem.data.pipelines.bc import bc_episodes, generate_shard
     from navmem.data.loaders.imitation import ShardReader
+    from navmem.data.pipelines.bc import bc_episodes, generate_shard
     from navmem.scene.house import scene_id_for_seed
 
     scene = scene_id_for_seed(int(house))
@@ -221,7 +221,7 @@ def _read_house(path: Path) -> dict[str, Any]:
 
 def generate_cache(config: HierMemDataConfig, image_size: int, root: Path, log: Any = None) -> Path:
     """Generate (or finish) the cached data of `config` under `root`; returns `root`."""
-    from navmem.cli.episodes import parse_house_range
+    from navmem.scene.splits import parse_house_range
 
     root = Path(root)
     record = config.generation_record(image_size)

@@ -33,7 +33,7 @@ class ToyDataConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        from navmem.cli.episodes import parse_house_range
+        from navmem.scene.splits import parse_house_range
 
         if len(parse_house_range(self.houses)) == 0:
             raise NavmemError(f"data.houses {self.houses!r} selects no house")
@@ -43,11 +43,11 @@ class ToyDataConfig:
 
 def generated_dataset(config: ToyDataConfig, cache_dir: Path) -> Path:
     """The vlmb dataset of `config` under `cache_dir`, generated (or resumed) unless already complete."""
-    from navmem.cli.episodes import parse_house_range
     from navmem.data.generation import generate_dataset
-    from navmem.data.store.layout import info_path
     from navmem.data.pipelines.vlmb import VlmbConfig
+    from navmem.data.store.layout import info_path
     from navmem.scene.house import scene_id_for_seed
+    from navmem.scene.splits import parse_house_range
 
     if not info_path(cache_dir).is_file():
         vlmb = VlmbConfig(seed=config.seed, episodes_per_house=config.episodes_per_house,

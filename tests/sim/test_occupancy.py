@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from navmem.agents.mapping import (
+from navmem.sim.base import AgentState, SimConfig
+from navmem.sim.occupancy import (
     FREE,
     OCCUPIED,
     UNKNOWN,
@@ -18,7 +19,6 @@ from navmem.agents.mapping import (
     cost_to_targets,
     frontier_mask,
 )
-from navmem.sim.base import AgentState, SimConfig
 
 WALL_Z = -2.05  # a wall plane in front of the agent, at a cell centre so rounding cannot flip a cell
 

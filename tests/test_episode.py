@@ -7,8 +7,8 @@ import json
 
 import pytest
 
+from navmem.episode import Episode, Goal, episodes_to_bytes, load_episodes, save_episodes
 from navmem.errors import NavmemError
-from navmem.tasks.episode import Episode, Goal, episodes_to_bytes, load_episodes, save_episodes
 
 
 def _episode(i: int, n_goals: int = 1) -> Episode:
@@ -118,7 +118,7 @@ def test_saving_a_nan_is_refused_and_leaves_nothing(tmp_path):
 
 
 def test_goal_view_points_round_trip_and_are_left_out_when_empty() -> None:
-    from navmem.tasks.episode import Episode, Goal
+    from navmem.episode import Episode, Goal
 
     goal = Goal((1.0, 0.0, 1.0), radius=1.0, category="chair", view_points=((2.0, 0.0, 1.0), (0.0, 0.0, 1.5)))
     episode = Episode("e", "s", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), (goal, Goal((3.0, 0.0, 3.0))), "go")

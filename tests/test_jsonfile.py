@@ -7,9 +7,9 @@ import json
 
 import pytest
 
+from navmem import jsonfile
 from navmem.errors import NavmemError
-from navmem.tasks import jsonfile
-from navmem.tasks.jsonfile import nesting_depth, parse_json_bytes, read_json
+from navmem.jsonfile import nesting_depth, parse_json_bytes, read_json
 
 
 def test_plain_gzip_multi_member_and_padding_agree(tmp_path):

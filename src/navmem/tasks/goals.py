@@ -27,13 +27,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from navmem.data.moveto import EXCLUDED_CATEGORIES, snap_goal
 from navmem.errors import NavmemError
-from navmem.scene.house import House, SceneObject
+from navmem.scene.house import STRUCTURAL_CATEGORIES, House, SceneObject
 from navmem.sim.base import AgentState, SceneGraph, Simulator
+from navmem.sim.follower import GOAL_SNAP
 
 Vec3 = tuple[float, float, float]
 
+# Categories that are never goals: the building itself and the like (Habitat's uninformative classes).
+EXCLUDED_CATEGORIES: tuple[str, ...] = STRUCTURAL_CATEGORIES + (
+    "window", "rug", "carpet", "stairs", "railing", "beam", "column", "misc", "object", "unknown",
+)
 GOAL_KINDS: tuple[str, ...] = ("category", "description", "image")
 NEAR_DISTANCE = 1.5  # metres between footprint centres for "next to the …"
 IMAGE_DISTANCE = (0.8, 2.5)  # metres from the object's centre to the goal image's camera
@@ -81,6 +85,20 @@ class ExplorationGoal:
             info["image_pose"] = [*p.position, p.heading]
             info["image_fraction"] = self.image.fraction
         return info
+
+
+def snap_goal(sim: Simulator, obj: SceneObject) -> Vec3 | None:
+    """The object's snapped navigable point p*, or None when snapping fails.
+
+    A snap that lands outside the object's own room (a painting whose wall is lined with furniture
+    snapping through the wall into the next room) also fails: p* must lie on the side the object is
+    seen from, or "move to the painting" would send the agent to another room.
+    """
+    p = sim.snap(tuple(obj.position), GOAL_SNAP)  # type: ignore[arg-type]
+    if p is None or obj.room_id < 0:
+        return p
+    room = sim.scene_graph().room_at(p[0], p[2])
+    return p if room is not None and room.room_id == obj.room_id else None
 
 
 def goal_candidates(sim: Simulator) -> dict[int, Vec3]:
