@@ -61,3 +61,11 @@ def test_a_run_without_a_table_or_a_directory_is_a_one_line_error(tmp_path: Path
     assert "--table is required" in capsys.readouterr().err
     assert main(["report", "--table", "ablation", str(tmp_path / "missing")]) == 2
     assert "not a directory" in capsys.readouterr().err
+
+
+def test_a_run_given_without_its_sweep_is_labelled_by_its_name(tmp_path: Path,
+                                                                capsys: pytest.CaptureFixture[str]) -> None:
+    root = ablation_runs(tmp_path)
+    lines = _report(capsys, "--table", "ablation", str(root / "hm_tse"), str(root / "short_only")).splitlines()
+    assert lines[2].startswith("| hm_tse | 0.333 [") and lines[2].endswith("| 0.35 | 1.125 | - |")
+    assert lines[3] == "| short_only | (not run) | | | | | - |"

@@ -2,7 +2,7 @@
 
 Each PATH is a sweep's directory (it holds sweep.json: its cells become the rows, in the file's
 order, with their labels and own overrides, and the sweep file names the table) or a run directory
-(its row's label is its name; its overrides are not known). The column sets are in
+(its row's label is its name; its overrides are not known and show as `-`). The column sets are in
 `navmem.train.tables`: `ablation` (SR, SPL, oracle SR, stop threshold, held-out loss per setting)
 and `table4` (compression rate x memory: lifelong sub-tasks, revisit SPL kept and cleared).
 """

@@ -35,7 +35,7 @@ class Row:
 
     run: Path
     label: str
-    sets: tuple[str, ...] = ()
+    sets: tuple[str, ...] | None = None  # None: not known (a run given without its sweep)
 
     def evaluation(self, name: str) -> dict[str, Any] | None:
         """RUN/<name>/metrics.json, or None while that evaluation has not finished."""
@@ -44,7 +44,7 @@ class Row:
 
     def setting(self, key: str) -> str | None:
         """The value this row's overrides give `key` (the last one wins, as on a command line)."""
-        values = [s.split("=", 1)[1] for s in self.sets if s.split("=", 1)[0].strip() == key]
+        values = [s.split("=", 1)[1] for s in self.sets or () if s.split("=", 1)[0].strip() == key]
         return values[-1].strip() if values else None
 
 
@@ -134,6 +134,10 @@ def _last_loss(row: Row) -> str:
     return f"{losses[-1][1]:.3f}" if losses else "-"
 
 
+def _own_sets(row: Row) -> str:
+    return "-" if row.sets is None else f"`{' '.join(row.sets) or '(none)'}`"
+
+
 ABLATION = Table(
     columns=(
         Column("setting", "---", lambda r: r.label, kept_when_not_run=True),
@@ -142,7 +146,7 @@ ABLATION = Table(
         Column("oracle SR", "---", lambda r: f"{_ablation_metrics(r)['oracle_success_rate']:.3f}"),
         Column("stop threshold", "---", _stop_threshold),
         Column("held-out loss", "---", _last_loss),
-        Column("`--set`", "---", lambda r: f"`{' '.join(r.sets) or '(none)'}`", kept_when_not_run=True),
+        Column("`--set`", "---", _own_sets, kept_when_not_run=True),
     ),
     evaluation=ABLATION_EVAL,
     not_run="(not run)",
