@@ -221,8 +221,8 @@ def test_kill_9_then_the_same_command_resumes_bit_equal(trained, tmp_path):
     finish = subprocess.run(command, env=subprocess_env(), capture_output=True, text=True, timeout=300)
     assert finish.returncode == 0, finish.stderr[-2000:]
     assert "resumed from step" in finish.stdout and "finished at step 10" in finish.stdout and kills[0] < kills[1] < 10
-    a = load_file(str(reference / "checkpoints" / "latest" / "trainable.safetensors"))
-    b = load_file(str(run / "checkpoints" / "latest" / "trainable.safetensors"))
+    a = load_file(str(reference / "checkpoints" / "latest" / "pretrained_model" / "model.safetensors"))
+    b = load_file(str(run / "checkpoints" / "latest" / "pretrained_model" / "model.safetensors"))
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 

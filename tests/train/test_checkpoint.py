@@ -11,11 +11,12 @@ import torch
 from navmem.errors import NavmemError
 from navmem.train import checkpoint as ckpt
 
+WEIGHTS = "pretrained_model/model.safetensors"
+
 
 def _seal(root, step, keep=2, payload=b"weights"):
-    tmp = ckpt.temp_dir(root, step)
-    tmp.mkdir(parents=True)
-    (tmp / "trainable.safetensors").write_bytes(payload * step)
+    tmp = ckpt.make_temp(root, step)
+    (tmp / WEIGHTS).write_bytes(payload * step)
     return ckpt.finish(root, tmp, {"step": step, "policy": "p"}, keep)
 
 
@@ -26,7 +27,7 @@ def test_finish_renames_points_latest_and_prunes(tmp_path):
     assert ckpt.checkpoint_steps(root) == [4, 6]
     assert (root / "latest").is_symlink() and ckpt.latest(root) == (root / "00000006").resolve()
     info = ckpt.read_checkpoint(root / "latest")
-    assert info.step == 6 and info.manifest["files"]["trainable.safetensors"]["bytes"] == 6 * len(b"weights")
+    assert info.step == 6 and info.manifest["files"][WEIGHTS]["bytes"] == 6 * len(b"weights")
     assert not list(root.glob(".*"))  # no temporary left
 
 
@@ -35,7 +36,7 @@ def test_stale_temporaries_are_removed(tmp_path):
     _seal(root, 1)
     half = ckpt.temp_dir(root, 2)
     half.mkdir()
-    (half / "trainable.safetensors").write_bytes(b"half")
+    (half / "model.safetensors").write_bytes(b"half")
     (root / ".latest.tmp123").symlink_to("00000002")
     removed = ckpt.remove_stale(root)
     assert {p.name for p in removed} == {".tmp-00000002", ".latest.tmp123"}
@@ -43,15 +44,15 @@ def test_stale_temporaries_are_removed(tmp_path):
 
 
 @pytest.mark.parametrize("damage, words", [
-    ("truncate", ["trainable.safetensors", "truncated"]),
-    ("flip", ["trainable.safetensors", "corrupt"]),
-    ("delete", ["trainable.safetensors", "missing"]),
-    ("manifest", ["checkpoint.json", "not a complete navmem checkpoint"]),
+    ("truncate", [WEIGHTS, "truncated"]),
+    ("flip", [WEIGHTS, "corrupt"]),
+    ("delete", [WEIGHTS, "missing"]),
+    ("manifest", ["training_state/checkpoint.json", "not a complete navmem checkpoint"]),
 ])
 def test_damaged_checkpoints_are_refused_by_name(tmp_path, damage, words):
     root = tmp_path / "checkpoints"
     path = _seal(root, 3)
-    weights = path / "trainable.safetensors"
+    weights = path / WEIGHTS
     if damage == "truncate":
         weights.write_bytes(weights.read_bytes()[:-5])
     elif damage == "flip":
@@ -61,7 +62,7 @@ def test_damaged_checkpoints_are_refused_by_name(tmp_path, damage, words):
     elif damage == "delete":
         weights.unlink()
     else:
-        (path / "checkpoint.json").unlink()
+        (path / "training_state" / "checkpoint.json").unlink()
     with pytest.raises(NavmemError) as err:
         ckpt.read_checkpoint(root / "latest")
     for w in words:

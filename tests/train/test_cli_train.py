@@ -27,7 +27,7 @@ def test_a_run_through_the_cli(action_data, tmp_path, capsys):
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "finished at step 4" in out and "evaluation: split val_unseen" in out
-    for name in ("run.json", "metrics.jsonl", "report.md", "loss.png", "eval.json", "checkpoints/latest/checkpoint.json"):
+    for name in ("run.json", "metrics.jsonl", "report.md", "loss.png", "eval.json", "checkpoints/latest/training_state/checkpoint.json"):
         assert (run / name).is_file(), name
     assert (run / "loss.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     report = (run / "report.md").read_text()
@@ -88,9 +88,9 @@ def test_corrupt_checkpoint_through_the_cli(action_data, tmp_path, capsys):
     args = ["train", "toy-cpu", "--out", str(run), "--data", str(action_data), "--quiet",
             *_sets("train.steps=2", "train.batch_size=8", "train.eval_every=0")]
     assert main(args) == 0
-    weights = run / "checkpoints" / "latest" / "trainable.safetensors"
+    weights = run / "checkpoints" / "latest" / "pretrained_model" / "model.safetensors"
     weights.write_bytes(weights.read_bytes()[:100])
     capsys.readouterr()
     assert main(args) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "trainable.safetensors: truncated" in err
+    assert len(err.splitlines()) == 1 and "model.safetensors: truncated" in err

@@ -112,8 +112,8 @@ def test_training_checkpoints_and_the_agent_acts_from_latest(trained):
     from navmem.train.recipes.hiermem_data import CachedReader
 
     latest = trained / "checkpoints" / "latest"
-    assert (latest / "trainable.safetensors").is_file()
-    assert json.loads((latest / "policy.json").read_text())["policy"] == "hiermem"
+    assert (latest / "pretrained_model" / "model.safetensors").is_file()
+    assert json.loads((latest / "pretrained_model" / "config.json").read_text())["policy"] == "hiermem"
     rows = [json.loads(ln) for ln in (trained / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in rows if "loss" in r] == [1, 2, 3, 4]
     assert any("val_loss" in r for r in rows)
@@ -123,7 +123,7 @@ def test_training_checkpoints_and_the_agent_acts_from_latest(trained):
     # the loaded weights are the trained ones: equal to the safetensors file, and not the fresh init
     from safetensors.torch import load_file
 
-    saved = load_file(str(latest / "trainable.safetensors"))
+    saved = load_file(str(latest / "pretrained_model" / "model.safetensors"))
     own = dict(agent.policy.named_parameters())
     for name, tensor in saved.items():
         assert torch.equal(own[name.removeprefix("policy.")], tensor)
@@ -158,7 +158,7 @@ def test_a_corrupt_train_checkpoint_is_refused(trained, tmp_path):
 
     copy = tmp_path / "ckpt"
     shutil.copytree((trained / "checkpoints" / "latest").resolve(), copy)
-    weights = copy / "trainable.safetensors"
+    weights = copy / "pretrained_model" / "model.safetensors"
     weights.write_bytes(weights.read_bytes()[:-100])
     with pytest.raises(NavmemError, match="truncated|corrupt"):
         build_hiermem_agent(None, 0, str(copy), {})
@@ -262,8 +262,8 @@ def test_init_from_starts_a_fresh_run_from_the_checkpoints_weights(trained, tmp_
                                      init_from=str(trained))
     result = train(small_recipe().with_sections(s), tmp_path / "ft", data_dir=trained / "data", progress=False)
     assert result.step == 1
-    start = load_file(str(next((trained / "checkpoints" / "latest").glob("*.safetensors"))))
-    after = load_file(str(next((tmp_path / "ft" / "checkpoints" / "latest").glob("*.safetensors"))))
+    start = load_file(str(next((trained / "checkpoints" / "latest").glob("pretrained_model/*.safetensors"))))
+    after = load_file(str(next((tmp_path / "ft" / "checkpoints" / "latest").glob("pretrained_model/*.safetensors"))))
     # one step at lr 1e-9 from the checkpoint's weights: equal to them within the step's size
     assert start.keys() == after.keys()
     assert max(float((start[k].float() - after[k].float()).abs().max()) for k in start) < 1e-6

@@ -10,14 +10,15 @@ from train_helpers import small_recipe
 from safetensors.torch import load_file
 
 from navmem.errors import NavmemError
+from navmem.policies.loading import load_policy
 from navmem.train import checkpoint as ckpt
 from navmem.train.loop import train
 from navmem.train.report import read_metrics
-from navmem.train.toy_policy import POLICY_NAME, ToyActionPolicy, ToyPolicyConfig
+from navmem.policies.toy.modeling import POLICY_NAME, ToyActionPolicy
 
 
 def _weights(run):
-    return load_file(str(run / "checkpoints" / "latest" / "trainable.safetensors"))
+    return load_file(str(run / "checkpoints" / "latest" / "pretrained_model" / "model.safetensors"))
 
 
 def _losses(run):
@@ -68,7 +69,8 @@ def test_checkpoint_of_another_policy_is_refused(action_data, tmp_path):
         train(other, run, data_dir=action_data, progress=False)
 
 
-@pytest.mark.parametrize("victim", ["trainable.safetensors", "optimizer.pt", "rng-0.json"])
+@pytest.mark.parametrize("victim", ["pretrained_model/model.safetensors", "training_state/optimizer.pt",
+                                    "training_state/rng-0.json"])
 def test_corrupt_or_truncated_checkpoint_is_refused(action_data, tmp_path, victim):
     run = tmp_path / "run"
     train(small_recipe({"steps": 4}), run, data_dir=action_data, progress=False)
@@ -137,7 +139,7 @@ def test_lora_trains_adapters_beside_the_rest_and_reloads(action_data, tmp_path)
     assert any("lora_A" in k for k in saved) and any("lora_B" in k for k in saved)
     assert not any("base_layer" in k for k in saved)  # the wrapped layer's base stays frozen
     assert any(k.startswith("trunk.") for k in saved)  # the policy's other parts keep training
-    policy = ckpt.load_policy(run / "checkpoints" / "latest", POLICY_NAME, ToyActionPolicy, ToyPolicyConfig)
+    policy = load_policy(run, POLICY_NAME)
     reloaded = {n: p for n, p in policy.named_parameters() if p.requires_grad}
     assert reloaded.keys() == saved.keys() and all(torch.equal(reloaded[k], saved[k]) for k in saved)
     # the frozen base comes out of the seeded build, as in the run: the B matrices moved off zero

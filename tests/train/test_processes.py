@@ -64,8 +64,8 @@ def test_kill_9_three_times_then_resume_is_bit_equal(action_data, tmp_path):
     assert finish.returncode == 0, finish.stderr[-2000:]
     assert "resumed from step" in finish.stdout and "finished at step 36" in finish.stdout
     assert kills[0] < kills[1] < kills[2] < 36
-    a = load_file(str(reference / "checkpoints" / "latest" / "trainable.safetensors"))
-    b = load_file(str(run / "checkpoints" / "latest" / "trainable.safetensors"))
+    a = load_file(str(reference / "checkpoints" / "latest" / "pretrained_model" / "model.safetensors"))
+    b = load_file(str(run / "checkpoints" / "latest" / "pretrained_model" / "model.safetensors"))
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     losses = lambda r: [(x["step"], x["loss"]) for x in read_metrics(r / "metrics.jsonl") if "loss" in x]  # noqa: E731
     assert losses(run) == losses(reference)
@@ -93,7 +93,7 @@ def test_two_processes_over_gloo_follow_one_process(action_data, tmp_path):
     assert result.returncode == 0, result.stderr[-3000:]
     run_json = json.loads((two / "run.json").read_text())
     assert run_json["world_size"] == 2 and run_json["data"] == str(two / "data")
-    assert sorted(p.name for p in (two / "checkpoints" / "latest").glob("rng-*.json")) == ["rng-0.json", "rng-1.json"]
+    assert sorted(p.name for p in (two / "checkpoints" / "latest" / "training_state").glob("rng-*.json")) == ["rng-0.json", "rng-1.json"]
     a = [r["loss"] for r in read_metrics(one / "metrics.jsonl") if "loss" in r]
     b = [r["loss"] for r in read_metrics(two / "metrics.jsonl") if "loss" in r]
     assert len(a) == len(b) == 20

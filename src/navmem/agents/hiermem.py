@@ -11,10 +11,9 @@ calibrated on held-out samples of houses outside the evaluation's, never on its 
 Multi-step episodes keep the memory across sub-goals: a new sub-goal's instruction (its own, or the
 episode's when it has none) only rebuilds the prefix cache.
 
-`build_hiermem_agent(sim, seed, checkpoint, options)` loads a checkpoint directory written by
-`navmem.policies.hiermem.checkpoint.save_checkpoint`, or one `navmem train` wrote for a hiermem
-recipe (`RUN/checkpoints/latest`, see `navmem.policies.hiermem.trainable`), or builds the tiny random
-policy without one.
+`build_hiermem_agent(sim, seed, checkpoint, options)` loads any checkpoint
+`navmem.policies.loading.load_policy` takes (a hiermem run, one of its step checkpoints, a saved
+policy directory), or builds the tiny random policy without one.
 """
 
 from __future__ import annotations
@@ -108,14 +107,10 @@ def build_hiermem_agent(sim: Any, seed: int = 0, checkpoint: str | None = None,
     if checkpoint is not None:
         if opts:
             raise NavmemError(f"hiermem agent: option {sorted(opts)[0]!r} applies only without a checkpoint")
-        from navmem.policies.hiermem.checkpoint import load_checkpoint
-        from navmem.policies.hiermem.trainable import is_train_checkpoint, load_train_checkpoint
+        from navmem.policies.loading import load_policy
 
-        # a `navmem train` checkpoint (RUN/checkpoints/<step>) or a whole-policy directory (save_checkpoint)
-        if is_train_checkpoint(checkpoint):
-            policy = load_train_checkpoint(checkpoint, device=device)
-        else:
-            policy = load_checkpoint(checkpoint, device=device)
+        # a run, one of its checkpoints (RUN/checkpoints/<step>), or a saved policy directory
+        policy = load_policy(checkpoint, policy="hiermem", device=device)
     else:
         from navmem.policies.hiermem.configuration import HierMemConfig
         from navmem.policies.hiermem.tiny import tiny_policy

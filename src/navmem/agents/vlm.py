@@ -29,11 +29,11 @@ decision settings apply at inference too: `bank_every` (frames kept every k step
 decision's current one), `max_frontiers` (the candidate frontiers of the agent's own map listed
 in the question) and `current_views` (before each decision the agent turns in place and keeps that
 many views all around, as the released code keeps four 90 degrees apart: 18 turns of 15 degrees a
-decision, so raise `decide_every` with it); with a `navmem train` checkpoint they default to what it
-was trained with.
+decision, so raise `decide_every` with it); with a checkpoint of `navmem train` they default to what
+it was trained with.
 
 `build_vlm_agent(sim, seed, checkpoint, options)` is the builder the agent factory calls: a saved
-navigator (`navmem.policies.factory.load_checkpoint`), or without one the tiny random navigator;
+navigator (any form `navmem.policies.loading.load_policy` takes), or without one the tiny random navigator;
 `options` are strings parsed into `VLMAgentConfig` fields (see `VLM_OPTIONS`).
 """
 
@@ -444,16 +444,13 @@ def build_vlm_agent(
 
         navigator = tiny_navigator(rate=DEFAULT_RATE if rate is None else rate, seed=seed)
     else:
-        from navmem.policies.astra.trainable import decision_settings, is_train_checkpoint, load_train_checkpoint
+        from navmem.policies.astra.trainable import decision_settings
+        from navmem.policies.loading import load_policy, saved_policy_dir
 
-        if is_train_checkpoint(checkpoint):  # RUN/checkpoints/<step> of `navmem train astra-...`
-            navigator = load_train_checkpoint(checkpoint)
-            trained = {k: v for k, v in decision_settings(checkpoint).items() if k not in (options or {})}
-            config = replace(config, **trained)  # prompt as the model was trained unless told otherwise
-        else:
-            from navmem.policies.factory import load_checkpoint
-
-            navigator = load_checkpoint(checkpoint, policy="astra")
+        directory = saved_policy_dir(checkpoint)  # a run, one of its checkpoints, or a saved navigator
+        navigator = load_policy(directory, policy="astra")
+        trained = {k: v for k, v in decision_settings(directory).items() if k not in (options or {})}
+        config = replace(config, **trained)  # prompt as the model was trained unless told otherwise
         if navigator.tokenizer is None:
             raise NavmemError(f"checkpoint {checkpoint} has no tokenizer; the vlm agent needs one to prompt the model")
     return VLMAgent(navigator, navigator.tokenizer, sim=sim, config=config, seed=seed)

@@ -1,4 +1,5 @@
-"""`navmem train RECIPE --out RUN [--data DIR] [--minutes M] [--set key=value ...]`, and `navmem train --list`.
+"""`navmem train RECIPE --out RUN [--data DIR] [--minutes M] [--set key=value ...]`, `navmem train --list`,
+and `navmem train --upgrade RUN` (a run's checkpoints from the flat layout of earlier versions into today's).
 
 The same command resumes a killed or budget-stopped run from RUN/checkpoints/latest. Under
 ``accelerate launch --multi_gpu --num_processes N -m navmem.cli.main train ...`` it trains on N
@@ -22,6 +23,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The recipe, the run directory, data, budget and overrides."""
     parser.add_argument("recipe", nargs="?", help="the recipe to train (see --list)")
     parser.add_argument("--list", action="store_true", help="print the recipes, one line each, and exit")
+    parser.add_argument("--upgrade", metavar="RUN", default=None,
+                        help="convert RUN's checkpoints from the flat layout of earlier versions, then exit")
     parser.add_argument("--out", help="run directory (rerun the same command to resume)")
     parser.add_argument("--data", default=None, help="a navmem dataset directory (default: generate one under RUN/data)")
     parser.add_argument("--minutes", type=float, default=None,
@@ -38,6 +41,13 @@ def run(args: argparse.Namespace) -> int:
 
     if args.list:
         print("\n".join(recipe_lines()))
+        return 0
+    if args.upgrade:
+        from navmem.train.upgrade import upgrade_run
+
+        steps = upgrade_run(args.upgrade)
+        done = f"converted the checkpoints of steps {', '.join(map(str, steps))}" if steps else "already up to date"
+        print(f"navmem train --upgrade {args.upgrade}: {done}")
         return 0
     if not args.recipe:
         raise NavmemError("give a recipe (navmem train --list shows them)")

@@ -1,10 +1,12 @@
 """Policy families by name: where each one's checkpoints are written and read, imported only when asked.
 
-Every family lives in `navmem.policies.<name>/` and has a `checkpoint` module with
-`save_checkpoint(policy, directory)` and `load_checkpoint(directory) -> policy`. A checkpoint's
-config.json records `"policy": <name>`, so `load_checkpoint(directory)` here needs no name: it reads
-the recorded one and hands over to that family. Naming a family imports nothing until it is used,
-so asking for one never pays for another's dependencies.
+Two tables. A family saved whole (`navmem.policies.<name>.checkpoint`: `save_checkpoint(policy,
+directory)` and `load_checkpoint(directory) -> policy`) records `"policy": <name>` in its
+config.json, so `load_checkpoint(directory)` here needs no name. A family `navmem train` trains
+has a module with `CONFIG_CLASS`, `TRAINABLE_CLASS` and `inference_policy(trained)`, from which
+`navmem.policies.pretrained` rebuilds a run's saved policy. Every checkpoint goes through one
+entry point, `navmem.policies.loading.load_policy`. Naming a family imports nothing until it is
+used, so asking for one never pays for another's dependencies.
 """
 
 from __future__ import annotations
@@ -25,6 +27,14 @@ _CHECKPOINT_MODULES: dict[str, str] = {
 POLICY_NAMES: tuple[str, ...] = tuple(_CHECKPOINT_MODULES)
 CONFIG_FILE = "config.json"
 
+# name a training run records → the module with CONFIG_CLASS, TRAINABLE_CLASS and inference_policy
+_TRAINED_MODULES: dict[str, str] = {
+    "toy-action-cnn": "navmem.policies.toy.modeling",  # the small CNN that exercises the loop on CPU
+    "astra": "navmem.policies.astra.trainable",
+    "hiermem": "navmem.policies.hiermem.trainable",
+}
+TRAINED_POLICY_NAMES: tuple[str, ...] = tuple(_TRAINED_MODULES)
+
 
 def known_policy_name(name: object) -> str:
     """`name` if it names a known policy family; NavmemError listing them otherwise."""
@@ -35,7 +45,17 @@ def known_policy_name(name: object) -> str:
 
 def checkpoint_module(name: str) -> ModuleType:
     """The `checkpoint` module of policy family `name`, imported now."""
-    module = _CHECKPOINT_MODULES[known_policy_name(name)]
+    return _import(_CHECKPOINT_MODULES[known_policy_name(name)], name)
+
+
+def trained_policy_module(name: str) -> ModuleType:
+    """The module a saved policy of trained family `name` is rebuilt from, imported now."""
+    if name not in _TRAINED_MODULES:
+        raise NavmemError(f"unknown trained policy {name!r}; choose one of: {', '.join(TRAINED_POLICY_NAMES)}")
+    return _import(_TRAINED_MODULES[name], name)
+
+
+def _import(module: str, name: str) -> ModuleType:
     try:
         return importlib.import_module(module)
     except ModuleNotFoundError as exc:

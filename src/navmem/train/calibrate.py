@@ -39,12 +39,17 @@ def calibration_path(run: Path, what: str) -> Path:
     return Path(run) / f"calibration_{what}.json"
 
 
-def _train_config(checkpoint: Path) -> dict[str, Any]:
-    """The sections (data, policy, train) the checkpoint was trained with."""
-    path = checkpoint / "config.json"
+def _train_config(checkpoint: Path) -> tuple[Path, dict[str, Any]]:
+    """The saved policy a checkpoint (a run, its latest or step checkpoint) names, and the sections
+    (data, policy, train) it was trained with."""
+    from navmem.policies.loading import saved_policy_dir
+    from navmem.policies.pretrained import TRAIN_CONFIG_FILE
+
+    saved = saved_policy_dir(checkpoint)
+    path = saved / TRAIN_CONFIG_FILE
     if not path.is_file():
-        raise NavmemError(f"{checkpoint}: not a navmem train checkpoint (no config.json)")
-    return json.loads(path.read_text())
+        raise NavmemError(f"{checkpoint}: not a navmem train checkpoint (no {TRAIN_CONFIG_FILE})")
+    return saved, json.loads(path.read_text())
 
 
 def calibrate_stop(checkpoint: str | Path, data: str | Path, exclude_houses: str = "0:100",
@@ -53,13 +58,14 @@ def calibrate_stop(checkpoint: str | Path, data: str | Path, exclude_houses: str
     import torch
 
     from navmem.policies.hiermem.calibration import best_threshold, rank_auc, threshold_table
-    from navmem.policies.hiermem.trainable import HierMemTrainConfig, load_train_checkpoint
+    from navmem.policies.hiermem.trainable import HierMemTrainConfig
+    from navmem.policies.loading import load_policy
     from navmem.scene.splits import parse_house_range
     from navmem.train.recipes.hiermem_cpu import build_data
     from navmem.train.recipes.hiermem_data import HierMemDataConfig
 
     checkpoint, data = Path(checkpoint), Path(data)
-    config = _train_config(checkpoint)
+    saved, config = _train_config(checkpoint)
     data_config = HierMemDataConfig(**{**config["data"], "dagger_checkpoint": ""})  # the base data's held-out split
     # DATA is read as it is; with no DAgger round nothing is generated, so no cache directory is used
     bundle = build_data(data_config, HierMemTrainConfig(**config["policy"]), data, Path("/nonexistent-cache"))
@@ -70,7 +76,7 @@ def calibrate_stop(checkpoint: str | Path, data: str | Path, exclude_houses: str
     if not items:
         raise NavmemError(f"no held-out chunk outside houses {exclude_houses}")
     items = items[::max(1, len(items) // chunks)][:chunks]
-    policy = load_train_checkpoint(checkpoint).eval()
+    policy = load_policy(saved, "hiermem")
     probs, labels = [], []
     with torch.no_grad():
         for start in range(0, len(items), 8):
@@ -99,17 +105,18 @@ def calibrate_target(checkpoint: str | Path, data: str | Path, split: str = "val
                      stride: int = 1) -> Calibration:
     """The astra target threshold of best F0.5 from answers on every `stride`-th chunk of `split` (module doc)."""
     from navmem.policies.astra.calibration import KINDS, best_kind_threshold, kind_threshold_table, read_answers
-    from navmem.policies.astra.trainable import AstraTrainConfig, load_train_checkpoint
+    from navmem.policies.astra.trainable import AstraTrainConfig
+    from navmem.policies.loading import load_policy
     from navmem.train.recipes.astra_cpu import AstraDataConfig, build_data
 
     checkpoint, data = Path(checkpoint), Path(data)
-    config = _train_config(checkpoint)
+    saved, config = _train_config(checkpoint)
     bundle = build_data(AstraDataConfig(**config["data"]), AstraTrainConfig(**config["policy"]), data,
                         checkpoint / "unused")
     samples = bundle.val if split == "val" else bundle.train
     if samples is None:
         raise NavmemError(f"{data}: no {split} samples")
-    nav = load_train_checkpoint(checkpoint)
+    nav = load_policy(saved, "astra")
 
     def forward(batch: dict[str, Any]) -> Any:
         return nav(batch["input_ids"], frames=batch["frames"], labels=batch["labels"],

@@ -1,15 +1,19 @@
 """Checkpoints: atomic, verified, resumable.
 
-Layout of ``RUN/checkpoints/``::
+Layout of ``RUN/checkpoints/`` (the names live in `navmem.policies.loading`, which reads them too)::
 
     00000120/                  one checkpoint per saved step (8 digits, so `ls` sorts them)
-      trainable.safetensors    the policy's trainable weights (whatever `save_trainable` writes)
-      policy.json              {"policy": name, "config": the policy's dataclass config}
-      config.json              the whole run config (policy, data, train sections)
-      optimizer.pt             AdamW state (torch.save of tensors and numbers; read with weights_only)
-      scheduler.pt             LR-schedule state
-      rng-<rank>.json          python, numpy, torch (and CUDA) RNG states of each process
-      checkpoint.json          the manifest, written last: step, data position (epoch, batch offset),
+      pretrained_model/        the saved policy, loadable without any training code
+        config.json            {"format": "navmem-policy", "policy": name, "config": the policy's dataclass
+                               config, "seed", "lora"} (`navmem.policies.pretrained`)
+        model.safetensors      the policy's trainable weights (whatever `save_trainable` writes)
+        train_config.json      the whole run config (policy, data, train sections)
+        tokenizer files        where the policy has a tokenizer
+      training_state/
+        optimizer.pt           AdamW state (torch.save of tensors and numbers; read with weights_only)
+        scheduler.pt           LR-schedule state
+        rng-<rank>.json        python, numpy, torch (and CUDA) RNG states of each process
+        checkpoint.json        the manifest, written last: step, data position (epoch, batch offset),
                                config hash, policy, world size, and size + sha256 of every file above
     latest -> 00000120         a symlink, replaced by rename, so it always names a complete checkpoint
     .tmp-00000130/             a checkpoint being written (deleted by the next run)
@@ -22,7 +26,6 @@ so a truncated or corrupted checkpoint is refused by name instead of training on
 
 from __future__ import annotations
 
-import hashlib
 import json
 import random
 import shutil
@@ -35,11 +38,8 @@ import torch
 
 from navmem.errors import NavmemError
 from navmem.files import atomic_symlink, atomic_target, atomic_write_bytes, seal_directory
-
-FORMAT = "navmem-checkpoint"
-VERSION = 1
-MANIFEST = "checkpoint.json"
-LATEST = "latest"
+from navmem.policies.loading import (LATEST, MANIFEST, MANIFEST_FORMAT, MANIFEST_VERSION, PRETRAINED_DIR,
+                                     TRAINING_STATE_DIR, file_digests, read_manifest)
 
 
 # ----------------------------------------------------------------------------- small atomic writes
@@ -123,6 +123,12 @@ def remove_stale(root: Path) -> list[Path]:
     """Delete half-written checkpoints and temporary links a killed run left behind."""
     if not root.is_dir():
         return []
+    for aside in root.glob(".*.old-*"):
+        # a swap (`seal`) killed between moving the old step aside and renaming the new one in:
+        # the old one comes back rather than going with the stale files
+        name = aside.name[1:].split(".old-")[0]
+        if name.isdigit() and aside.is_dir() and not (root / name).exists():
+            aside.rename(root / name)
     stale = sorted(p for p in root.iterdir() if p.name.startswith("."))
     for path in stale:
         if path.is_dir() and not path.is_symlink():
@@ -137,22 +143,6 @@ def temp_dir(root: Path, step: int) -> Path:
     return root / f".tmp-{step_name(step)}"
 
 
-def _digest(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for chunk in iter(lambda: handle.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def _files_of(directory: Path) -> dict[str, dict[str, Any]]:
-    out = {}
-    for path in sorted(directory.rglob("*")):
-        if path.is_file() and path.name != MANIFEST:
-            out[str(path.relative_to(directory))] = {"bytes": path.stat().st_size, "sha256": _digest(path)}
-    return out
-
-
 @dataclass(frozen=True)
 class CheckpointInfo:
     """A verified checkpoint: its directory and manifest."""
@@ -165,16 +155,43 @@ class CheckpointInfo:
         """The optimiser steps done when it was written."""
         return int(self.manifest["step"])
 
+    @property
+    def pretrained(self) -> Path:
+        """Its saved policy directory."""
+        return self.path / PRETRAINED_DIR
 
-def finish(root: Path, tmp: Path, manifest: dict, keep: int) -> Path:
-    """Seal the checkpoint assembled in `tmp`: manifest last, rename, point `latest` at it, prune to `keep`."""
+    @property
+    def training_state(self) -> Path:
+        """Its optimiser, schedule and RNG states."""
+        return self.path / TRAINING_STATE_DIR
+
+
+def make_temp(root: Path, step: int) -> Path:
+    """A fresh, empty temporary directory of step `step` with its two parts (one process creates it)."""
+    tmp = temp_dir(root, step)
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    (tmp / PRETRAINED_DIR).mkdir(parents=True)
+    (tmp / TRAINING_STATE_DIR).mkdir()
+    return tmp
+
+
+def seal(root: Path, tmp: Path, manifest: dict) -> Path:
+    """Write the manifest of the checkpoint assembled in `tmp` (last), then rename it into place."""
     step = int(manifest["step"])
-    record = {"format": FORMAT, "version": VERSION, **manifest, "files": _files_of(tmp)}
+    record = {"format": MANIFEST_FORMAT, "version": MANIFEST_VERSION, **manifest, "files": file_digests(tmp)}
     write_json_atomic(tmp / MANIFEST, record)
     # replace=True: a directory of this step is one a run killed after this rename but before
-    # `latest` moved wrote; seal_directory fsyncs every file before the rename publishes them
+    # `latest` moved wrote (or a flat one being upgraded); seal_directory fsyncs every file first
     final = root / step_name(step)
     seal_directory(tmp, final, replace=True)
+    return final
+
+
+def finish(root: Path, tmp: Path, manifest: dict, keep: int) -> Path:
+    """Seal the checkpoint assembled in `tmp`, point `latest` at it, prune to `keep`."""
+    final = seal(root, tmp, manifest)
+    step = int(manifest["step"])
     atomic_symlink(root / LATEST, step_name(step))
     for old in checkpoint_steps(root)[:-keep]:
         if old != step:
@@ -194,31 +211,12 @@ def latest(root: Path) -> Path | None:
 
 
 def read_checkpoint(path: Path) -> CheckpointInfo:
-    """The manifest of the checkpoint at `path`, after checking every file's size and sha256."""
+    """The checkpoint at `path` (a step directory or `latest`), after checking every file's size and sha256
+    against its manifest; a run in the flat layout of earlier versions is refused with the upgrade command."""
     path = Path(path)
     if path.is_symlink() or path.name == LATEST:
         path = path.resolve()
-    if not path.is_dir():
-        raise NavmemError(f"{path}: no such checkpoint directory")
-    manifest_path = path / MANIFEST
-    if not manifest_path.is_file():
-        raise NavmemError(f"{manifest_path}: missing, so {path} is not a complete navmem checkpoint")
-    manifest = read_json(manifest_path)
-    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
-        raise NavmemError(f"{manifest_path}: not a navmem checkpoint manifest")
-    if manifest.get("version") != VERSION:
-        raise NavmemError(f"{manifest_path}: checkpoint format version {manifest.get('version')!r}; "
-                          f"this navmem reads version {VERSION}")
-    for name, expect in manifest.get("files", {}).items():
-        file = path / name
-        if not file.is_file():
-            raise NavmemError(f"{file}: missing from the checkpoint")
-        size = file.stat().st_size
-        if size != expect["bytes"]:
-            raise NavmemError(f"{file}: truncated or altered ({size} bytes, the manifest says {expect['bytes']})")
-        if _digest(file) != expect["sha256"]:
-            raise NavmemError(f"{file}: corrupt (its sha256 differs from the manifest's)")
-    return CheckpointInfo(path, manifest)
+    return CheckpointInfo(path, read_manifest(path))
 
 
 def check_checkpoint_policy(info: CheckpointInfo, policy_name: str) -> None:
@@ -226,66 +224,3 @@ def check_checkpoint_policy(info: CheckpointInfo, policy_name: str) -> None:
     found = info.manifest.get("policy")
     if found != policy_name:
         raise NavmemError(f"{info.path}: a checkpoint of policy {found!r}, not of {policy_name!r}")
-
-
-def is_train_checkpoint(directory: str | Path) -> bool:
-    """Whether `directory` is a `navmem train` checkpoint (it has the loop's manifest)."""
-    return (Path(directory) / MANIFEST).is_file()
-
-
-def load_trained_policy(directory: str | Path, policy_name: str, build_policy: Any, config_class: type) -> Any:
-    """`load_policy`, refusing first by name a checkpoint whose saved config has fields `config_class` lacks
-    (a checkpoint of another policy family), so an agent says what it was given instead of a TypeError."""
-    import dataclasses
-
-    path = Path(directory)
-    known = {f.name for f in dataclasses.fields(config_class)}
-    try:
-        saved = json.loads((path / "policy.json").read_text()).get("config", {})
-    except (OSError, ValueError, AttributeError):
-        saved = None
-    if isinstance(saved, dict) and set(saved) - known:
-        raise NavmemError(f"{path / 'policy.json'}: not a {policy_name} policy config (unknown field "
-                          f"{sorted(set(saved) - known)[0]!r})")
-    return load_policy(path, policy_name, build_policy, config_class)
-
-
-def load_policy(path: Path, policy_name: str, build_policy: Any, config_class: type) -> Any:
-    """Build the policy a checkpoint holds (its saved config) and load its trainable weights.
-
-    For agents and evaluation: ``load_policy(ckpt, "toy-action-cnn", ToyActionPolicy, ToyPolicyConfig)``.
-    A LoRA run's adapters are re-injected from the saved train config before loading.
-    """
-    info = read_checkpoint(path)
-    check_checkpoint_policy(info, policy_name)
-    saved = read_json(info.path / "policy.json")
-    try:
-        config = config_class(**_tuples(config_class, saved["config"]))
-    except (TypeError, KeyError, ValueError) as exc:
-        raise NavmemError(f"{info.path / 'policy.json'}: config does not fit {config_class.__name__} ({exc})") from None
-    train = read_json(info.path / "config.json").get("train", {})
-    from accelerate.utils import set_seed
-
-    # The loop builds the policy right after set_seed(train.seed): parts a policy initialises at random
-    # and keeps frozen (a LoRA base layer of a model not loaded from weights) come out the same here.
-    set_seed(int(train.get("seed", 0)))
-    policy = build_policy(config)
-    if int(train.get("lora_rank", 0)) > 0:
-        from navmem.train.policy import apply_lora
-
-        apply_lora(policy, train["lora_rank"], train["lora_alpha"], train["lora_dropout"], policy_name)
-    policy.load_trainable(info.path)
-    return policy
-
-
-def _tuples(config_class: type, values: dict) -> dict:
-    """JSON lists back into the tuples a dataclass config declares."""
-    import dataclasses
-    import typing
-
-    hints = typing.get_type_hints(config_class)
-    out = dict(values)
-    for f in dataclasses.fields(config_class):
-        if f.name in out and typing.get_origin(hints[f.name]) is tuple and isinstance(out[f.name], list):
-            out[f.name] = tuple(out[f.name])
-    return out

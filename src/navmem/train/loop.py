@@ -23,7 +23,6 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-import shutil
 import sys
 import time
 import dataclasses
@@ -37,7 +36,9 @@ from navmem.errors import NavmemError
 from navmem.train import checkpoint as ckpt
 from navmem.train.batches import Position, batch_stream, epoch_batches, fixed_batches
 from navmem.train.config import TrainConfig, config_diff, config_hash, config_to_json, resolve_schedule, run_config
-from navmem.train.policy import LossModule, apply_lora, check_policy, optimizer_groups
+from navmem.policies.lora import apply_lora
+from navmem.policies.pretrained import TRAIN_CONFIG_FILE, save_pretrained
+from navmem.train.policy import LossModule, check_policy, optimizer_groups
 from navmem.train.recipe import DataBundle, EvalContext, Recipe
 from navmem.train.report import MetricsLog, read_metrics, write_report
 
@@ -86,7 +87,7 @@ def check_resume(recipe: Recipe, out: Path, config: dict) -> ckpt.CheckpointInfo
     info = ckpt.read_checkpoint(latest)
     ckpt.check_checkpoint_policy(info, recipe.policy_name)
     if info.manifest.get("config_hash") != config_hash(config, recipe.later_defaults):
-        saved = ckpt.read_json(info.path / "config.json")
+        saved = ckpt.read_json(info.pretrained / TRAIN_CONFIG_FILE)
         diff = config_diff(saved, config) or ["(the saved config.json does not match its hash)"]
         raise NavmemError(f"{out} was trained with another config; it differs in {'; '.join(diff)}. Rerun with "
                           "the same settings to resume, or choose a new --out")
@@ -94,14 +95,17 @@ def check_resume(recipe: Recipe, out: Path, config: dict) -> ckpt.CheckpointInfo
 
 
 def init_checkpoint(path: str) -> Path:
-    """The checkpoint directory ``train.init_from`` names (a run's ``checkpoints/latest`` resolved)."""
-    p = Path(path)
-    if (p / "checkpoints" / "latest").exists():
-        p = p / "checkpoints" / "latest"
-    p = p.resolve()
-    if not p.is_dir():
-        raise NavmemError(f"train.init_from {path}: not a checkpoint directory (nor a run with checkpoints/latest)")
-    return p
+    """The saved policy ``train.init_from`` names: a run, its ``latest`` or step checkpoint, or a saved policy."""
+    from navmem.policies.loading import saved_policy_dir
+    from navmem.policies.pretrained import is_pretrained
+
+    try:
+        directory = saved_policy_dir(path)
+    except NavmemError as exc:
+        raise NavmemError(f"train.init_from {path}: {exc}") from None
+    if not is_pretrained(directory):
+        raise NavmemError(f"train.init_from {path}: not a policy saved by navmem train (nor a run with checkpoints/latest)")
+    return directory
 
 
 def _build_data(recipe: Recipe, data_dir: Path | None, out: Path, accelerator: Any) -> DataBundle:
@@ -220,10 +224,10 @@ def train(recipe: Recipe, out: str | Path, data_dir: str | Path | None = None, m
         model, optimizer = accelerator.prepare(LossModule(policy), optimizer)
         step, position = 0, Position()
         if resume is not None:
-            policy.load_trainable(resume.path)
-            optimizer.load_state_dict(ckpt.torch_load_safe(resume.path / "optimizer.pt"))
-            scheduler.load_state_dict(ckpt.torch_load_safe(resume.path / "scheduler.pt"))
-            rng_file = resume.path / f"rng-{rank}.json"
+            policy.load_trainable(resume.pretrained)
+            optimizer.load_state_dict(ckpt.torch_load_safe(resume.training_state / "optimizer.pt"))
+            scheduler.load_state_dict(ckpt.torch_load_safe(resume.training_state / "scheduler.pt"))
+            rng_file = resume.training_state / f"rng-{rank}.json"
             if rng_file.is_file():
                 ckpt.set_rng_state(ckpt.read_json(rng_file))
             else:
@@ -252,20 +256,20 @@ def _save(root: Path, step: int, position: Position, loss: float | None, recipe:
     """Write one checkpoint (every process adds its RNG state; the main process seals it)."""
     tmp = ckpt.temp_dir(root, step)
     if accelerator.is_main_process:
-        if tmp.exists():
-            shutil.rmtree(tmp)
-        tmp.mkdir(parents=True)
+        ckpt.make_temp(root, step)
     accelerator.wait_for_everyone()
-    ckpt.write_json_atomic(tmp / f"rng-{accelerator.process_index}.json", ckpt.rng_state())
+    state = tmp / ckpt.TRAINING_STATE_DIR
+    ckpt.write_json_atomic(state / f"rng-{accelerator.process_index}.json", ckpt.rng_state())
     accelerator.wait_for_everyone()
     final = root / ckpt.step_name(step)
     if accelerator.is_main_process:
-        policy.save_trainable(tmp)
-        ckpt.write_json_atomic(tmp / "policy.json", {"policy": recipe.policy_name,
-                                                     "config": config_to_json(recipe.policy)})
-        ckpt.write_json_atomic(tmp / "config.json", config)
-        ckpt.torch_save_atomic(tmp / "optimizer.pt", optimizer.state_dict())
-        ckpt.torch_save_atomic(tmp / "scheduler.pt", scheduler.state_dict())
+        cfg = recipe.train
+        lora = ({"rank": cfg.lora_rank, "alpha": cfg.lora_alpha, "dropout": cfg.lora_dropout}
+                if cfg.lora_rank > 0 else None)
+        save_pretrained(policy, tmp / ckpt.PRETRAINED_DIR, recipe.policy_name, config_to_json(recipe.policy),
+                        cfg.seed, lora, config)
+        ckpt.torch_save_atomic(state / "optimizer.pt", optimizer.state_dict())
+        ckpt.torch_save_atomic(state / "scheduler.pt", scheduler.state_dict())
         manifest = {"step": step, "epoch": position.epoch, "batch_offset": position.offset, "config_hash": digest,
                     "policy": recipe.policy_name, "recipe": recipe.name, "world_size": accelerator.num_processes,
                     "loss": loss, "data_fingerprint": data_fingerprint(bundle)}

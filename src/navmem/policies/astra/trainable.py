@@ -1,4 +1,4 @@
-"""`QwenNavigator` behind the training loop's contract (`navmem.train.policy`), and back out of a run's checkpoint.
+"""`QwenNavigator` behind the training loop's contract (``loss``, ``parameter_groups``, the trainable weights).
 
 `TrainableAstra` builds the compressed-memory navigator from one flat dataclass config (every field
 settable with ``--set policy.KEY=VALUE``): the tiny random Qwen2.5-VL and DINOv3 of
@@ -9,10 +9,10 @@ What trains is the navigator's own rule (`QwenNavigator.configure_training`): th
 the language model per ``lm_training``, Qwen's vision blocks with ``train_vision``, the backbone with
 ``train_backbone`` (off: the seed's frozen pretrained DINOv3).
 
-A training checkpoint (`RUN/checkpoints/<step>/`) holds the trainable weights and this config;
-`load_train_checkpoint` rebuilds the navigator (a tiny base is random from ``init_seed``, a stock
-one is read again) and loads them, so `navmem eval --agent vlm --checkpoint RUN/checkpoints/latest`
-evaluates what `navmem train` wrote.
+A run's saved policy (`RUN/checkpoints/<step>/pretrained_model/`, `navmem.policies.pretrained`)
+holds the trainable weights, this config and the tokenizer; loading rebuilds the navigator from
+`CONFIG_CLASS` / `TRAINABLE_CLASS` (a tiny base is random from ``init_seed``, a stock one is read
+again) and loads them, so `navmem eval --agent astra --checkpoint RUN` evaluates what `navmem train` wrote.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from torch import Tensor, nn
 from navmem.errors import NavmemError
 from navmem.policies.astra.configuration import (DEFAULT_BACKBONE_ID, DEFAULT_RATE, DEFAULT_VLM_ID, LMTraining,
                                                  parse_enum)
+from navmem.policies.weights import load_trainable_safetensors, save_trainable_safetensors
 
 POLICY_NAME = "astra"
 BASES = ("tiny", "stock")
@@ -166,42 +167,40 @@ class TrainableAstra(nn.Module):
 
     def save_trainable(self, directory: Path) -> None:
         """The trainable weights as safetensors."""
-        from navmem.train.policy import save_trainable_safetensors
-
         save_trainable_safetensors(self, directory)
 
     def load_trainable(self, directory: Path) -> None:
         """Weights `save_trainable` wrote, refused unless they fit this config exactly."""
-        from navmem.train.policy import load_trainable_safetensors
-
         load_trainable_safetensors(self, directory)
 
+    def save_processor(self, directory: Path) -> None:
+        """The tokenizer (`directory/tokenizer/`), so the saved policy prompts without its base at hand."""
+        from navmem.policies.astra.processing import NavProcessor
 
-def is_train_checkpoint(directory: str | Path) -> bool:
-    """Whether `directory` is a `navmem train` checkpoint (it has the loop's manifest)."""
-    from navmem.train.checkpoint import is_train_checkpoint as has_manifest
-
-    return has_manifest(directory)
+        if self.tokenizer is not None:
+            NavProcessor(self.tokenizer).save_pretrained(directory)
 
 
-def load_train_checkpoint(directory: str | Path) -> Any:
-    """The navigator a `navmem train` checkpoint of an astra recipe holds, in eval mode.
+# what `navmem.policies.pretrained` rebuilds a saved astra policy with
+CONFIG_CLASS = AstraTrainConfig
+TRAINABLE_CLASS = TrainableAstra
 
-    Verified against the manifest first; a checkpoint of another policy, or weights that do not fit
-    its config, is a one-line NavmemError.
-    """
-    from navmem.train.checkpoint import load_trained_policy
 
-    return load_trained_policy(directory, POLICY_NAME, TrainableAstra, AstraTrainConfig).navigator.eval()
+def inference_policy(trained: TrainableAstra) -> Any:
+    """The navigator an agent prompts, in eval mode."""
+    return trained.navigator.eval()
 
 
 def decision_settings(directory: str | Path) -> dict[str, Any]:
-    """The decision-sample settings a train checkpoint's data section used (``bank_every``,
-    ``max_frontiers``), so the agent prompts as the model was trained; {} when none are recorded."""
+    """The decision-sample settings the data section of a saved policy's run used (``bank_every``,
+    ``max_frontiers``, ``current_views``: its train_config.json), so the agent prompts as the model was
+    trained; {} when none are recorded (a policy saved outside `navmem train`)."""
     import json
 
+    from navmem.policies.pretrained import TRAIN_CONFIG_FILE
+
     try:
-        config = json.loads((Path(directory) / "config.json").read_text())
+        config = json.loads((Path(directory) / TRAIN_CONFIG_FILE).read_text())
     except (OSError, ValueError):
         return {}
     data = config.get("data") if isinstance(config, dict) else None

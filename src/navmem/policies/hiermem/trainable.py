@@ -1,4 +1,4 @@
-"""`HierMemPolicy` behind the training loop's contract (`navmem.train.policy`), and back out of a run's checkpoint.
+"""`HierMemPolicy` behind the training loop's contract (``loss``, ``parameter_groups``, the trainable weights).
 
 `navmem train` needs a policy built from one flat dataclass config (every field settable with
 ``--set policy.KEY=VALUE``), with ``loss``, ``parameter_groups``, ``save_trainable`` and
@@ -7,11 +7,11 @@
 (``base="tiny"``), or a stock LLaVA-OneVision directory (``base=PATH``, the GPU recipes) — and
 forwards everything else to the `HierMemPolicy` it holds as ``.policy``.
 
-A training checkpoint (`RUN/checkpoints/<step>/`: ``policy.json`` with this config,
-``trainable.safetensors``) holds only what trained; `load_train_checkpoint` rebuilds the policy from
-the config (the random init of the tiny model depends only on ``init_seed``, and a stock base is
-read from its directory again) and loads the trained weights, so `navmem eval --agent hiermem
---checkpoint RUN/checkpoints/latest` works on what `navmem train` wrote.
+A run's saved policy (`RUN/checkpoints/<step>/pretrained_model/`, `navmem.policies.pretrained`:
+``config.json`` with this config, ``model.safetensors``, the tokenizer) holds only what trained;
+loading rebuilds the policy from `CONFIG_CLASS` (the random init of the tiny model depends only on
+``init_seed``, and a stock base is read from its directory again) and loads the trained weights, so
+`navmem eval --agent hiermem --checkpoint RUN` works on what `navmem train` wrote.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from torch import Tensor, nn
 
 from navmem.errors import NavmemError
 from navmem.policies.hiermem.configuration import QUESTION_TEXT, SYSTEM_PROMPT, TASK_TEXT, HierMemConfig
+from navmem.policies.weights import load_trainable_safetensors, save_trainable_safetensors
 
 POLICY_NAME = "hiermem"
 _HIERMEM_FIELDS = ("window", "long_term", "long_term_unit", "slot_grid", "aggregator", "temporal_embedding",
@@ -119,15 +120,15 @@ class TrainableHierMem(nn.Module):
 
     def save_trainable(self, directory: Path) -> None:
         """The trained parameters as safetensors."""
-        from navmem.train.policy import save_trainable_safetensors
-
         save_trainable_safetensors(self, directory)
 
     def load_trainable(self, directory: Path) -> None:
         """Read back `save_trainable`'s file; NavmemError when it does not fit."""
-        from navmem.train.policy import load_trainable_safetensors
-
         load_trainable_safetensors(self, directory)
+
+    def save_processor(self, directory: Path) -> None:
+        """The tokenizer files, beside the weights of the saved policy."""
+        self.policy.processor.save_pretrained(directory)
 
 
 def build_policy(config: HierMemTrainConfig) -> Any:
@@ -145,23 +146,14 @@ def build_policy(config: HierMemTrainConfig) -> Any:
     return policy_from_llava(config.base, config.hiermem(384), seed=config.init_seed)
 
 
-def is_train_checkpoint(directory: str | Path) -> bool:
-    """Whether `directory` is a `navmem train` checkpoint (it has the loop's manifest)."""
-    from navmem.train.checkpoint import is_train_checkpoint as has_manifest
-
-    return has_manifest(directory)
+# what `navmem.policies.pretrained` rebuilds a saved hiermem policy with
+CONFIG_CLASS = HierMemTrainConfig
+TRAINABLE_CLASS = TrainableHierMem
 
 
-def load_train_checkpoint(directory: str | Path, device: str = "cpu") -> Any:
-    """The `HierMemPolicy` a `navmem train` checkpoint of a hiermem recipe holds, in eval mode on `device`.
-
-    The checkpoint is verified against its manifest (sizes and digests) first; one of another
-    policy, or with weights that do not fit its config, is a one-line NavmemError.
-    """
-    from navmem.train.checkpoint import load_trained_policy
-
-    wrapper = load_trained_policy(directory, POLICY_NAME, TrainableHierMem, HierMemTrainConfig)
-    return wrapper.policy.to(device).eval()
+def inference_policy(trained: TrainableHierMem) -> Any:
+    """The `HierMemPolicy` an agent streams frames through, in eval mode."""
+    return trained.policy.eval()
 
 
 def trainable_summary(module: nn.Module) -> dict[str, int]:
@@ -169,7 +161,6 @@ def trainable_summary(module: nn.Module) -> dict[str, int]:
     total = sum(p.numel() for p in module.parameters())
     trained = sum(p.numel() for p in module.parameters() if p.requires_grad)
     return {"parameters": int(total), "trained": int(trained)}
-
 
 
 def make_processor(config: HierMemTrainConfig) -> Any:

@@ -1,4 +1,4 @@
-"""`toy-cpu`: the small CNN action policy (`navmem.train.toy_policy`) on vlmb move-to steps, on CPU.
+"""`toy-cpu`: the small CNN action policy (`navmem.policies.toy.modeling`) on vlmb move-to steps, on CPU.
 
 Data: without ``--data``, a vlmb dataset over houses ``data.houses`` is generated into RUN/data
 (small renders, ground-truth enrichment) and reused on a rerun; with ``--data DIR`` any finished
@@ -19,7 +19,7 @@ from navmem.errors import NavmemError
 from navmem.train.batches import fixed_batches
 from navmem.train.config import TrainConfig
 from navmem.train.recipe import DataBundle, EvalContext, Recipe, open_data_dir
-from navmem.train.toy_policy import POLICY_NAME, ToyActionPolicy, ToyPolicyConfig
+from navmem.policies.toy.modeling import POLICY_NAME, ToyActionPolicy, ToyPolicyConfig
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ from torch import Tensor, nn
 from torch.utils.checkpoint import checkpoint
 
 from navmem.errors import NavmemError
-from navmem.train.policy import load_trainable_safetensors, save_trainable_safetensors
+from navmem.policies.weights import load_trainable_safetensors, save_trainable_safetensors
 
 POLICY_NAME = "toy-action-cnn"
 NUM_ACTIONS = 4
@@ -38,7 +38,7 @@ _WORD = re.compile(r"[a-z0-9]+")
 
 @dataclass(frozen=True)
 class ToyPolicyConfig:
-    """Sizes of the toy policy (saved in every checkpoint's policy.json)."""
+    """Sizes of the toy policy (saved in every checkpoint's pretrained_model/config.json)."""
 
     frame_size: int = 32
     history: int = 2
@@ -65,7 +65,7 @@ def word_buckets(text: str, buckets: int) -> list[int]:
 
 
 class ToyActionPolicy(nn.Module):
-    """Frames + instruction -> action logits; meets `navmem.train.policy.TrainablePolicy`."""
+    """Frames + instruction -> action logits; meets the training loop's `TrainablePolicy` contract."""
 
     def __init__(self, config: ToyPolicyConfig) -> None:
         """Build the layers (random init from the global torch RNG; the loop seeds it)."""
@@ -144,9 +144,19 @@ class ToyActionPolicy(nn.Module):
         return [{"params": decay, "lr": lr}, {"params": no_decay, "lr": lr, "weight_decay": 0.0}]
 
     def save_trainable(self, directory: Path) -> None:
-        """trainable.safetensors in `directory`."""
+        """model.safetensors in `directory`."""
         save_trainable_safetensors(self, directory)
 
     def load_trainable(self, directory: Path) -> None:
-        """Load trainable.safetensors from `directory` (names and shapes must match)."""
+        """Load model.safetensors from `directory` (names and shapes must match)."""
         load_trainable_safetensors(self, directory)
+
+
+# what `navmem.policies.pretrained` rebuilds a saved toy policy with
+CONFIG_CLASS = ToyPolicyConfig
+TRAINABLE_CLASS = ToyActionPolicy
+
+
+def inference_policy(trained: ToyActionPolicy) -> ToyActionPolicy:
+    """The policy an agent acts with: the trained module itself, in eval mode."""
+    return trained.eval()
