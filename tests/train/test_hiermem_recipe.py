@@ -76,7 +76,8 @@ def test_gpu_recipes_use_the_seed_setting_and_estimate_resources():
 
 def test_chunks_hold_consecutive_steps_of_one_rollout(tmp_path):
     from navmem.data.loaders.imitation import ImitationDataset
-    from navmem.train.recipes.hiermem_data import CachedReader, HierMemDataConfig, episode_chunks, generate_cache
+    from navmem.data.pipelines.house_cache import CachedReader, generate_cache
+    from navmem.train.recipes.hiermem_data import HierMemDataConfig, episode_chunks
 
     root = generate_cache(HierMemDataConfig(**{**DATA, "houses": "3:4"}), 32, tmp_path / "data")
     reader = CachedReader(root)
@@ -109,7 +110,7 @@ def test_training_checkpoints_and_the_agent_acts_from_latest(trained):
     from navmem.policies.hiermem.trainable import HierMemTrainConfig, TrainableHierMem
     from navmem.sim.base import Action, SimConfig
     from navmem.sim.embedded import EmbeddedSimulator
-    from navmem.train.recipes.hiermem_data import CachedReader
+    from navmem.data.pipelines.house_cache import CachedReader
 
     latest = trained / "checkpoints" / "latest"
     assert (latest / "pretrained_model" / "model.safetensors").is_file()
@@ -177,11 +178,13 @@ def test_pushed_rollouts_reach_states_the_follower_avoids_and_the_follower_label
     from navmem.data.loaders.imitation import ImitationDataset
     from navmem.sim.semantic_labels import semantic_classes
     from navmem.train.recipes.hiermem_cpu import _drop_noisy
-    from navmem.train.recipes.hiermem_data import CachedReader, HierMemDataConfig, _forward_pusher, generate_cache
+    from navmem.data.pipelines.house_cache import CachedReader, generate_cache
+    from navmem.data.pipelines.perturbed import forward_pusher
+    from navmem.train.recipes.hiermem_data import HierMemDataConfig
 
-    act = _forward_pusher("e", 0)
+    act = forward_pusher("e", 0)
     moves = [act(None) for _ in range(400)]
-    again = _forward_pusher("e", 0)
+    again = forward_pusher("e", 0)
     assert [again(None) for _ in range(400)] == moves  # seeded by the episode id
     assert 0.78 < moves.count(1) / 400 < 0.92 and set(moves) <= {1, 2, 3}
     config = HierMemDataConfig(**{**DATA, "houses": "3:4", "noisy_rollouts": 0, "push_rollouts": 1})
@@ -209,8 +212,9 @@ def test_dagger_rolls_out_the_checkpoint_and_the_follower_labels_every_state(tra
     from navmem.episode import Episode
     from navmem.sim.base import SimConfig
     from navmem.sim.embedded import EmbeddedSimulator
-    from navmem.train.recipes.hiermem_dagger import generate_dagger_cache, repeat_for_share
-    from navmem.train.recipes.hiermem_data import CachedReader, HierMemDataConfig
+    from navmem.data.pipelines.dagger import generate_dagger_cache, repeat_for_share
+    from navmem.data.pipelines.house_cache import CachedReader
+    from navmem.train.recipes.hiermem_data import HierMemDataConfig
 
     checkpoint = str(trained / "checkpoints" / "latest")
     config = HierMemDataConfig(**{**DATA, "houses": "3:4", "dagger_checkpoint": checkpoint, "dagger_houses": "3:5",

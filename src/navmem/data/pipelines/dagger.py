@@ -10,7 +10,7 @@ With ``data.dagger_checkpoint`` set, `generate_dagger_cache` samples ``data.dagg
 VLMB move-to episodes in every *train* house of ``data.dagger_houses`` (another seed than the
 behaviour-cloning episodes), rolls each out once (``data.dagger_step_cap`` steps at most) with the
 `hiermem` agent of that checkpoint (`navmem.data.pipelines.bc.dagger_shard`), and caches the houses in
-``RUN/dagger/houses`` exactly as `hiermem_data` caches the behaviour-cloning ones (the record names
+``RUN/dagger/houses`` as `navmem.data.pipelines.house_cache` caches the behaviour-cloning ones (the record names
 the checkpoint and a digest of its weights, so another checkpoint never reuses it). Rollout ids end
 ``_d1``. The recipe serves these chunks beside the behaviour-cloning ones, repeated so that they make
 about ``data.dagger_share`` of the items (a few hundred rollouts would vanish among 17,000).
@@ -89,12 +89,12 @@ def _agent(sim: Any, checkpoint: str) -> Any:
 
 def dagger_house_shard(house: int, config: Any, image_size: int, sim: Any, checkpoint: str,
                        round_index: int = 1) -> dict[str, Any]:
-    """One house's DAgger rollouts (module doc), as `hiermem_data.house_shard` returns them."""
+    """One house's DAgger rollouts (module doc), as `navmem.data.pipelines.perturbed.house_shard` returns them."""
     from navmem.data.pipelines import vlmb
     from navmem.data.pipelines.bc import bc_episode_of_vlmb_row, dagger_shard
     from navmem.data.pipelines.imitation import agent_policy
     from navmem.scene.house import scene_id_for_seed
-    from navmem.train.recipes.hiermem_data import _plain, resize_frames
+    from navmem.data.pipelines.perturbed import plain_row, resize_frames
 
     scene = scene_id_for_seed(int(house))
     bc = dataclasses.replace(config.bc(), seed=int(config.seed) + SEED_OFFSET + 100 * (int(round_index) - 1),
@@ -110,7 +110,7 @@ def dagger_house_shard(house: int, config: Any, image_size: int, sim: Any, check
     for row in shard.samples:
         row["sample_id"] = row["sample_id"].replace("_rnav_r1_", tag + "_")
     frames = {k.replace("_rnav_r1", tag): resize_frames(v, image_size) for k, v in shard.frames.items()}
-    return {"samples": shard.samples, "episodes": [_plain(r) for r in shard.episodes], "frames": frames,
+    return {"samples": shard.samples, "episodes": [plain_row(r) for r in shard.episodes], "frames": frames,
             "rejected": {k: int(v) for k, v in shard.rejected.items()}}
 
 
@@ -126,8 +126,8 @@ def generate_dagger_cache(config: Any, image_size: int, root: Path, log: Any = N
 
     `checkpoint` defaults to the first of ``data.dagger_checkpoint``.
     """
+    from navmem.data.pipelines.house_cache import cache_houses, finished_record, house_path, read_house
     from navmem.scene.splits import houses_of_split, parse_house_range
-    from navmem.train.recipes.hiermem_data import _house_path, _read_house, cache_houses, finished_record
 
     root = Path(root)
     checkpoint = checkpoint if checkpoint is not None else dagger_checkpoints(config)[0]
@@ -141,7 +141,7 @@ def generate_dagger_cache(config: Any, image_size: int, root: Path, log: Any = N
                  config, log, f"hiermem dagger round {round_index}")
     counts = {"episodes": 0, "samples": 0, "success": 0}
     for house in houses:
-        shard = _read_house(_house_path(root, house))
+        shard = read_house(house_path(root, house))
         counts["episodes"] += len(shard["episodes"])
         counts["samples"] += len(shard["samples"])
         counts["success"] += sum(bool(json.loads(r["info_json"])["success"]) for r in shard["episodes"])
