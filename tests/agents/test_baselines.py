@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from navmem.agents.base import GoalSpec
-from navmem.agents.baselines import FrontierAgent, RandomAgent, category_of_instruction
+from navmem.agents.baselines import RandomAgent
 from navmem.agents.factory import ACCEPTED_NAMES, AGENT_NAMES, build_agent, canonical_name
+from navmem.agents.frontier import FrontierAgent, category_of_instruction
 from navmem.episode import Episode, Goal
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, AgentState, Observation

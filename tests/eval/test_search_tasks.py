@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from navmem.agents.base import GoalSpec
-from navmem.agents.baselines import FrontierAgent, FrontierAgentConfig
+from navmem.agents.frontier import FrontierAgent, FrontierAgentConfig
 from navmem.episode import Goal
 from navmem.eval.rollout import goal_distance, run_episode
 from navmem.sim.base import Action, AgentState, SimConfig

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from grid_sim import FLOOR_Y, GridSim, grid_sim_factory
-from navmem.agents.baselines import FrontierAgent, OracleAgent
+from navmem.agents.baselines import OracleAgent
+from navmem.agents.frontier import FrontierAgent
 from navmem.data.frontier import FrontierConfig, generate_shard
 from navmem.data.moveto import MoveToConfig, sample_moveto
 from navmem.errors import NavmemError

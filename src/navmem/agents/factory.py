@@ -60,7 +60,7 @@ def _oracle(sim: Simulator, seed: int, checkpoint: str | None, options: Mapping[
 
 
 def _frontier_fields() -> dict[str, Any]:
-    from navmem.agents.baselines import FrontierAgentConfig
+    from navmem.agents.frontier import FrontierAgentConfig
 
     return settable_fields(FrontierAgentConfig)
 
@@ -75,7 +75,7 @@ FRONTIER_PRESETS: dict[str, dict[str, str]] = {
 
 def _frontier_config(name: str, options: Mapping[str, str]) -> Any:
     """The `FrontierAgentConfig` of preset `name` with `options` on top (every value checked)."""
-    from navmem.agents.baselines import FrontierAgentConfig
+    from navmem.agents.frontier import FrontierAgentConfig
 
     settings = {**FRONTIER_PRESETS[name], **options}
     return FrontierAgentConfig(**parse_options(name, settings, _frontier_fields()))
@@ -83,7 +83,7 @@ def _frontier_config(name: str, options: Mapping[str, str]) -> Any:
 
 def _frontier_builder(name: str) -> Builder:
     def build(sim: Simulator, seed: int, checkpoint: str | None, options: Mapping[str, str]) -> Agent:
-        from navmem.agents.baselines import FrontierAgent
+        from navmem.agents.frontier import FrontierAgent
 
         _no_checkpoint(name, checkpoint)
         return FrontierAgent(sim, seed=seed, config=_frontier_config(name, options))
