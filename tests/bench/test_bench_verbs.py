@@ -46,3 +46,12 @@ def test_frame_storage_options_round_trip(capsys: pytest.CaptureFixture[str]) ->
 def test_bench_flags_out_of_range_are_one_line_errors(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "train", "--rates", "0"]) == 2
     assert "--rates must lie in 1..64" in capsys.readouterr().err
+
+
+def test_gpu_without_cuda_says_it_skipped(capsys: pytest.CaptureFixture[str],
+                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    import torch
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert [json.loads(ln) for ln in _run(capsys, "bench", "gpu")] == [
+        {"skipped": "no CUDA device (use --dry-run to check the code path on CPU)"}]
