@@ -121,6 +121,10 @@ def test_training_checkpoints_and_the_agent_acts_from_latest(trained):
 
     agent = build_hiermem_agent(None, 0, str(latest), {})
     assert isinstance(agent, HierMemAgent)
+    # the run itself and its step directory name the same checkpoint
+    for form in (trained, latest.resolve()):
+        other = build_hiermem_agent(None, 0, str(form), {})
+        assert all(torch.equal(p, q) for p, q in zip(other.policy.parameters(), agent.policy.parameters()))
     # the loaded weights are the trained ones: equal to the safetensors file, and not the fresh init
     from safetensors.torch import load_file
 

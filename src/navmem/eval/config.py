@@ -68,9 +68,14 @@ class EvalConfig:
 def checkpoint_sha256(checkpoint: str | os.PathLike[str]) -> str:
     """sha256 over a checkpoint's files: each relative path, size and content, in sorted path order.
 
-    A checkpoint is a file or a directory; a missing one is a NavmemError naming it.
+    A checkpoint is a file or a directory; a missing one is a NavmemError naming it. A training run
+    stands for the step checkpoint its `latest` names (not its data, logs and evaluations).
     """
+    from navmem.policies.loading import CHECKPOINTS_DIR, LATEST
+
     root = Path(checkpoint)
+    if (root / CHECKPOINTS_DIR / LATEST).exists():
+        root = (root / CHECKPOINTS_DIR / LATEST).resolve()
     if not root.exists():
         raise NavmemError(f"--checkpoint {checkpoint}: no such file or directory")
     if root.is_file():
