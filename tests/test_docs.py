@@ -87,3 +87,18 @@ def test_no_page_speaks_of_how_the_work_was_organised(what: str) -> None:
         if FORBIDDEN[what].search(line)
     ]
     assert not hits, f"{what} on a user's page:\n" + "\n".join(hits)
+
+
+DOC_REFERENCE = re.compile(r"\bdocs/[\w./-]+\.(?:md|png)")
+
+
+def test_every_page_the_project_names_exists() -> None:
+    # Code comments and pages point readers at docs/...; a page that moved must take its pointers along.
+    files = [*_pages(), *sorted((ROOT / "src").rglob("*.py")), *sorted((ROOT / "tests").rglob("*.py"))]
+    dangling = sorted(
+        f"{path.relative_to(ROOT)}: {ref}"
+        for path in files
+        for ref in set(DOC_REFERENCE.findall(path.read_text(encoding="utf-8")))
+        if not (ROOT / ref).exists()
+    )
+    assert not dangling, "pointers to pages that do not exist:\n" + "\n".join(dangling)

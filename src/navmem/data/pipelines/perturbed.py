@@ -40,7 +40,7 @@ def forward_pusher(episode_id: str, seed: int) -> Any:
 
     Mixed into the follower's rollouts it drives the agent past its goal and into walls, the states
     a behaviour-cloned policy reaches and the follower's own rollouts never show (a trained policy
-    pushed on against walls for hundreds of steps; docs/hiermem_runs.md, run 6).
+    pushed on against walls for hundreds of steps; docs/log.md, run 6).
     """
     rng = np.random.default_rng([int(seed), zlib.crc32(episode_id.encode()), 1])
 

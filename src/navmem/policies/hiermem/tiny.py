@@ -48,7 +48,7 @@ def _scene_words() -> str:
 
     In the corpus, so that each becomes one or two whole tokens as in Qwen2's real vocabulary. Split
     into bytes ("Ġs i d e bo ar d"), a category is a spelling puzzle that a 2-layer random LM must
-    solve before it can ground it (docs/hiermem_runs.md, run 4).
+    solve before it can ground it (docs/log.md, run 4).
     """
     from navmem.scene.categories import CATEGORIES, COLORS, MATERIALS, ROOM_KINDS
 
