@@ -1,29 +1,20 @@
 """Bad input over every verb: one line on stderr naming the problem, exit 2, nothing half-written.
 
-Most cases run `navmem.cli.main.main` in this process (fast); a few run the real `navmem` process
-to see what a user sees (no traceback, exit codes 2, 130 and 141). Every case checks that `--out`
-holds nothing that was left unfinished: no temporary file, no torn results line.
+The cases run `navmem.cli.main.main` in this process (fast): bad flags and bad episode files. Every
+case checks that `--out` holds nothing that was left unfinished: no temporary file, no torn results
+line. Failures while working (a full disk, Ctrl-C, a closed pipe) are `test_work_failures.py`'s.
 """
 
 from __future__ import annotations
 
-import errno
 import gzip
 import json
-import os
-import signal
-import stat
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
+from bad_input_helpers import assert_nothing_half_written, assert_one_line, paths, run_main  # noqa: F401 (fixture)
 
 from navmem.cli.main import main
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests" / "eval"))  # real_episodes: hand-sampled episodes in a real house
 
 VALID_EPISODE = {
     "episode_id": "e0",
@@ -185,57 +176,6 @@ CLI_CASES = [
 ]
 
 
-@pytest.fixture
-def paths(tmp_path) -> dict[str, str]:
-    """Placeholders of the cases: a fresh --out, an existing file, valid episodes and VLN-CE files."""
-    from real_episodes import sample_real_episodes
-
-    from navmem.episode import save_episodes
-
-    eps = tmp_path / "episodes.json.gz"
-    save_episodes(eps, sample_real_episodes(1, 0))
-    file = tmp_path / "a_file.txt"
-    file.write_text("keep me\n")
-    vlnce = {"episodes": [{"instruction": {"instruction_text": "Turn left and stop."}}]}
-    files = {"vlnce": vlnce, "vlnce_nan": {"episodes": [{"x": float("nan")}]}}
-    files["vlnce_long"] = {"episodes": [{"instruction": {"instruction_text": "go " * 10_000}}]}
-    out = {}
-    for name, data in files.items():
-        (tmp_path / f"{name}.json").write_text(json.dumps(data))
-        out[name] = str(tmp_path / f"{name}.json")
-    (tmp_path / "vlnce_deep.json").write_text("{" + '"a":{' * 4999 + "}" * 5000)
-    out["vlnce_deep"] = str(tmp_path / "vlnce_deep.json")
-    return {**out, "out": str(tmp_path / "out"), "file": str(file), "eps": str(eps),
-            "long": str(tmp_path / ("n" * 300)), "root": str(tmp_path)}
-
-
-def assert_nothing_half_written(root: Path) -> None:
-    """No temporary file anywhere under `root`; every results line complete JSON; JSON files valid."""
-    for p in root.rglob("*"):
-        assert ".tmp" not in p.name, f"left behind: {p}"
-        if p.is_file() and p.name.endswith(".jsonl"):
-            data = p.read_bytes()
-            assert not data or data.endswith(b"\n"), f"torn line in {p}"
-            for line in data.splitlines():
-                json.loads(line)
-        elif p.is_file() and p.suffix == ".json" and p.parent != root:  # not the test's own input files
-            json.loads(p.read_text())
-
-
-def run_main(argv: list[str], capsys) -> tuple[int, str]:
-    code = main(argv)
-    return code, capsys.readouterr().err
-
-
-def assert_one_line(err: str, pattern: str) -> None:
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, f"expected one line, got: {err!r}"
-    assert "Traceback" not in err
-    import re
-
-    assert re.search(pattern, lines[0]), f"{pattern!r} not in {lines[0]!r}"
-
-
 @pytest.mark.parametrize("argv, pattern", [c[1:] for c in CLI_CASES], ids=[c[0] for c in CLI_CASES])
 def test_bad_flags(paths, capsys, argv, pattern):
     args = [a.format(**paths) for a in argv.split()]
@@ -260,183 +200,3 @@ def test_bad_episode_files(tmp_path, capsys, change, pattern):
     assert code == 2
     assert_one_line(err, pattern)
     assert not out.exists()
-
-
-# ---- failures while working: disk full, Ctrl-C, a closed pipe, a read-only directory ----------------
-
-ENV = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
-NAVMEM = [sys.executable, "-m", "navmem.cli.main"]
-
-
-def _eval_argv(eps: str, out: Path, *extra: str) -> list[str]:
-    return ["eval", "--agent", "random", "--episodes", eps, "--out", str(out), "--size", "16",
-            "--max-steps", "30", "--report-samples", "0", *extra]
-
-
-@pytest.fixture
-def three_episodes(tmp_path) -> str:
-    from real_episodes import sample_real_episodes
-
-    from navmem.episode import save_episodes
-
-    path = tmp_path / "three.json.gz"
-    save_episodes(path, sample_real_episodes(3, 0))
-    return str(path)
-
-
-@pytest.mark.parametrize("fail_at", [1, 3], ids=["writing-run-json", "writing-second-result"])
-def test_disk_full_leaves_no_temporary_file_or_torn_line(tmp_path, capsys, monkeypatch, three_episodes, fail_at):
-    out = tmp_path / "run"
-    real_fsync, calls = os.fsync, []
-
-    def fsync(fd: int) -> None:  # the disk fills up at the `fail_at`-th durable write
-        if stat.S_ISDIR(os.fstat(fd).st_mode):  # a directory fsync (after a rename) writes no data
-            return real_fsync(fd)
-        calls.append(fd)
-        if len(calls) >= fail_at:
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        real_fsync(fd)
-
-    monkeypatch.setattr(os, "fsync", fsync)
-    code, err = run_main(_eval_argv(three_episodes, out), capsys)
-    assert code == 2
-    assert_one_line(err.replace("navmem eval: 0 of 3", "").strip().splitlines()[-1], r"disk full under .*run \(ENOSPC\)")
-    assert_nothing_half_written(out)
-    results = out / "results.jsonl"
-    assert (results.read_bytes().count(b"\n") if results.exists() else 0) == max(0, fail_at - 2)
-    monkeypatch.setattr(os, "fsync", real_fsync)
-    assert main(_eval_argv(three_episodes, out)) == 0  # space again: the run resumes and finishes
-    assert results.read_bytes().count(b"\n") == 3
-
-
-def _mount(*args: str) -> bool:
-    if os.geteuid() != 0 or not sys.platform.startswith("linux"):
-        return False
-    return subprocess.run(["mount", *args], capture_output=True).returncode == 0
-
-
-def test_disk_full_on_a_real_small_file_system(tmp_path, capsys, three_episodes):
-    disk = tmp_path / "disk"
-    disk.mkdir()
-    if not _mount("-t", "tmpfs", "-o", "size=8k", "tmpfs", str(disk)):
-        pytest.skip("cannot mount a tmpfs here (needs root)")
-    try:
-        code, err = run_main(_eval_argv(three_episodes, disk / "run", "--max-steps", "200"), capsys)
-        assert code == 2
-        assert "disk full" in err.strip().splitlines()[-1] and "Traceback" not in err
-        assert_nothing_half_written(disk)
-    finally:
-        subprocess.run(["umount", str(disk)], check=True)
-
-
-@pytest.fixture
-def read_only_dir(tmp_path):
-    """A directory nobody can write to: a read-only bind mount as root, else mode 0555."""
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    if os.geteuid() == 0:
-        if not _mount("--bind", "-o", "ro", str(ro), str(ro)):
-            pytest.skip("cannot make a read-only mount here")
-        yield ro
-        subprocess.run(["umount", str(ro)], check=True)
-    else:
-        ro.chmod(0o555)
-        yield ro
-        ro.chmod(0o755)
-
-
-@pytest.mark.parametrize("verb", ["house", "eval"], ids=["house", "eval"])
-def test_out_under_a_read_only_directory(read_only_dir, capsys, three_episodes, verb):
-    out = read_only_dir / "out"
-    argv = ["house", "--seed", "1", "--out", str(out)] if verb == "house" else _eval_argv(three_episodes, out)
-    code, err = run_main(argv, capsys)
-    assert code == 2
-    assert_one_line(err, r"(is on a read-only file system|is not writable \(permission denied\))")
-    assert not out.exists()
-
-
-def test_ctrl_c_in_a_verb_is_one_line_and_130(monkeypatch, capsys, paths):
-    import navmem.cli.primitives as primitives
-
-    def interrupted(args):
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(primitives, "run", interrupted)
-    code, err = run_main(["primitives", paths["vlnce"]], capsys)
-    assert code == 130
-    assert_one_line(err, r"^navmem primitives: interrupted; rerun the same command to resume$")
-
-
-def _default_sigint() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
-def test_ctrl_c_during_eval_leaves_a_resumable_run(tmp_path):
-    from real_episodes import sample_real_episodes
-
-    from navmem.episode import save_episodes
-
-    # Twelve long episodes: after the first result lands there is still work for seconds, so the
-    # interrupt arrives mid-run even when a loaded machine delays this process.
-    episodes = tmp_path / "twelve.json.gz"
-    save_episodes(episodes, sample_real_episodes(12, 0))
-    out = tmp_path / "run"
-    argv = [*NAVMEM, *_eval_argv(str(episodes), out, "--max-steps", "400", "--set", "p_stop=0")]
-    # The child must take SIGINT as a terminal would deliver it: a pytest worker that ran other
-    # tests first (Ray, process pools) may hold SIGINT ignored, and an ignored disposition is inherited.
-    proc = subprocess.Popen(argv, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=_default_sigint)
-    results = out / "results.jsonl"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None and not (results.exists() and results.stat().st_size):
-        time.sleep(0.02)
-    if proc.poll() is not None:
-        pytest.fail(f"the run ended before it could be interrupted: {proc.stderr.read()}")
-    proc.send_signal(signal.SIGINT)
-    assert proc.wait(timeout=60) == 130
-    err = proc.stderr.read()
-    assert "Traceback" not in err
-    assert err.strip().splitlines()[-1] == "navmem eval: interrupted; rerun the same command to resume"
-    assert_nothing_half_written(out)
-    done = results.read_bytes().count(b"\n")
-    assert 1 <= done < 12
-    rerun = subprocess.run(argv, env=ENV, capture_output=True, text=True, timeout=300)
-    assert rerun.returncode == 0, rerun.stderr
-    ids = [json.loads(line)["episode_id"] for line in results.read_text().splitlines()]
-    assert sorted(ids) == sorted(set(ids)) and len(ids) == 12
-
-
-def test_closed_stdout_ends_quietly(paths):
-    proc = subprocess.Popen([*NAVMEM, "primitives", paths["vlnce"], "--json"], env=ENV,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    proc.stdout.close()  # the reader is gone before anything is written
-    assert proc.wait(timeout=60) == 141
-    assert proc.stderr.read() == b""
-
-
-def test_bench_sim_into_head_ends_quietly(tmp_path):
-    cmd = " ".join([*NAVMEM, "bench", "sim", "--steps", "1", "--repeats", "1", "--resolutions", "16",
-                    "--renderers", "numpy", "--field-runs", "1", "--follower-steps", "1"])
-    script = f"{cmd} 2>{tmp_path / 'err'} | head -1; echo status=${{PIPESTATUS[0]}}"
-    proc = subprocess.run(["bash", "-c", script], env=ENV, capture_output=True, text=True, timeout=120)
-    first, status = proc.stdout.strip().splitlines()
-    assert json.loads(first)["measure"] == "setup"
-    assert status in ("status=0", "status=141")
-    assert (tmp_path / "err").read_text() == ""
-
-
-@pytest.mark.parametrize(
-    "argv, pattern",
-    [
-        ("house --seed -3 --out {out}", r"^navmem house: error: --seed: must be >= 0, got -3$"),
-        ("eval --agent random --episodes {eps} --out {file}", r"exists and is not a directory$"),
-        ("bench sim --resolutions 1000000", r"each size must lie in 16\.\.2048$"),
-    ],
-    ids=["negative-seed", "out-is-a-file", "unbounded-resolution"],
-)
-def test_the_real_process_prints_one_line(paths, argv, pattern):
-    args = [a.format(**paths) for a in argv.split()]
-    proc = subprocess.run([*NAVMEM, *args], env=ENV, capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2
-    assert_one_line(proc.stderr, pattern)
-    assert not Path(paths["out"]).exists()
