@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 from navmem.errors import NavmemError
-from navmem.workers import EngineConfig, Task, TaskFailedError, _Scheduler, run_tasks
+from navmem.workers import EngineConfig, Task, TaskFailedError, run_tasks
+from navmem.workers.scheduling import Scheduler
 
 
 class SceneSim:
@@ -97,7 +98,7 @@ def test_inline_and_two_processes_give_the_same_results_in_task_order():
 
 def test_scheduler_keeps_workers_on_a_scene_and_splits_only_when_scenes_run_out():
     tasks = [Task(f"a{i}", "A", i) for i in range(4)] + [Task("b0", "B", 0)]
-    s = _Scheduler(tasks)
+    s = Scheduler(tasks)
     first = s.next_for(None, tasks)
     s.start(tasks[first].scene_id)
     second = s.next_for(None, tasks)  # the other worker goes to the untouched scene B
@@ -110,8 +111,8 @@ def test_scheduler_keeps_workers_on_a_scene_and_splits_only_when_scenes_run_out(
 
 def test_ordered_jobs_start_scenes_in_task_order_unordered_the_biggest_first():
     tasks = [Task("a0", "A", 0)] + [Task(f"b{i}", "B", i) for i in range(3)]
-    assert tasks[_Scheduler(tasks, ordered=True).next_for(None, tasks)].scene_id == "A"
-    assert tasks[_Scheduler(tasks, ordered=False).next_for(None, tasks)].scene_id == "B"
+    assert tasks[Scheduler(tasks, ordered=True).next_for(None, tasks)].scene_id == "A"
+    assert tasks[Scheduler(tasks, ordered=False).next_for(None, tasks)].scene_id == "B"
 
 
 def test_early_stop_delivers_exactly_that_many():

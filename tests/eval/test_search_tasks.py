@@ -11,9 +11,10 @@ import pytest
 from navmem.agents.base import GoalSpec
 from navmem.agents.frontier import FrontierAgent, FrontierAgentConfig
 from navmem.episode import Goal
-from navmem.eval.rollout import goal_distance, run_episode
+from navmem.eval.rollout import run_episode
 from navmem.sim.base import Action, AgentState, SimConfig
 from navmem.sim.embedded import EmbeddedSimulator
+from navmem.sim.goal_geometry import goal_distance
 from navmem.tasks.goals import goal_candidates, render_goal_image
 from navmem.tasks.lifelong import LifelongTaskConfig, sample_lifelong
 from navmem.tasks.metrics import EpisodeResult, SubgoalResult, aggregate, subtask_summary

@@ -11,7 +11,7 @@ from navmem.errors import NavmemError
 from navmem.scene.categories import (
     CATEGORIES, COLORS, MATERIALS, PLACEMENTS, ROOM_KINDS, build_parts, category,
 )
-from navmem.scene.recipes import RECIPES, RELATIONS
+from navmem.scene.furnishing import FURNISHING, RELATIONS
 
 
 def _local_parts(name: str, size: tuple[float, float, float]) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -44,9 +44,9 @@ def test_specs_are_consistent() -> None:
             assert 0.5 < spec.mount_height[0] <= spec.mount_height[1] < 2.2, name
 
 
-def test_recipes_use_known_categories_in_their_rooms() -> None:
-    assert set(RECIPES) == set(ROOM_KINDS)
-    for kind, entries in RECIPES.items():
+def test_furnishing_uses_known_categories_in_their_rooms() -> None:
+    assert set(FURNISHING) == set(ROOM_KINDS)
+    for kind, entries in FURNISHING.items():
         for e in entries:
             spec = category(e.category)
             assert kind in spec.rooms, (kind, e.category)

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from navmem.errors import NavmemError
-from navmem.scene.mesh import axes_rotation, floor_area, load_mesh_scene, walkable_floors
+from navmem.scene.mesh import axes_rotation, floor_area, load_mesh_scene
 from navmem.sim.base import AgentState, SimConfig
+from navmem.sim.mesh_floors import walkable_floors
 
 ASSETS = Path(__file__).resolve().parents[2] / ".." / "shared" / "ref" / "habitat-sim-test-assets"
 pytestmark = pytest.mark.skipif(not ASSETS.is_dir(), reason="shared/ref is absent")

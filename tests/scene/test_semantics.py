@@ -157,7 +157,8 @@ def test_mp3d_house_reads_both_category_mappings_and_refuses_bad_rows(tmp_path: 
 
 
 def test_closed_furniture_taller_than_the_agent_is_not_walkable(tmp_path: Path) -> None:
-    from navmem.scene.mesh import load_mesh_scene, walkable_floors
+    from navmem.scene.mesh import load_mesh_scene
+    from navmem.sim.mesh_floors import walkable_floors
 
     floor = walkable_floors(load_mesh_scene(write_render_mesh(tmp_path)), cell=0.1)[0]
     for name in ("cabinet", "table"):  # the cabinet (2 m, taller than the agent) as well as the table

@@ -290,7 +290,7 @@ def test_gl_render_after_close_fails() -> None:
 
 def test_bench_sim_measures_a_short_walk(house: House) -> None:
     """The benchmark's pieces run end to end on a small house and report sane fields."""
-    from navmem.sim.speed import RandomWalk, bench_distance_field, bench_follower, bench_renderer
+    from navmem.bench.sim_timings import RandomWalk, bench_distance_field, bench_follower, bench_renderer
 
     walk_a, walk_b = RandomWalk(np.random.default_rng(5)), RandomWalk(np.random.default_rng(5))
     seq = [walk_a.next(False) for _ in range(400)]

@@ -12,7 +12,7 @@
 - `follower`: milliseconds per `ShortestPathFollower.next_action` while it drives the agent to
   goals, with and without the calls that build a new goal's field.
 
-The measurements live in `navmem.sim.speed` (they read the embedded backend's internals). The walk
+The measurements live in `navmem.bench.sim_timings` (they read the embedded backend's internals). The walk
 is a seeded random walk with a realistic action mix (`RandomWalk`: mostly forward, turns
 in short runs, turning away after a collision); it bumps into walls now and then, which exercises
 the sliding collision path.
@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     """Run every measurement and print JSON lines; a renderer that cannot start prints an error line."""
     from navmem.errors import NavmemError
     from navmem.scene.generate import generate_house
-    from navmem.sim.speed import bench_distance_field, bench_follower, bench_renderer
+    from navmem.bench.sim_timings import bench_distance_field, bench_follower, bench_renderer
 
     renderers = [r.strip() for r in args.renderers.split(",") if r.strip()]
     for r in renderers:

@@ -23,9 +23,10 @@ from typing import Any
 import numpy as np
 
 from navmem.agents.base import Agent, GoalSpec
-from navmem.episode import Episode, Goal, subtask_info
+from navmem.episode import Episode, subtask_info
 from navmem.errors import NavmemError
-from navmem.sim.base import Action, AgentState, Observation, Simulator
+from navmem.sim.base import Action, Observation, Simulator
+from navmem.sim.goal_geometry import goal_distance, render_subtask_image
 from navmem.tasks.metrics import EpisodeResult, SubgoalResult
 
 Vec3 = tuple[float, float, float]
@@ -55,32 +56,6 @@ def shortest_path_length(sim: Simulator, episode: Episode) -> float:
         total += float(sim.geodesic_distance(here, goal.position))
         here = _vec(goal.position)
     return total
-
-
-def goal_distance(sim: Simulator, position: Vec3, goal: Goal) -> float:
-    """Geodesic distance from `position` to the nearest of the goal's targets (its view points, or its position)."""
-    targets = goal.targets
-    if len(targets) == 1:
-        return float(sim.geodesic_distance(position, _vec(targets[0])))
-    return float(sim.geodesic_distance(position, [_vec(t) for t in targets]))  # one field for all of them
-
-
-def goal_image(sim: Simulator, episode: Episode, index: int) -> np.ndarray | None:
-    """The goal image of an image sub-goal, rendered from its stored camera pose (GOAT-Bench does the same).
-
-    The agent is put back where it stood, so rendering it changes nothing about the episode.
-    """
-    return _render_goal_image(sim, subtask_info(episode, index))
-
-
-def _render_goal_image(sim: Simulator, info: dict[str, Any]) -> np.ndarray | None:
-    pose = info.get("image_pose")
-    if pose is None:
-        return None
-    here = sim.state()
-    image = sim.set_state(AgentState((float(pose[0]), float(pose[1]), float(pose[2])), float(pose[3]))).rgb.copy()
-    sim.set_state(here)
-    return image
 
 
 def _annotate(obs: Observation, episode: Episode, index: int, chain: list[str],
@@ -134,7 +109,7 @@ def run_episode(sim: Simulator, agent: Agent, episode: Episode, max_steps: int =
                               start_distance=distance, revisit=revisit)
             )
             continue
-        image = _render_goal_image(sim, info)
+        image = render_subtask_image(sim, info)
         obs = _annotate(obs, episode, index, chain, image)
         start_distance = distance
         closest = distance

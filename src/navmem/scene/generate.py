@@ -1,4 +1,4 @@
-"""Seeded procedural houses: a floor plan (`layout`) furnished room by room (`recipes`).
+"""Seeded procedural houses: a floor plan (`layout`) furnished room by room (`furnishing`).
 
 `generate_house(seed)` is a pure function of its arguments: one `numpy.random.default_rng(seed)`
 drives every choice in a fixed order, so the same seed gives the same House in any process.
@@ -21,7 +21,7 @@ from navmem.errors import NavmemError
 from navmem.scene.categories import COLORS, CategorySpec, build_parts, category, rotate_local
 from navmem.scene.house import Box, House, Room, SceneObject
 from navmem.scene.layout import WALL_PAINTS, WALL_THICKNESS, Plan, make_plan, structure
-from navmem.scene.recipes import RECIPES, Entry
+from navmem.scene.furnishing import FURNISHING, Entry
 from navmem.scene.walkable import RoomGrid
 
 GENERATOR_VERSION = 2  # 2: wall boxes no longer overlap at junctions
@@ -173,7 +173,7 @@ def _draw_size(rng: np.random.Generator, spec: CategorySpec) -> tuple[float, flo
 
 
 def _furnish(rng: np.random.Generator, plan: Plan, room: Room) -> list[_Item]:
-    """Place the room's recipe; returns the items that found a valid spot, in placement order."""
+    """Furnish the room from its list; returns the items that found a valid spot, in placement order."""
     gaps, zones, door_spans = _door_geometry(plan, room)
     grid = RoomGrid.build(room, gaps)
     floor: list[_Item] = []
@@ -206,7 +206,7 @@ def _furnish(rng: np.random.Generator, plan: Plan, room: Room) -> list[_Item]:
                 return False
         return not any(o.size[1] > item.base_y - 0.05 and rects_overlap(item.rect, o.rect, CLEARANCE) for o in floor)
 
-    for entry in RECIPES[room.kind]:
+    for entry in FURNISHING[room.kind]:
         spec = category(entry.category)
         if rng.random() >= entry.prob:
             continue

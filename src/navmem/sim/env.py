@@ -10,7 +10,7 @@ goal's radius. STOP ends a single-goal episode; in a chained episode a successfu
 to the next sub-goal and only the last one (or an unsuccessful STOP) ends it; in a lifelong episode
 every STOP moves on, as the evaluation harness does. Distances are to a goal's nearest target (an
 object goal's view points); an image sub-goal's picture is rendered from its stored pose when it
-begins (`navmem.eval.rollout.goal_image`). Episodes are truncated after `max_steps` actions.
+begins (`navmem.sim.goal_geometry.goal_image`). Episodes are truncated after `max_steps` actions.
 
 `reset(seed=...)` picks the episode with the environment's own generator, so one seed gives one
 sequence of episodes; `options={"episode_index": i}` or `{"episode_id": ...}` picks one directly.
@@ -29,6 +29,7 @@ from gymnasium import spaces
 from navmem.episode import MAX_COORDINATE, Episode
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, Observation, SimConfig, Simulator
+from navmem.sim.goal_geometry import goal_distance, goal_image
 
 MAX_INSTRUCTION = 2048  # characters of instruction in an observation
 CHARSET = frozenset(chr(c) for c in range(32, 127))  # printable ASCII: what every policy tokenizer reads
@@ -112,8 +113,6 @@ class NavmemEnv(gym.Env):
         return self._obs(self._last), self._info(success=False)
 
     def _begin_subgoal(self) -> None:
-        from navmem.eval.rollout import goal_image
-
         assert self.episode is not None
         self._goal_image = goal_image(self.sim, self.episode, self._subgoal)
         self._distance = self._goal_distance()
@@ -156,8 +155,6 @@ class NavmemEnv(gym.Env):
         self.sim.close()
 
     def _goal_distance(self) -> float:
-        from navmem.eval.rollout import goal_distance
-
         assert self.episode is not None
         return goal_distance(self.sim, self.sim.state().position, self.episode.goals[self._subgoal])
 

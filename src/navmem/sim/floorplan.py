@@ -90,8 +90,9 @@ class FloorPlanSimulator(GridNavigable):
     def from_mesh(path: Path, config: SimConfig = SimConfig(), floor: int = 0, render: bool = True,
                   scene_id: str | None = None) -> FloorPlanSimulator:
         """The simulator of floor `floor` (0 = lowest) of a glTF/GLB scene or habitat stage config."""
-        from navmem.scene.mesh import load_mesh_scene, walkable_floors
+        from navmem.scene.mesh import load_mesh_scene
         from navmem.scene.semantics import load_scene_semantics
+        from navmem.sim.mesh_floors import walkable_floors
 
         scene = load_mesh_scene(Path(path))
         semantics = load_scene_semantics(Path(path))

@@ -1,4 +1,4 @@
-"""Shortest paths on a `NavGrid`: descend a distance field cell by cell, then pull the chain taut.
+"""Shortest paths on a grid (a `NavGrid`): descend a distance field cell by cell, then pull the chain taut.
 
 `NavGrid.shortest_path` marches a field from the goal; `descend` follows its steepest slope from the
 start (8 neighbours, no corner cutting), and `pull_string` keeps only the corners that line of sight
@@ -8,20 +8,34 @@ needs, so a path is a few waypoints rather than hundreds of cell centres.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from collections.abc import Sequence
+from typing import Protocol
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from navmem.sim.navgrid import NavGrid
-
 Vec3 = tuple[float, float, float]
+
+
+class Grid(Protocol):
+    """What a path needs of a grid (`NavGrid` is one); a protocol, so the grid's module may import this one."""
+
+    navigable: np.ndarray
+    shape: tuple[int, ...]
+    cell: float
+    floor_y: float
+
+    def world_to_cell(self, p: Sequence[float]) -> tuple[int, int]: ...
+
+    def cell_to_world(self, row: int, col: int) -> Vec3: ...
+
+    def segment_clear(self, a: Sequence[float], b: Sequence[float]) -> bool: ...
+
 
 _DIAGONAL = math.sqrt(2.0)
 _NEIGHBOURS = ((-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1))
 
 
-def descend(grid: NavGrid, field: np.ndarray, start: Vec3, goal: Vec3) -> list[tuple[float, float]]:
+def descend(grid: Grid, field: np.ndarray, start: Vec3, goal: Vec3) -> list[tuple[float, float]]:
     """Cell-centre chain from start down the field to goal (8 neighbours, no corner cutting)."""
     points = [(start[0], start[2])]
     row, col = grid.world_to_cell(start)
@@ -51,7 +65,7 @@ def descend(grid: NavGrid, field: np.ndarray, start: Vec3, goal: Vec3) -> list[t
     return points
 
 
-def pull_string(grid: NavGrid, points: list[tuple[float, float]], lookahead: int = 24) -> list[Vec3]:
+def pull_string(grid: Grid, points: list[tuple[float, float]], lookahead: int = 24) -> list[Vec3]:
     """Line-of-sight shortcutting of a point chain: keep only the corners.
 
     From each kept point, jump to the farthest point in view, looking past a blocked one for up to

@@ -1,7 +1,8 @@
 """The embedded backend's own speed: timed walks, renderer passes, distance fields, follower calls.
 
 These measurements read the embedded simulator's internals (its navigation grid, follower and
-renderer), so they live with the backend; `navmem bench sim` (navmem.bench.sim) runs and prints them.
+renderer); `navmem bench sim` (navmem.bench.sim) runs and prints them. They stand with the other
+benchmarks, above the simulator, so that nothing in `sim/` depends on how it is measured.
 """
 
 from __future__ import annotations

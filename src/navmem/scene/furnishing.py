@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class Entry:
-    """One line of a room recipe."""
+    """One line of a room's furnishing list."""
 
     category: str
     lo: int = 1
@@ -31,7 +31,7 @@ class Entry:
 
 RELATIONS = ("", "front", "beside", "around", "opposite", "on", "above")
 
-RECIPES: dict[str, tuple[Entry, ...]] = {
+FURNISHING: dict[str, tuple[Entry, ...]] = {
     "living room": (
         Entry("sofa"),
         Entry("coffee table", prob=0.85, relation="front", host="sofa", gap=0.4),

@@ -15,19 +15,13 @@ from typing import Any
 
 from navmem.errors import NavmemError
 from navmem.sim.base import SimulatorFactory
-from navmem.workers import (
-    RAY_AUTO,
-    EngineConfig,
-    Task,
-    TaskFn,
-    _Collector,
-    _Scheduler,
-    _WorkerState,
-)
+from navmem.workers.job import RAY_AUTO, EngineConfig, Task, TaskFn
+from navmem.workers.local import WorkerState
+from navmem.workers.scheduling import Collector, Scheduler
 
 
 class _RayWorker:
-    """The body of one Ray actor: a `_WorkerState` built from pickled bytes.
+    """The body of one Ray actor: a `WorkerState` built from pickled bytes.
 
     The factory and task function travel as bytes and are unpickled after the driver's sys.path
     is added, so test doubles and scripts importable in the driver import in the actor too.
@@ -38,10 +32,10 @@ class _RayWorker:
             if entry not in sys.path:
                 sys.path.insert(0, entry)
         factory, fn = pickle.loads(blob)
-        self.state = _WorkerState(factory, fn)
+        self.state = WorkerState(factory, fn)
 
     def run(self, scene_id: str, payload: Any) -> tuple[str, Any]:
-        """One task (see `_WorkerState.call`)."""
+        """One task (see `WorkerState.call`)."""
         return self.state.call(scene_id, payload)
 
 
@@ -73,7 +67,7 @@ def _connect_ray(engine: EngineConfig) -> bool:
 
 
 def run_ray(tasks: list[Task], fn: TaskFn, factory: SimulatorFactory, engine: EngineConfig,
-            collector: _Collector, scheduler: _Scheduler) -> None:
+            collector: Collector, scheduler: Scheduler) -> None:
     """One actor per worker, each fed one task at a time; a dead actor is replaced by a new one."""
     ray = ray_module()
     started = _connect_ray(engine)
