@@ -30,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     stop = sub.add_parser("stop", help="the hiermem agent's stop_threshold (best F1 of P(stop) >= T)")
     target = sub.add_parser("target", help="the astra agent's target_threshold (best F0.5 of P(target) >= T)")
     for p in (stop, target):
-        p.add_argument("checkpoint", help="a navmem train checkpoint (RUN/checkpoints/<step> or latest)")
+        p.add_argument("checkpoint", help="a navmem train run, or its checkpoint (RUN/checkpoints/<step> or latest)")
         p.add_argument("data", help="the dataset the run trained on (RUN/data, or its --data directory)")
         p.add_argument("--json", dest="json_path", default=None,
                        help="where to write the result (default: RUN/calibration_<what>.json)")
@@ -43,11 +43,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def result_path(checkpoint: Path, what: str) -> Path:
-    """RUN/calibration_<what>.json for a checkpoint RUN/checkpoints/<step>; refused for one elsewhere."""
-    if checkpoint.parent.name != "checkpoints":
-        raise NavmemError(f"{checkpoint}: not in a run's checkpoints/ directory; give --json PATH")
+    """RUN/calibration_<what>.json for a checkpoint RUN/checkpoints/<step> (or latest) or RUN itself;
+    refused for a saved policy outside a run."""
     from navmem.train.calibrate import calibration_path
 
+    if (checkpoint / "checkpoints").is_dir():
+        return calibration_path(checkpoint, what)
+    if checkpoint.parent.name != "checkpoints":
+        raise NavmemError(f"{checkpoint}: not a run or a checkpoint in its checkpoints/ directory; give --json PATH")
     return calibration_path(checkpoint.parent.parent, what)
 
 
