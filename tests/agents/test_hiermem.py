@@ -83,9 +83,9 @@ def test_agent_from_a_checkpoint_acts_like_the_saved_policy(sim, episodes, tmp_p
 
 
 def test_bad_options_and_order_are_clear_errors(sim, episodes, tmp_path) -> None:
-    with pytest.raises(NavmemError, match="unknown option 'temperature'"):
+    with pytest.raises(NavmemError, match=r"agent 'hiermem': --set temperature=1: unknown key \(valid keys: device, "):
         build_hiermem_agent(sim, 0, None, {"temperature": "1"})
-    with pytest.raises(NavmemError, match="window must be an integer"):
+    with pytest.raises(NavmemError, match="--set window=eight: expected an integer, got 'eight'"):
         build_hiermem_agent(sim, 0, None, {"window": "eight"})
     with pytest.raises(NavmemError, match="missing: no such directory"):
         build_hiermem_agent(sim, 0, str(tmp_path / "missing"), {})
@@ -118,6 +118,8 @@ def test_stop_threshold_stops_when_p_stop_reaches_it_else_the_likeliest_move(sim
     # a threshold above every P(stop) never stops; the rest of the choice is the plain argmax's whenever it moves
     never = build_hiermem_agent(sim, seed=2, checkpoint=None, options={"stop_threshold": "1"})
     assert Action.STOP not in _run(never, sim, episodes[0], 6)
-    for bad in ("0", "1.5", "nan", "half"):
-        with pytest.raises(NavmemError, match="stop_threshold must"):
+    for bad, words in (("0", "stop_threshold must lie in"), ("1.5", "stop_threshold must lie in"),
+                       ("nan", "stop_threshold=nan: expected a finite number"),
+                       ("half", "stop_threshold=half: expected a finite number")):
+        with pytest.raises(NavmemError, match=words):
             build_hiermem_agent(sim, 0, None, {"stop_threshold": bad})

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from navmem.agents.base import Agent, AgentSpec
-from navmem.config import check_keys, parse_settings, settings_of
+from navmem.config import parse_settings, settings_of
 from navmem.errors import NavmemError
 from navmem.sim.base import Simulator
 
@@ -114,8 +114,8 @@ def _hiermem_module() -> types.ModuleType:
 
 
 def _hiermem_precheck(spec: AgentSpec) -> None:
-    # the values are read by the builder (a checkpoint decides which apply); the keys are checked here
-    check_keys(spec.options, _hiermem_module().OPTIONS, where=f"agent {spec.name!r}: ")
+    # keys and types here, before any worker starts; which options apply (a checkpoint or not) the builder says
+    parse_settings(_hiermem_module().OPTION_TYPES, spec.options, where=f"agent {spec.name!r}: ")
 
 
 def _hiermem(sim: Simulator, seed: int, checkpoint: str | None, options: Mapping[str, str]) -> Agent:

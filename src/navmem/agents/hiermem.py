@@ -23,10 +23,14 @@ from collections.abc import Mapping
 from typing import Any
 
 from navmem.agents.base import Agent, GoalSpec
+from navmem.config import parse_settings
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, Observation
 
-OPTIONS = ("device", "stop_threshold", "window", "long_term", "image_size")  # the last three only for the tiny policy
+# option -> type, read by `navmem.config` (the one settings parser); the last three only for the tiny policy
+OPTION_TYPES: dict[str, type] = {"device": str, "stop_threshold": float, "window": int, "long_term": int,
+                                 "image_size": int}
+OPTIONS = tuple(OPTION_TYPES)
 
 
 class HierMemAgent:
@@ -98,15 +102,14 @@ def build_hiermem_agent(sim: Any, seed: int = 0, checkpoint: str | None = None,
     doc); for the tiny policy also `window`, `long_term` and `image_size`. `sim` is not needed: the
     policy sees only frames.
     """
-    opts = dict(options or {})
-    unknown = sorted(set(opts) - set(OPTIONS))
-    if unknown:
-        raise NavmemError(f"hiermem agent: unknown option {unknown[0]!r}; options are {', '.join(OPTIONS)}")
+    opts = parse_settings(OPTION_TYPES, options or {}, where="agent 'hiermem': ")
     device = opts.pop("device", "cpu")
-    stop_threshold = _stop_threshold(opts.pop("stop_threshold", None))
+    stop_threshold = opts.pop("stop_threshold", None)
+    if stop_threshold is not None:
+        _check_stop_threshold(stop_threshold)  # before any loading
     if checkpoint is not None:
         if opts:
-            raise NavmemError(f"hiermem agent: option {sorted(opts)[0]!r} applies only without a checkpoint")
+            raise NavmemError(f"agent 'hiermem': --set {sorted(opts)[0]}: applies only without a checkpoint")
         from navmem.policies.loading import load_policy
 
         # a run, one of its checkpoints (RUN/checkpoints/<step>), or a saved policy directory
@@ -115,27 +118,10 @@ def build_hiermem_agent(sim: Any, seed: int = 0, checkpoint: str | None = None,
         from navmem.policies.hiermem.configuration import HierMemConfig
         from navmem.policies.hiermem.tiny import tiny_policy
 
-        ints = {}
-        for key, default in (("window", 4), ("long_term", 8), ("image_size", 32)):
-            raw = opts.get(key, str(default))
-            try:
-                ints[key] = int(raw)
-            except ValueError:
-                raise NavmemError(f"hiermem agent: option {key} must be an integer, got {raw!r}") from None
+        ints = {"window": 4, "long_term": 8, "image_size": 32, **opts}
         config = HierMemConfig(window=ints["window"], long_term=ints["long_term"], frame_size=ints["image_size"])
         policy = tiny_policy(config, seed=int(seed), image_size=ints["image_size"]).to(device)
     return HierMemAgent(policy, seed=seed, stop_threshold=stop_threshold)
-
-
-def _stop_threshold(raw: str | None) -> float | None:
-    """The `stop_threshold` option: a probability in (0, 1], or None when absent (checked before any loading)."""
-    if raw is None:
-        return None
-    try:
-        value = float(raw)
-    except ValueError:
-        raise NavmemError(f"hiermem agent: option stop_threshold must be a number in (0, 1], got {raw!r}") from None
-    return _check_stop_threshold(value)
 
 
 def _check_stop_threshold(value: float) -> float:
