@@ -13,7 +13,7 @@ target, and a target's coordinate stay the model's own greedy answer):
   snapped point;
 - without one (or with planner="map"): fast marching over the agent's own occupancy map
   (`navmem.sim.occupancy`), from depth and pose only; a point beyond the mapped area is approached
-  through the map's frontier nearest to it until a path to it exists.
+  through the map's frontier nearest to it until a path to it exists (`navmem.agents.vlm_planner`).
 
 It stops when the latest answer names the target and the agent is inside the goal's radius of that
 point (the radius is part of the task; the goal's position is never read). An answer that does not
@@ -48,9 +48,9 @@ import numpy as np
 
 from navmem.agents.base import GoalSpec
 from navmem.agents.vlm_config import VLM_OPTIONS, AnswerMode, Planner, VLMAgentConfig, parse_vlm_options
+from navmem.agents.vlm_planner import LocalPlanner
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, AgentState, Observation, SimConfig, Simulator
-from navmem.sim.follower import ShortestPathFollower
 from navmem.sim.occupancy import OccupancyMap
 
 Vec3 = tuple[float, float, float]
@@ -86,7 +86,6 @@ class VLMAgent:
         self.navigator = navigator.eval()
         self.tokenizer = tokenizer
         self.sim = sim
-        self._follower = None if sim is None else ShortestPathFollower(sim)
         self.config = config
         self.seed = int(seed)
         end_id = tokenizer.convert_tokens_to_ids("<|im_end|>")
@@ -94,13 +93,13 @@ class VLMAgent:
             navigator, max_frames=config.max_frames, evict_chunk=config.evict_chunk, stop_token_ids=(int(end_id),)
         )
         self.episode: GoalSpec | None = None
-        self.map: OccupancyMap | None = None
         # cumulative over episodes, as the baselines' stats are
         self.stats: dict[str, int] = {
             "steps": 0, "decisions": 0, "parsed": 0, "parse_failures": 0, "unreachable": 0, "targets_named": 0,
             "explore_steps": 0, "plan_steps": 0, "chosen": 0, "toward_unknown": 0, "look_steps": 0,
             "targets_doubted": 0,
         }  # fmt: skip
+        self.planner = LocalPlanner(sim, config, self.stats)
         self.last_answer = ""
         self._kind_prefixes: list[list[int]] | None = None  # `kind_prefix_ids`, tokenised at the first use
         self._reset_state()
@@ -124,7 +123,7 @@ class VLMAgent:
         self.episode = episode
         self._reset_state()
         sim_config = self._sim_config()
-        self.map = OccupancyMap(episode.start_position, sim_config, self.config.map)
+        self.planner.map = OccupancyMap(episode.start_position, sim_config, self.config.map)
         self._instruction = episode.goals[0].instruction or episode.instruction
         self.memory.reset(self._prefix_ids())
 
@@ -177,7 +176,7 @@ class VLMAgent:
                     self._remember(obs)  # a decision always sees the current frame
                 self._decide(obs)
         self.stats["explore_steps"] += 1
-        return self._explore(obs.state)
+        return self.planner.explore(obs.state)
 
     # ---- memory and decisions ------------------------------------------------------------------
     def _prefix_ids(self) -> Any:
@@ -288,7 +287,7 @@ class VLMAgent:
             self._target = None
             return
         point = map_to_world(parsed.x, parsed.y, height=state.position[1])
-        snapped = self._snap(point)
+        snapped = self.planner.snap(point)
         if snapped is None:
             self.stats["unreachable"] += 1
             self._target = None
@@ -323,91 +322,18 @@ class VLMAgent:
         self.last_answer = answers[best]
         return parse_coordinate(answers[best])
 
-    # ---- planning ------------------------------------------------------------------------------
-    def _uses_follower(self) -> bool:
-        if self.config.planner is Planner.MAP:
-            return False
-        has = self.sim is not None
-        if self.config.planner is Planner.FOLLOWER and not has:
-            raise NavmemError("planner='follower' needs a simulator: build the agent with sim=...")
-        return has
-
-    def _snap(self, point: Vec3) -> Vec3 | None:
-        if self._uses_follower():
-            snapped = self.sim.snap(point, self.config.snap_distance)  # type: ignore[union-attr]
-            return None if snapped is None else tuple(float(v) for v in snapped)  # type: ignore[return-value]
-        assert self.map is not None
-        row, col = self.map.world_to_cell(point[0], point[2])
-        inside = bool(self.map.inside(np.asarray(row), np.asarray(col)))
-        return point if inside else None
+    # ---- planning (`navmem.agents.vlm_planner`) -------------------------------------------------
+    @property
+    def map(self) -> OccupancyMap | None:
+        """The agent's own occupancy map of this episode (the planner's)."""
+        return self.planner.map
 
     def _distance_to(self, state: AgentState, point: Vec3) -> float:
-        """Walking distance to the agent's own point: geodesic with the follower, else on its map."""
-        if self._uses_follower():
-            return float(self._follower.distance(state.position, point))  # type: ignore[union-attr]
-        assert self.map is not None
-        straight = _xz_distance(state.position, point)
-        if straight > self.episode.goals[self._subgoal].radius:  # type: ignore[union-attr]
-            return straight  # a path is never shorter than the straight line: skip the planning
-        # the named point itself may sit in an obstacle's inflation band: measure to the reach disc
-        targets = self.map.disc_targets(np.array([[point[0], point[2]]]), self.config.reach_radius)
-        plan = self.map.plan(state.position, targets, allow_unknown=True, lookahead=self.config.lookahead)
-        return straight if plan is None else max(plan.cost + self.config.reach_radius, straight)
+        return self.planner.distance_to(state, point, self.episode.goals[self._subgoal].radius)  # type: ignore[union-attr]
 
     def _plan(self, state: AgentState, point: Vec3) -> Action | None:
         """One step towards `point`, or None when it is reached or cannot be reached."""
-        if _xz_distance(state.position, point) <= self.config.reach_radius:
-            return None
-        if self._uses_follower():
-            action = self._follower.next_action(state, point, self.config.reach_radius)  # type: ignore[union-attr]
-            return None if action == Action.STOP else action
-        assert self.map is not None
-        targets = self.map.disc_targets(np.array([[point[0], point[2]]]), self.config.reach_radius)
-        wp = self._map_waypoint(state, targets, allow_unknown=True)
-        if wp is None:
-            wp = self._toward_unknown(state, point)
-        return None if wp is None else self._steer(state, wp)
-
-    def _toward_unknown(self, state: AgentState, point: Vec3) -> tuple[float, float] | None:
-        """Steering point towards the frontier nearest a named point the map cannot plan to yet.
-
-        The planner only searches the known part of the map (plus a thin margin), so a point named
-        further out, which the model may know from memory, has no path; walking to the map's edge
-        nearest it grows the map towards it, and a later step plans the rest.
-        """
-        assert self.map is not None
-        rows, cols = np.nonzero(self.map.frontiers())
-        if rows.size == 0:
-            return None
-        cells = np.stack(self.map.cell_to_world(rows, cols), axis=1)  # (N, 2) world x, z
-        edge = cells[np.argmin(np.sum((cells - (point[0], point[2])) ** 2, axis=1))][None]
-        if math.hypot(edge[0, 0] - state.position[0], edge[0, 1] - state.position[2]) <= self.config.reach_radius:
-            return None  # at the edge nearest the point and still no path: give the point up
-        wp = self._map_waypoint(state, self.map.disc_targets(edge, self.config.reach_radius), allow_unknown=True)
-        self.stats["toward_unknown"] += int(wp is not None)
-        return wp
-
-    def _explore(self, state: AgentState) -> Action:
-        """The nearest frontier of the agent's own map; turn in place when there is none yet."""
-        assert self.map is not None
-        wp = self._map_waypoint(state, self.map.frontiers(), allow_unknown=False)
-        return Action.TURN_LEFT if wp is None else self._steer(state, wp)
-
-    def _map_waypoint(self, state: AgentState, targets: np.ndarray, allow_unknown: bool) -> tuple[float, float] | None:
-        """Steering point on the map's cheapest path to `targets` (`OccupancyMap.plan`); None if unreachable."""
-        assert self.map is not None
-        plan = self.map.plan(state.position, targets, allow_unknown=allow_unknown, lookahead=self.config.lookahead)
-        return None if plan is None else plan.waypoint
-
-    def _steer(self, state: AgentState, waypoint: tuple[float, float]) -> Action:
-        dx, dz = waypoint[0] - state.position[0], waypoint[1] - state.position[2]
-        if math.hypot(dx, dz) < 1e-6:
-            return Action.TURN_LEFT
-        want = math.atan2(-dx, -dz)  # forward is (-sin h, -cos h)
-        err = math.remainder(want - state.heading, 2.0 * math.pi)
-        if abs(err) <= math.radians(self.config.heading_tolerance_deg):
-            return Action.MOVE_FORWARD
-        return Action.TURN_LEFT if err > 0 else Action.TURN_RIGHT
+        return self.planner.plan(state, point)
 
     def decision_stats(self) -> dict[str, int]:
         """What the evaluation records of this agent's answers (cumulative since it was built)."""
@@ -422,10 +348,6 @@ class VLMAgent:
 
     def _sim_config(self) -> SimConfig:
         return self.sim.config if self.sim is not None else SimConfig()
-
-
-def _xz_distance(a: tuple[float, ...], b: tuple[float, ...]) -> float:
-    return math.hypot(a[0] - b[0], a[2] - b[2])
 
 
 def build_vlm_agent(

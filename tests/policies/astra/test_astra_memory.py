@@ -11,7 +11,8 @@ import pytest
 import torch
 
 from navmem.errors import NavmemError
-from navmem.policies.astra.memory import GrowableLayer, StreamingMemory, new_cache
+from navmem.policies.astra.kv_cache import GrowableLayer, new_cache
+from navmem.policies.astra.memory import StreamingMemory
 from navmem.policies.astra.tiny import tiny_navigator
 
 H, W = 96, 128  # small frames; rate 4 still gives several tokens each (checked below)

@@ -6,7 +6,7 @@ import numpy as np
 import torch
 from transformers import Qwen2VLImageProcessor
 
-from navmem.policies.astra.memory import new_cache
+from navmem.policies.astra.kv_cache import new_cache
 from navmem.policies.astra.vision import merge_order, run_vision_tower
 from navmem.policies.astra.prompt import DEFAULT_QUESTION, DEFAULT_SYSTEM, build_navigation_prompt, format_pose
 from navmem.policies.astra.prompt import frame_segment_ids, prompt_prefix_ids, query_suffix_ids

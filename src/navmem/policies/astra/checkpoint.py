@@ -27,7 +27,8 @@ from torch import Tensor
 from navmem.errors import NavmemError
 from navmem.files import atomic_directory, atomic_write_text
 from navmem.policies.astra.configuration import POLICY_NAME, AstraConfig
-from navmem.policies.astra.modeling import QwenNavigator, load_stock_vlm
+from navmem.policies.astra.modeling import QwenNavigator
+from navmem.policies.astra.stock import load_stock_vlm
 from navmem.policies.factory import CONFIG_FILE, read_checkpoint_config
 
 WEIGHTS_FILE = "model.safetensors"

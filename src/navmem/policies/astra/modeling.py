@@ -1,8 +1,8 @@
-"""The compressed-memory navigator: frozen backbone → compression tokenizer → stock Qwen2.5-VL.
+"""The compressed-memory navigator: vision backbone → compression tokenizer → stock Qwen2.5-VL.
 
 `QwenNavigator` is composed, not subclassed: `.vlm` is a stock `Qwen2_5_VLForConditionalGeneration`
-whose vision blocks, 2×2 merger and language model are untouched; `.backbone` (frozen DINOv3 or
-another patch-grid ViT) and `.compressor` (`navmem.policies.compression.CompressionTokenizer`) replace
+whose vision blocks, 2×2 merger and language model are untouched; `.backbone` (DINOv3, frozen by
+default, or another patch-grid ViT) and `.compressor` (`navmem.policies.compression.CompressionTokenizer`) replace
 only Qwen's patch embedding. A compressed grid enters Qwen's first vision block in the merger-window
 order the stock processor would have produced, with the grid's own `grid_thw`, so the vision blocks'
 window attention, 2-D rotary positions and merger behave exactly as for a real image of that grid.
@@ -11,7 +11,8 @@ At rate 1 there is no backbone/compressor: raw pixels go through Qwen's own patc
 The prompt is built in segments (system+instruction, one (pose, frame) per step, the question), and
 `segment_embeddings` places any segment at an M-RoPE position, the way `get_rope_index` numbers it:
 text advances one per token; an image of merged grid (h, w) starting at p gets (t, row, col) =
-(p, p + i, p + j) and the next segment starts at p + max(h, w). The streaming memory (`navmem.policies.astra.memory`) appends segments to a KV cache with
+(p, p + i, p + j) and the next segment starts at p + max(h, w) (`navmem.policies.astra.positions`).
+The streaming memory (`navmem.policies.astra.memory`) appends segments to a KV cache with
 `lm_logits`, so only the tokens whose logits are wanted meet the vocabulary projection.
 
 What trains (`configure_training`): the compressor always; the language model fully, via LoRA
@@ -32,7 +33,9 @@ from transformers.modeling_outputs import CausalLMOutputWithPast
 
 from navmem.errors import NavmemError
 from navmem.policies.astra.configuration import POLICY_NAME, AstraConfig, LMTraining, parse_enum
-from navmem.policies.astra.vision import QWEN_IMAGE_MEAN, QWEN_IMAGE_STD, merge_order, qwen_pixel_patches, run_vision_tower, vision_grid
+from navmem.policies.astra.positions import image_runs, mrope_positions
+from navmem.policies.astra.stock import load_stock_vlm, qwen_normalisation
+from navmem.policies.astra.vision import merge_order, qwen_pixel_patches, run_vision_tower, vision_grid
 from navmem.policies.backbone import VisionBackbone
 from navmem.policies.compression import CompressionTokenizer, seeded_compressor
 
@@ -107,7 +110,7 @@ class QwenNavigator(nn.Module):
         """
         vlm = load_stock_vlm(config.base.vlm, dtype)
         bb = VisionBackbone.from_pretrained(config.base.backbone, dtype=dtype) if config.rate != 1 else None
-        mean, std = _qwen_normalisation(config.base.vlm)
+        mean, std = qwen_normalisation(config.base.vlm)
         return cls.build(vlm, bb, replace(config, qwen_image_mean=mean, qwen_image_std=std), seed=seed)
 
     @classmethod
@@ -282,7 +285,7 @@ class QwenNavigator(nn.Module):
     ) -> tuple[Tensor, LongTensor, int]:
         embeds = self.vlm.model.language_model.embed_tokens(ids)[None]
         is_image = ids == self.image_token_id
-        runs = _runs(is_image)
+        runs = image_runs(is_image)
         n_images = sum(1 for flag, _, _ in runs if flag)
         per_frame = grid[0] * grid[1]
         if vis is None and n_images:
@@ -295,20 +298,7 @@ class QwenNavigator(nn.Module):
                     f"{vis.shape[0]} frames of {per_frame} tokens each were given"
                 )
             embeds = embeds.masked_scatter(is_image[None, :, None], vis.to(embeds.dtype).reshape(-1))
-        pos = torch.empty(3, ids.numel(), dtype=torch.long, device=ids.device)
-        cur = int(start)
-        gh, gw = grid
-        for flag, a, b in runs:
-            if not flag:
-                pos[:, a:b] = torch.arange(cur, cur + b - a, device=ids.device)
-                cur += b - a
-            else:
-                rows = torch.arange(gh, device=ids.device).repeat_interleave(gw)
-                cols = torch.arange(gw, device=ids.device).repeat(gh)
-                pos[0, a:b] = cur
-                pos[1, a:b] = cur + rows
-                pos[2, a:b] = cur + cols
-                cur += max(gh, gw)
+        pos, cur = mrope_positions(runs, grid, start, ids.device)
         return embeds, pos[:, None, :], cur
 
     # ------------------------------------------------------------------------------- language model
@@ -382,7 +372,7 @@ class QwenNavigator(nn.Module):
         for b in range(input_ids.shape[0]):
             keep = attention_mask[b].bool() if attention_mask is not None else torch.ones_like(input_ids[b], dtype=torch.bool)
             ids = input_ids[b][keep]
-            k = sum(1 for flag, _, _ in _runs(ids == self.image_token_id) if flag)
+            k = sum(1 for flag, _, _ in image_runs(ids == self.image_token_id) if flag)
             row_vis = None if vis is None else vis[used : used + k]
             used += k
             e, p, _ = self._embed_row(ids, row_vis, grid, 0)
@@ -397,35 +387,3 @@ class QwenNavigator(nn.Module):
         return self.lm_forward(
             torch.cat(rows_e, 0), torch.cat(rows_p, 1), attention_mask=attention_mask, labels=labels
         )
-
-def _runs(mask: Tensor) -> list[tuple[bool, int, int]]:
-    """Maximal runs of equal values in a 1-D bool tensor: (value, start, end)."""
-    n = int(mask.numel())
-    if n == 0:
-        return []
-    change = torch.nonzero(mask[1:] != mask[:-1]).flatten().add(1).tolist()
-    bounds = [0, *change, n]
-    flags = mask[bounds[:-1]].tolist() if bounds[:-1] else []
-    return [(bool(f), a, b) for f, a, b in zip(flags, bounds[:-1], bounds[1:])]
-
-
-def load_stock_vlm(source: str, dtype: torch.dtype | None = None) -> nn.Module:
-    """A stock Qwen2.5-VL by hub id or path; NavmemError naming the source when it cannot be read."""
-    from transformers import Qwen2_5_VLForConditionalGeneration
-
-    kwargs = {"dtype": dtype} if dtype is not None else {}
-    try:
-        return Qwen2_5_VLForConditionalGeneration.from_pretrained(str(source), **kwargs)
-    except (OSError, ValueError) as exc:
-        raise NavmemError(f"cannot load Qwen2.5-VL from {str(source)!r}: {exc}") from exc
-
-
-def _qwen_normalisation(source: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """Qwen's image mean/std from its preprocessor config when reachable, else the CLIP defaults."""
-    try:
-        from transformers import AutoImageProcessor
-
-        proc = AutoImageProcessor.from_pretrained(source)
-        return tuple(proc.image_mean), tuple(proc.image_std)
-    except (OSError, ValueError, ImportError, AttributeError, TypeError):
-        return QWEN_IMAGE_MEAN, QWEN_IMAGE_STD

@@ -82,7 +82,7 @@ class HierMemConfig:
     aux_target_bins: int = 0  # 0: no auxiliary target head (module doc)
     aux_weight: float = 0.5
     aux_semantic_weight: float = 0.0  # 0: no auxiliary semantic head (module doc)
-    aux_semantic_tied: bool = False  # classify by the class names' own word embeddings (modeling.SemanticHead)
+    aux_semantic_tied: bool = False  # classify by the class names' own word embeddings (parts.SemanticHead)
 
     def __post_init__(self) -> None:
         """Refuse impossible settings with a one-line message naming the field."""

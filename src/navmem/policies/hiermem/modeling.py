@@ -21,7 +21,6 @@ Each distinct frame of a batch goes through the vision tower once (the collator 
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -32,54 +31,10 @@ from torch import Tensor, nn
 from navmem.errors import NavmemError
 from navmem.policies.hiermem.configuration import HierMemConfig
 from navmem.policies.hiermem.layout import HistoryLayout, pooled_side
+from navmem.policies.hiermem.parts import SemanticHead, SlotMLP, class_name_ids, zero_embedding
 
 SHORT_TERM, LONG_TERM = 0, 1  # segment ids
 PART_NAMES = ("vision_tower", "projector", "language_model", "memory")
-
-
-class SlotMLP(nn.Module):
-    """slot = m + W2 GELU(W1 m): the seed's "mean + MLP", starting as the identity on the mean."""
-
-    def __init__(self, dim: int) -> None:
-        """Two D×D layers; the second starts at zero."""
-        super().__init__()
-        self.fc1 = nn.Linear(dim, dim)
-        self.fc2 = nn.Linear(dim, dim)
-        nn.init.zeros_(self.fc2.weight)
-        nn.init.zeros_(self.fc2.bias)
-
-    def forward(self, mean: Tensor) -> Tensor:
-        """Slots from group means, any leading shape."""
-        return mean + self.fc2(F.gelu(self.fc1(mean)))
-
-
-class SemanticHead(nn.Module):
-    """Per-token semantic classes from visual features: a linear layer, or tied to the class names' word embeddings.
-
-    Tied (`aux_semantic_tied`), class c's logit is s · cos(feature, mean embedding of c's name
-    tokens) + b_c, so training it pulls a visual token of a bench towards the LM's own embedding of
-    the word "bench": the instruction's word and the thing it names start out close, which is the
-    match the policy's attention has to find.
-    """
-
-    def __init__(self, dim: int, classes: int, name_ids: Tensor | None = None) -> None:
-        """`name_ids` (classes, L) token ids of the class names, right-padded with -1, when tied."""
-        super().__init__()
-        self.linear = nn.Linear(dim, classes) if name_ids is None else None
-        if name_ids is not None:
-            self.register_buffer("name_ids", name_ids.clamp(min=0), persistent=False)
-            self.register_buffer("name_mask", (name_ids >= 0).float(), persistent=False)
-            self.log_scale = nn.Parameter(torch.tensor(math.log(10.0)))
-            self.bias = nn.Parameter(torch.zeros(classes))
-
-    def forward(self, features: Tensor, word_embeddings: nn.Embedding) -> Tensor:
-        """(..., D) features -> (..., classes) logits."""
-        if self.linear is not None:
-            return self.linear(features)
-        names = word_embeddings(self.name_ids) * self.name_mask[..., None]
-        names = names.sum(1) / self.name_mask.sum(1, keepdim=True)
-        cos = F.normalize(features.float(), dim=-1) @ F.normalize(names.float(), dim=-1).T
-        return self.log_scale.exp() * cos + self.bias
 
 
 class HierMemPolicy(nn.Module):
@@ -107,13 +62,13 @@ class HierMemPolicy(nn.Module):
             torch.manual_seed(seed)
             self.slot_mlp = SlotMLP(dim).to(dtype) if config.aggregator == "mean_mlp" and config.num_slots else None
             time_rows = config.time_table_size
-            self.time_embedding = _zero_embedding(time_rows, dim, dtype) if config.temporal_embedding else None
-            self.segment_embedding = _zero_embedding(2, dim, dtype) if config.segment_embedding else None
+            self.time_embedding = zero_embedding(time_rows, dim, dtype) if config.temporal_embedding else None
+            self.segment_embedding = zero_embedding(2, dim, dtype) if config.segment_embedding else None
             bins = config.aux_target_bins
             self.target_head = nn.Linear(dim, bins + 1).to(dtype) if bins else None
             self.semantic_head = None
             if config.aux_semantic_weight > 0:
-                names = _class_name_ids(processor.tokenizer) if config.aux_semantic_tied else None
+                names = class_name_ids(processor.tokenizer) if config.aux_semantic_tied else None
                 self.semantic_head = SemanticHead(dim, config.semantic_classes, names).to(dtype)
         self.register_buffer("action_ids", torch.tensor(processor.action_token_ids, dtype=torch.long), persistent=False)
         self._slot_mlp_used = False
@@ -402,23 +357,6 @@ class HierMemPolicy(nn.Module):
         """(B,) argmax actions as `Action` values."""
         with torch.no_grad():
             return self.action_logits(batch).argmax(dim=-1)
-
-
-def _class_name_ids(tokenizer: Any) -> Tensor:
-    """(classes, L) token ids of " <class name>" per semantic class, right-padded with -1."""
-    from navmem.sim.semantic_labels import SEMANTIC_CLASSES
-
-    rows = [tokenizer(" " + name, add_special_tokens=False)["input_ids"] for name in SEMANTIC_CLASSES]
-    out = torch.full((len(rows), max(len(r) for r in rows)), -1, dtype=torch.long)
-    for i, r in enumerate(rows):
-        out[i, : len(r)] = torch.tensor(r, dtype=torch.long)
-    return out
-
-
-def _zero_embedding(rows: int, dim: int, dtype: torch.dtype) -> nn.Embedding:
-    emb = nn.Embedding(max(rows, 1), dim).to(dtype)
-    nn.init.zeros_(emb.weight)
-    return emb
 
 
 def _params(items: Sequence[nn.Module | nn.Parameter]) -> list[nn.Parameter]:
