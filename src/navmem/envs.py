@@ -51,7 +51,7 @@ def make_moveto(houses: str = "0:10", split: str = "train", per_house: int = 2, 
                 width: int = 128, height: int = 128, max_steps: int = 500, episodes: str | None = None,
                 render_mode: str | None = None) -> Any:
     """A `NavmemEnv` over move-to episodes (sampled, or read from `episodes`)."""
-    from navmem.data.moveto import MoveToConfig, sample_moveto
+    from navmem.data.pipelines.moveto import MoveToConfig, sample_moveto
     from navmem.episode import load_episodes
 
     config = SimConfig(width=int(width), height=int(height))

@@ -68,7 +68,7 @@ embedded = pytest.importorskip("navmem.sim.embedded")
 rollout = pytest.importorskip("navmem.eval.rollout")
 metrics = pytest.importorskip("navmem.tasks.metrics")
 
-from navmem.data.moveto import MoveToConfig, sample_moveto  # noqa: E402
+from navmem.data.pipelines.moveto import MoveToConfig, sample_moveto  # noqa: E402
 from navmem.sim.base import SimConfig  # noqa: E402
 
 SIZE = 96

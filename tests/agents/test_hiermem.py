@@ -13,7 +13,7 @@ from navmem.sim.base import Action, SimConfig
 generate = pytest.importorskip("navmem.scene.generate")
 embedded = pytest.importorskip("navmem.sim.embedded")
 
-from navmem.data.moveto import MoveToConfig, sample_moveto  # noqa: E402
+from navmem.data.pipelines.moveto import MoveToConfig, sample_moveto  # noqa: E402
 
 SIZE = 48
 

@@ -25,7 +25,7 @@ generate = pytest.importorskip("navmem.scene.generate")
 embedded = pytest.importorskip("navmem.sim.embedded")
 rollout = pytest.importorskip("navmem.eval.rollout")
 
-from navmem.data.moveto import MoveToConfig, sample_moveto  # noqa: E402
+from navmem.data.pipelines.moveto import MoveToConfig, sample_moveto  # noqa: E402
 
 SIZE = 96  # at rate 4 a 96x96 frame is 4 visual tokens
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from navmem.data.pipelines.enrich import View
-from navmem.data.moveto import MoveToConfig, sample_house
+from navmem.data.pipelines.moveto import MoveToConfig, sample_house
 from navmem.scene.house import scene_id_for_seed
 from navmem.sim.base import AgentState, SimConfig, quaternion_to_heading
 from navmem.sim.embedded import EmbeddedSimulator

@@ -60,7 +60,8 @@ def test_the_question_lists_frontiers_and_tokenises_segment_by_segment() -> None
 
 
 def test_non_square_frames_are_generated_at_their_size() -> None:
-    from navmem.data.frontier import FrontierConfig, check_simulator, generate_shard
+    from navmem.data.pipelines.frontier import check_simulator, generate_shard
+    from navmem.data.pipelines.frontier_config import FrontierConfig
     from navmem.sim.embedded import EmbeddedSimulator
 
     config = FrontierConfig(size=48, height=64, episodes_per_house=1)

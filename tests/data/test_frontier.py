@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 from data_helpers import episode_steps, module_sim, step_pose, visible_objects
 
-from navmem.data.frontier import FRONTIER_SNAP, FrontierConfig, generate_shard
+from navmem.data.pipelines.explorer import FRONTIER_SNAP
+from navmem.data.pipelines.frontier import generate_shard
+from navmem.data.pipelines.frontier_config import FrontierConfig
 from navmem.data.store.shard import EPISODE_COLUMNS, SAMPLE_COLUMNS, STEP_COLUMNS
 from navmem.errors import NavmemError
 from navmem.policies.coordinates import parse_coordinate

@@ -23,7 +23,7 @@ import pytest
 from data_helpers import damage_shard
 
 from navmem.data.generation import GenerationSummary, generate_dataset
-from navmem.data.pipelines import PipelineSpec, resolve_pipeline
+from navmem.data.pipelines import PIPELINES, PipelineSpec, resolve_pipeline
 from navmem.data.store.shard import Shard
 from navmem.data.store.dataset import open_dataset
 from navmem.data.store.layout import shard_dir
@@ -183,6 +183,15 @@ def test_a_different_job_in_the_same_directory_is_refused(tmp_path: Path) -> Non
         generate_dataset(WALK, scenes(0), WalkConfig(episodes=0), fresh, workers=1, progress=False)
     assert not list((fresh / "data").glob("*"))
     assert generate_dataset(WALK, scenes(0), WalkConfig(), fresh, workers=1, progress=False).scenes_generated == 1
+
+
+def test_built_in_pipelines_record_their_config_types_by_the_names_their_datasets_always_had() -> None:
+    # The names are part of meta/generation.json and meta/info.json: a dataset begun before a config
+    # class moved must resume, and a new dataset's manifest must not change with the code's layout.
+    recorded = {name: build().config_name for name, build in PIPELINES.items()}
+    assert recorded == {"vlmb": "navmem.data.vlmb.VlmbConfig", "frontier": "navmem.data.frontier.FrontierConfig",
+                        "lifelong": "navmem.data.lifelong.LifelongConfig", "bc": "navmem.data.imitation.BcConfig"}
+    assert WALK.config_name == f"{WalkConfig.__module__}.WalkConfig"  # a pipeline of one's own: its module path
 
 
 def test_bad_arguments() -> None:

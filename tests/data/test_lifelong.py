@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from data_helpers import episode_steps, module_sim, visible_objects
 
-from navmem.data.lifelong import LifelongConfig, generate_shard
+from navmem.data.pipelines.lifelong import LifelongConfig, generate_shard
 from navmem.data.store.shard import SAMPLE_COLUMNS
 from navmem.errors import NavmemError
 from navmem.policies.coordinates import parse_coordinate

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from navmem.cli.main import main
-from navmem.data.moveto import MoveToConfig, sample_moveto
+from navmem.data.pipelines.moveto import MoveToConfig, sample_moveto
 from navmem.episode import load_episodes
 from navmem.errors import NavmemError
 from navmem.scene.house import scene_id_for_seed

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-pytest.importorskip("navmem.data.moveto")
+pytest.importorskip("navmem.data.pipelines.moveto")
 pytest.importorskip("navmem.sim.embedded")
 pytest.importorskip("navmem.agents.factory")
 

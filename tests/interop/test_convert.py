@@ -85,7 +85,7 @@ def test_edited_episode_writes_navmem_values_and_keeps_the_rest(tmp_path: Path) 
 
 
 def _moveto_episodes(segments: int = 1):
-    from navmem.data.moveto import sample_moveto_episodes
+    from navmem.data.pipelines.moveto import sample_moveto_episodes
 
     return sample_moveto_episodes([3], 3, segments, 0)
 

@@ -15,8 +15,9 @@ import pytest
 from grid_sim import FLOOR_Y, GridSim, grid_sim_factory
 from navmem.agents.baselines import OracleAgent
 from navmem.agents.frontier import FrontierAgent
-from navmem.data.frontier import FrontierConfig, generate_shard
-from navmem.data.moveto import MoveToConfig, sample_moveto
+from navmem.data.pipelines.frontier import generate_shard
+from navmem.data.pipelines.frontier_config import FrontierConfig
+from navmem.data.pipelines.moveto import MoveToConfig, sample_moveto
 from navmem.errors import NavmemError
 from navmem.eval.preflight import check_episodes_playable
 from navmem.eval.rollout import run_episode

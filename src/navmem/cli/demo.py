@@ -88,7 +88,7 @@ def make_episodes(args: argparse.Namespace) -> list[Any]:
     """Single-step episodes in every house plus chains in the first few, with unique ids."""
     from dataclasses import replace
 
-    from navmem.data.moveto import sample_moveto_episodes
+    from navmem.data.pipelines.moveto import sample_moveto_episodes
 
     seeds = unseen_house_seeds(args.houses)
     episodes = list(sample_moveto_episodes(seeds, args.per_house, 1, args.seed, size=args.size))

@@ -215,7 +215,7 @@ def _run_search_task(args: argparse.Namespace) -> int:
 
 def _run_moveto(args: argparse.Namespace) -> int:
     """Sample, write frames then the episodes file, print a per-house summary."""
-    from navmem.data.moveto import (
+    from navmem.data.pipelines.moveto import (
         MAX_PER_HOUSE,
         MAX_SEGMENTS,
         MoveToConfig,

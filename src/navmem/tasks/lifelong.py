@@ -1,6 +1,6 @@
 """The embedded lifelong benchmark (GOAT-Bench's shape): several goals in a row in one house, no reset.
 
-Not the lifelong *training data* (`data/lifelong.py`, GOAT-1M's memories); this builds evaluation
+Not the lifelong *training data* (`data/pipelines/lifelong.py`, GOAT-1M's memories); this builds evaluation
 episodes. One episode is `min_subtasks`..`max_subtasks` sub-tasks, each one of GOAT's goal kinds,
 cycled from a random offset (`tasks/goals.py`): an object category (every instance counts), a
 language description (one instance, described by the scene graph's checked facts) or an image goal

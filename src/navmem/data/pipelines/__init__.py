@@ -56,13 +56,14 @@ def _vlmb() -> PipelineSpec:
 
 
 def _frontier() -> PipelineSpec:
-    from navmem.data.frontier import FrontierConfig, generate_shard
+    from navmem.data.pipelines.frontier import generate_shard
+    from navmem.data.pipelines.frontier_config import FrontierConfig
 
     return PipelineSpec("frontier", generate_shard, FrontierConfig, "navmem.data.frontier.FrontierConfig")
 
 
 def _lifelong() -> PipelineSpec:
-    from navmem.data.lifelong import LifelongConfig, generate_shard
+    from navmem.data.pipelines.lifelong import LifelongConfig, generate_shard
 
     return PipelineSpec("lifelong", generate_shard, LifelongConfig, "navmem.data.lifelong.LifelongConfig")
 

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from navmem.data.chat import ChatSettings
-from navmem.data.moveto import FOLLOWER_STEP_CAP
+from navmem.data.pipelines.moveto import FOLLOWER_STEP_CAP
 from navmem.data.pipelines import vlmb
 from navmem.data.pipelines.imitation import (
     PolicyAct,

@@ -31,7 +31,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from navmem.data.moveto import FOLLOWER_STEP_CAP
+from navmem.data.pipelines.moveto import FOLLOWER_STEP_CAP
 from navmem.episode import Episode
 from navmem.errors import NavmemError
 from navmem.sim.base import Action, AgentState, Observation

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from navmem.data.chat import ChatClient, ChatSettings
-from navmem.data.moveto import FOLLOWER_STEP_CAP, MoveToConfig, sample_house
+from navmem.data.pipelines.moveto import FOLLOWER_STEP_CAP, MoveToConfig, sample_house
 from navmem.data.pipelines.compose import compose_episode
 from navmem.data.pipelines.enrich import ChatEnricher, Enricher, Enrichment, GroundTruthEnricher, Rejection, View
 from navmem.data.pipelines.validate import FILTERS, ValidationConfig, ValidationSummary, Validator

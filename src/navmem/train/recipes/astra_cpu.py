@@ -10,9 +10,9 @@ Data (`data` section), generated on the train houses of ``data.houses`` into RUN
 `navmem.data.generation` (resumable), or read from ``--data DIR`` (a directory holding ``frontier/``
 and/or ``lifelong/`` datasets, as RUN/data does, or one such dataset):
 
-- the frontier pipeline (OVON-style object search, `data/frontier.py`) and the lifelong pipeline
-  (GOAT-style memories, `data/lifelong.py`), mixed as AstraNav-Memory mixes them;
-- the decision sample as the released code builds it (`data.loader`): memory frames banked every
+- the frontier pipeline (OVON-style object search, `data/pipelines/frontier.py`) and the lifelong pipeline
+  (GOAT-style memories, `data/pipelines/lifelong.py`), mixed as AstraNav-Memory mixes them;
+- the decision sample as the released code builds it (`data.loaders.coordinate`): memory frames banked every
   ``bank_every`` steps (the current one always kept), at most ``memory`` of them, the pose text before
   each, and the decision's candidate frontiers listed with their coordinates (``max_frontiers``);
   the answer names a frontier or the target; with ``current_views=4`` the released code's four views
@@ -142,8 +142,8 @@ def episode_chunks(samples: MixedSamples, chunk: int) -> SampleChunks:
 
 def pipeline_configs(data: AstraDataConfig, policy: AstraTrainConfig) -> tuple[tuple[str, str, Any], ...]:
     """(pipeline, house range, its generation config) for the frontier and lifelong data of `data`."""
-    from navmem.data.frontier import FrontierConfig
-    from navmem.data.lifelong import LifelongConfig
+    from navmem.data.pipelines.frontier_config import FrontierConfig
+    from navmem.data.pipelines.lifelong import LifelongConfig
 
     height, width = policy.frame_size
     return (

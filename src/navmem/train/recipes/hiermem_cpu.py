@@ -106,7 +106,7 @@ def _drop_noisy(samples: Any) -> None:
 
 def eval_episodes(data: HierMemDataConfig, root: Path) -> Path:
     """The val_unseen move-to episodes of the closed-loop evaluation (as `navmem episodes` makes them)."""
-    from navmem.data.moveto import MoveToConfig, sample_moveto, write_moveto_dataset
+    from navmem.data.pipelines.moveto import MoveToConfig, sample_moveto, write_moveto_dataset
     from navmem.scene.splits import houses_of_split, parse_house_range
 
     path = root / "episodes.json.gz"

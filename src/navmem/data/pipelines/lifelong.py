@@ -38,16 +38,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from navmem.data.frontier import (
-    Explorer,
-    FrontierConfig,
-    SubgoalDecision,
-    check_exploration_settings,
-    explore_episode,
-    sample_row,
-    start_shard,
-    step_rows,
-)
+from navmem.data.pipelines.explorer import Explorer, SubgoalDecision
+from navmem.data.pipelines.frontier import explore_episode, sample_row, start_shard, step_rows
+from navmem.data.pipelines.frontier_config import FrontierConfig, check_exploration_settings
 from navmem.data.store.shard import Shard
 from navmem.errors import NavmemError
 from navmem.scene.splits import split_of
