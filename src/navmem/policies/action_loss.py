@@ -1,7 +1,7 @@
 """The imitation loss: cross-entropy over actions with VLN-CE's inflection-weighting normalisation.
 
 It lives with the policies because a policy computes its own loss; the weights it normalises are
-written by the imitation pipeline (`navmem.data.imitation.inflection_weights`).
+written by the imitation pipeline (`navmem.data.pipelines.imitation.inflection_weights`).
 """
 
 from __future__ import annotations
