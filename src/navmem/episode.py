@@ -23,7 +23,7 @@ from navmem.jsonfile import read_json
 
 Vec3 = tuple[float, float, float]
 
-MOVE_TO_RADIUS = 3.0  # success radius of move-to goals (seed 001, A.1; VLN-CE)
+MOVE_TO_RADIUS = 3.0  # success radius of move-to goals (Move-to-Anything, A.1; VLN-CE)
 MAX_COORDINATE = 1e5  # metres from the scene origin: any real building, far below float trouble
 MAX_DISTANCE = 1e6  # metres of path
 MAX_RADIUS = 1e3  # a success radius wider than a kilometre is a typo

@@ -1,4 +1,4 @@
-"""Stage 3 composition: the seed's "a, then b" form, the inverse split, eval-only marking, errors."""
+"""Stage 3 composition: Move-to-Anything's "a, then b" form, the inverse split, eval-only marking, errors."""
 
 from __future__ import annotations
 

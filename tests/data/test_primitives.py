@@ -1,4 +1,4 @@
-"""Primitive analysis (seed 001, App. B.1, Tab. 7): clause splitting, the rule classifier on hand-labelled
+"""Primitive analysis (Move-to-Anything, App. B.1, Tab. 7): clause splitting, the rule classifier on hand-labelled
 clauses, the chat classifier against a scripted server, and `navmem primitives` on the fixture."""
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from navmem.errors import NavmemError
 M, S, D, R = Primitive.MOVE, Primitive.SITUATION, Primitive.CHANGE_DIRECTION, Primitive.CHANGE_REGION
 FIXTURE = Path(__file__).parent / "fixtures" / "r2r_tiny.json.gz"
 
-# Hand-labelled by the seed's definitions (App. B.1), written for this test; not derived from the rules.
+# Hand-labelled by Move-to-Anything's definitions (App. B.1), written for this test; not derived from the rules.
 LABELLED_CLAUSES: list[tuple[str, Primitive]] = [
     # move: displacement within a region
     ("walk straight ahead", M),
@@ -52,7 +52,7 @@ LABELLED_CLAUSES: list[tuple[str, Primitive]] = [
     ("stand next to the fireplace", S),
     ("the kitchen is to your right", S),
     ("this is your destination", S),
-    ("wait in the doorway of the dining room", S),  # the seed's own example
+    ("wait in the doorway of the dining room", S),  # Move-to-Anything's own example
     # change direction
     ("turn left", D),
     ("make a sharp right", D),
@@ -67,7 +67,7 @@ LABELLED_CLAUSES: list[tuple[str, Primitive]] = [
     ("take the second right", D),
     ("hang a sharp left at the sofa", D),
     # change region: rooms and floors
-    ("walk towards the bathroom", R),  # the seed's own example
+    ("walk towards the bathroom", R),  # Move-to-Anything's own example
     ("enter the bedroom", R),
     ("exit the kitchen", R),
     ("go up the stairs", R),

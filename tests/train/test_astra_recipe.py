@@ -175,7 +175,7 @@ def test_astra_3b_is_the_seeds_setting_and_estimates_its_hardware():
     assert r["trained_parameters"] == parts["compressor"] + parts["language_model"] + parts["lm_head"]
     assert r["frozen_parameters"] == parts["backbone"] + parts["qwen_vision"]
     assert 3.8e9 < r["parameters"] < 4.0e9 and 80e6 < parts["backbone"] < 90e6
-    assert r["tokens_per_frame"] == 30  # the seed's ~30 tokens a 720 x 640 frame at 16x
+    assert r["tokens_per_frame"] == 30  # AstraNav-Memory's ~30 tokens a 720 x 640 frame at 16x
     assert "GPUs" in describe(recipe)
 
 

@@ -19,7 +19,7 @@ from navmem.sim.occupancy import MapConfig
 class AnswerMode(str, Enum):
     """How a decision's answer is read from the model."""
 
-    FREE = "free"  # greedy generation, parsed (the seed's)
+    FREE = "free"  # greedy generation, parsed (AstraNav-Memory's)
     CHOICE = "choice"  # greedy for the kind; a frontier answer is the listed candidate the model scores highest
 
 
@@ -36,7 +36,7 @@ class VLMAgentConfig:
     """Tunables of the compressed-memory agent."""
 
     decide_every: int = 8  # K: steps between decisions while a sub-goal is being followed
-    max_frames: int | None = 500  # memory cap (the seed's longest memory)
+    max_frames: int | None = 500  # memory cap (AstraNav-Memory's longest memory)
     evict_chunk: int | None = None  # frames dropped at once when the cap is hit (default max_frames // 4)
     max_new_tokens: int = 32  # answer length cap ("The next frontier is at <coordinate>-12.25, 3.50</coordinate>.")
     reach_radius: float = 0.5  # a sub-goal point counts as reached this close (m)
@@ -46,7 +46,7 @@ class VLMAgentConfig:
     heading_tolerance_deg: float = 9.0  # map planner: move forward within this angle of the waypoint
     planner: Planner = Planner.AUTO
     answer_mode: AnswerMode = AnswerMode.FREE
-    instruction_in_prefix: bool = True  # the seed's layout; False puts it in the question suffix
+    instruction_in_prefix: bool = True  # AstraNav-Memory's layout; False puts it in the question suffix
     # the decision sample's settings, as the checkpoint was trained (`data.loaders.coordinate` module doc):
     bank_every: int = 1  # memory keeps every k-th step's frame (and each decision's current one)
     max_frontiers: int = 0  # candidate frontiers of the agent's own map listed in the question (0: none)
@@ -55,7 +55,7 @@ class VLMAgentConfig:
     clear_memory_per_subgoal: bool = False  # the ablation "memory cleared at every sub-task" (lifelong)
     # a target answer stands only when the model gives the target kind at least this probability against
     # the frontier kind (teacher-forced, `kind_prefix_ids`); below it the decision is a frontier one.
-    # 0: off, the greedy kind stands (the seed's reading). Pick it on held-out samples
+    # 0: off, the greedy kind stands (AstraNav-Memory's reading). Pick it on held-out samples
     # (`navmem calibrate target`), never on the evaluation episodes.
     target_threshold: float = 0.0
     map: MapConfig = field(default_factory=MapConfig)

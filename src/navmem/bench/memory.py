@@ -1,6 +1,6 @@
 """memory efficiency: context tokens, prefill, streaming decision vs full recompute, peak memory per (frames, rate).
 
-The shape of the seed's Tab. 3 / Tab. 4 (AstraNav-Memory): memories of 50, 100, 200 and 500 frames
+The shape of AstraNav-Memory's Tab. 3 / Tab. 4: memories of 50, 100, 200 and 500 frames
 of 720×640 at compression rates 1×, 4×, 16×, 64×. For every cell it reports
 
 - `tokens_per_frame` (the navigator's own count: 598 / 120 / 30 / 9 at 720×640) and `context_tokens`
@@ -23,7 +23,7 @@ When the grid holds 50, 200 and 500 frames at 16x these are timed interleaved in
 (`paired_ratios`: per-round ratios, their median quoted), not read off cells measured minutes apart.
 
 A cell whose memory plus question and answer exceeds `--max-context-tokens` (or, when measured,
-`--max-mem-mb`) is marked `fits: false` with `why` (the seed's "-"). To keep the CPU run short the
+`--max-mem-mb`) is marked `fits: false` with `why` (AstraNav-Memory's "-"). To keep the CPU run short the
 visual tokens are computed for `--distinct-frames` real random frames per rate and those segments
 are cycled to fill the memory (attention cost does not depend on what the tokens hold); every
 line says so in `visual_tokens`. The model is a small random Qwen2.5-VL (hidden 256, 4 layers, the
@@ -89,8 +89,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of `navmem bench memory`."""
     parser.add_argument("--frames", type=int, nargs="+", default=None, help=f"memory lengths (default {FRAMES})")
     parser.add_argument("--rates", type=int, nargs="+", default=None, help=f"compression rates (default {RATES})")
-    parser.add_argument("--height", type=int, default=720, help="frame height (seed: 720)")
-    parser.add_argument("--width", type=int, default=640, help="frame width (seed: 640)")
+    parser.add_argument("--height", type=int, default=720, help="frame height (AstraNav-Memory: 720)")
+    parser.add_argument("--width", type=int, default=640, help="frame width (AstraNav-Memory: 640)")
     parser.add_argument("--hidden", type=int, default=256, help="language-model hidden size")
     parser.add_argument("--layers", type=int, default=4, help="language-model layers")
     parser.add_argument("--kv-heads", type=int, default=None, help="key/value heads (default: heads / 8, as 3B)")

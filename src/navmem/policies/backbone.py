@@ -1,9 +1,9 @@
 """The vision backbone: frames in, a patch-feature grid out. Model-agnostic: any policy may use it.
 
 The compression tokenizer (`navmem.policies.compression`) works on a dense grid of patch features.
-`VisionBackbone` wraps any Hugging Face ViT that has a patch grid — DINOv3 (the seed's choice),
+`VisionBackbone` wraps any Hugging Face ViT that has a patch grid — DINOv3 (AstraNav-Memory's choice),
 DINOv2 (with or without registers), SigLIP's vision tower — and returns `(N, C, H/p, W/p)` with the
-CLS and register tokens removed. It is frozen by default (gradients off): the seed freezes the
+CLS and register tokens removed. It is frozen by default (gradients off): AstraNav-Memory freezes the
 backbone so that its semantics stay stable and training stays cheap; `unfreeze()` lets a random
 one learn. Either way it stays in eval mode, and `train()` on a parent module must not flip it
 back (BatchNorm-free ViTs do not care, dropout would).
@@ -94,7 +94,7 @@ class VisionBackbone(nn.Module):
         self.freeze()
 
     def freeze(self) -> None:
-        """No weight trains and `forward` builds no graph (the default: the seed keeps its backbone frozen)."""
+        """No weight trains and `forward` builds no graph (the default: AstraNav-Memory keeps its backbone frozen)."""
         self.trainable = False
         for p in self.model.parameters():
             p.requires_grad_(False)
@@ -102,7 +102,7 @@ class VisionBackbone(nn.Module):
 
     def unfreeze(self) -> None:
         """Let the weights train (gradients flow through `forward`); for random backbones only, where a
-        frozen one would be noise: a pretrained backbone stays frozen, as the seed keeps DINOv3."""
+        frozen one would be noise: a pretrained backbone stays frozen, as AstraNav-Memory keeps DINOv3."""
         self.trainable = True
         for p in self.model.parameters():
             p.requires_grad_(True)

@@ -4,7 +4,7 @@ Model-agnostic: it knows a backbone's patch grid and the width and merger window
 that reads its output, nothing about a particular VLM (`navmem.policies.astra.vision` feeds it into
 Qwen2.5-VL).
 
-Following the seed (AstraNav-Memory, "ViT-native visual compression tokenizer"): a frozen ViT gives a
+Following AstraNav-Memory ("ViT-native visual compression tokenizer"): a frozen ViT gives a
 patch grid (C, H0, W0); N compression blocks, each PixelUnshuffle(2) → Conv3×3 (stride 1) → BatchNorm
 → SiLU, halve both sides (spatial rate r = 4^N); a final Conv3×3 maps the channels to the width of the
 vision tower's blocks (1280 for Qwen2.5-VL-3B). Rearranging (PixelUnshuffle) instead of pooling keeps

@@ -1,4 +1,4 @@
-"""The embedded object-goal benchmark (HM3D-OVON's shape, seed 000's evaluation task).
+"""The embedded object-goal benchmark (HM3D-OVON's shape, AstraNav-Memory's evaluation task).
 
 An episode asks for a category by name, in an open vocabulary: the instruction is "find a <name>"
 with the category's own name or, with probability `synonym_share`, one of its synonyms

@@ -67,7 +67,7 @@ def test_groups_cover_the_past_in_order_evenly(n: int, slots: int) -> None:
 
 def test_history_layout_counts() -> None:
     s = tokens_per_frame(32, 8)  # 4x4 patches → 2x2 after pooling
-    assert s == 4 and tokens_per_frame(384, 14) == 196  # the seed's 196 tokens a frame at 384²
+    assert s == 4 and tokens_per_frame(384, 14) == 196  # Move-to-Anything's 196 tokens a frame at 384²
     lay = history_layout(10, window=3, slots=4, tokens_per_frame=s, slot_tokens=1)
     assert (lay.short_frames, lay.older_frames, len(lay.groups)) == (4, 6, 4)
     assert lay.short_tokens == 4 * s + 1 and lay.long_tokens == 4

@@ -141,7 +141,7 @@ class ImitationDataset(Dataset):
             if splits is not None and split_of.get(cols["episode_id"][i]) not in splits:
                 continue
             extra = _extra(cols["extra_json"][i], cols["sample_id"][i])
-            if extra.get("eval_only"):  # compositions are evaluation-only (seed 001, Stage 3)
+            if extra.get("eval_only"):  # compositions are evaluation-only (Move-to-Anything, Stage 3)
                 continue
             if sources is not None and extra.get("instruction_source") not in sources:
                 continue

@@ -152,7 +152,7 @@ class SampleTable:
                 continue
             if splits is not None and split_of.get(cols["episode_id"][i]) not in splits:
                 continue
-            # Composed multi-step episodes are evaluation-only (seed 001, Stage 3): never train on them.
+            # Composed multi-step episodes are evaluation-only (Move-to-Anything, Stage 3): never train on them.
             if not include_eval_only and is_eval_only(cols["extra_json"][i]):
                 continue
             if keep(cols, i):

@@ -1,7 +1,7 @@
 """The `bc` pipeline: behaviour-cloning data from the shortest-path follower, and DAgger rounds, as shards.
 
 **Episodes.** Move-to episodes only, one goal each: Stage-1 R-Nav ("move to the X") and the
-Stage-2 enriched, cross-validated VLMB sentence of the same episode (seed 001 trains on both:
+Stage-2 enriched, cross-validated VLMB sentence of the same episode (Move-to-Anything trains on both:
 "each sample contains a R-Nav instruction and a VLMB instruction"). Composed multi-step episodes
 are evaluation-only and refused (`check_trainable`).
 

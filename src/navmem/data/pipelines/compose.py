@@ -1,13 +1,13 @@
-"""VLMB Stage 3, composition (seed 001, Sec. 3.2-3.3): multi-step instructions from chained segments.
+"""VLMB Stage 3, composition (Move-to-Anything, Sec. 3.2-3.3): multi-step instructions from chained segments.
 
 Stage 1 chains N move-to segments without a reset (segment k+1 starts where the follower stopped
 for segment k); Stage 2 enriches each segment from its own first frame. Composition joins the
-segment sentences into one executable multi-step instruction in the seed's form,
+segment sentences into one executable multi-step instruction in Move-to-Anything's form,
 
     "move to the couch, then move to the tan couch"
 
 and writes each segment's sentence into its goal, so a multi-step evaluation can hand the agent
-one sub-instruction at a time or the whole chain. The seed keeps compositions for evaluation only
+one sub-instruction at a time or the whole chain. Move-to-Anything keeps compositions for evaluation only
 ("multi-step instruction compositions are exclusively included in the evaluation set"), so a
 composed episode is marked `info["eval_only"] = True` unless the caller says otherwise.
 `split_composed` inverts `compose_instruction`.

@@ -1,11 +1,11 @@
-"""VLMB Stage 2, enrichment (seed 001, Sec. 3.2 and Appendix A.2): one executable, richer sentence per segment.
+"""VLMB Stage 2, enrichment (Move-to-Anything, Sec. 3.2 and Appendix A.2): one executable, richer sentence per segment.
 
 A segment's *view* is its first frame: RGB, the semantic observation and the pose. An `Enricher`
 turns "move to the sofa" plus the view into one sentence that keeps the target and adds only what
 the view shows, or rejects the segment with a named reason. Two implementations:
 
-- `GroundTruthEnricher` reads the house's scene graph and writes the sentence from templates in the
-  seed's two styles (semantic attributes, spatial relations to salient visible anchors, or both,
+- `GroundTruthEnricher` reads the house's scene graph and writes the sentence from templates in
+  Move-to-Anything's two styles (semantic attributes, spatial relations to salient visible anchors, or both,
   or the base instruction unchanged). It returns, beside the sentence, the structured `Claim`s it
   made, so validation and tests can check each one. What counts as visible and true:
   * *visible*: an object is in view when the semantic frame has at least `min_anchor_pixels` of it;
@@ -28,10 +28,10 @@ the view shows, or rejects the segment with a named reason. Two implementations:
   * *through_doorway*: the target is in another room than the agent, a doorway joins the two rooms,
     its header is in view, and the target's pixel centroid lies within the header's columns;
   * *in_room*: the target's room kind ("in the kitchen").
-- `ChatEnricher` sends the seed's system and user prompts (verbatim from A.2) with the first frame to
+- `ChatEnricher` sends Move-to-Anything's system and user prompts (verbatim from A.2) with the first frame to
   any OpenAI-compatible endpoint (`navmem.data.chat`) and checks the reply with `rule_violation`.
 
-`rule_violation` holds the seed's hard rules: one sentence, the same target (the first object
+`rule_violation` holds Move-to-Anything's hard rules: one sentence, the same target (the first object
 category the sentence names is the target's), no uncertainty words, not "I can't move to there".
 """
 
@@ -64,7 +64,7 @@ UNCERTAINTY_WORDS: tuple[str, ...] = (
     "seem", "seemingly", "appears", "appear", "apparently", "likely", "might", "may", "could", "somewhat",
     "presumably", "guess", "unclear", "uncertain", "i think", "not sure", "sort of", "kind of",
 )
-CANT_MOVE = "i cant move to there"  # the seed's refusal, normalised (A.2 writes it with and without the apostrophe)
+CANT_MOVE = "i cant move to there"  # Move-to-Anything's refusal, normalised (A.2 writes it with and without the apostrophe)
 MATERIAL_WORDS: dict[str, str] = {m: ("wooden" if m == "wood" else m) for m in MATERIALS}
 SIZE_WORDS = ("large", "small")
 RELATION_PHRASES: dict[str, str] = {
@@ -75,7 +75,7 @@ RELATION_PHRASES: dict[str, str] = {
 ATTRIBUTE_KINDS = ("size", "colour", "material")
 STYLES = ("base", "attribute", "spatial", "combined")
 
-# The seed's prompts (Appendix A.2), word for word; {base} is the Stage-1 instruction.
+# Move-to-Anything's prompts (Appendix A.2), word for word; {base} is the Stage-1 instruction.
 SYSTEM_PROMPT = (
     "You are a precise instruction rewriter for a mobile robot. You receive: (1) a base movement instruction "
     "string, (2) an image. Output exactly ONE short, executable movement command that keeps the same target "
@@ -180,7 +180,7 @@ def category_mentions(sentence: str) -> list[tuple[int, str]]:
 
 
 def rule_violation(text: str, target_category: str) -> str | None:
-    """The seed's hard rule a reply breaks ("empty", "cannot move there", ...), or None if it keeps them all."""
+    """Move-to-Anything's hard rule a reply breaks ("empty", "cannot move there", ...), or None if it keeps them all."""
     s = normalise_sentence(text)
     if not s:
         return "empty"
@@ -318,7 +318,7 @@ class GroundTruthEnricher:
 
 
 class ChatEnricher:
-    """The seed's MLLM rewriter over any OpenAI-compatible endpoint, its replies checked by `rule_violation`."""
+    """Move-to-Anything's MLLM rewriter over any OpenAI-compatible endpoint, its replies checked by `rule_violation`."""
 
     def __init__(self, settings: ChatSettings, client: ChatClient | None = None) -> None:
         """Use `client` if given (tests inject one), else build one from `settings`."""
@@ -326,7 +326,7 @@ class ChatEnricher:
 
     @staticmethod
     def messages(view: View) -> list[dict]:
-        """The request: the seed's system prompt, then the user prompt with the first frame attached."""
+        """The request: Move-to-Anything's system prompt, then the user prompt with the first frame attached."""
         return [system_message(SYSTEM_PROMPT), user_message(USER_PROMPT.format(base=view.base_instruction), [view.rgb])]
 
     def enrich(self, view: View, rng: np.random.Generator) -> Enrichment | Rejection:

@@ -1,9 +1,9 @@
-"""Tab. 7 over a corpus (seed 001, Appendix B.1): clauses per navigation primitive, by the rules or a chat model.
+"""Tab. 7 over a corpus (Move-to-Anything, Appendix B.1): clauses per navigation primitive, by the rules or a chat model.
 
 `analyse_instructions` splits every instruction into clauses (`navmem.data.pipelines.primitives.split_clauses`)
 and counts each clause's primitive, as the rule-based classifier (`rule_classifier`) or a chat model
 (`ChatPrimitiveClassifier`, any injected `complete(messages) -> str`) labels it; `format_table` prints
-the counts beside the seed's.
+the counts beside Move-to-Anything's.
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ def analyse_instructions(texts: Iterable[str], classifier: ClauseClassifier = ru
 
 
 def format_table(stats: PrimitiveStats, source: str = "", classifier_name: str = "rules") -> str:
-    """The Tab. 7 table as aligned text, with the seed's shares beside ours for comparison."""
+    """The Tab. 7 table as aligned text, with Move-to-Anything's shares beside ours for comparison."""
     total = stats.total_clauses
     seed_total = sum(SEED_TABLE7.values())
     head = f"{'primitive':<18}{'clauses':>10}{'share':>8}{'instructions':>14}{'share':>8}{'seed Tab.7':>12}"

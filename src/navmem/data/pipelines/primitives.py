@@ -1,15 +1,15 @@
-"""Navigation primitives of R2R/RxR instructions (seed 001, Appendix B.1, Tab. 7): clauses and classes.
+"""Navigation primitives of R2R/RxR instructions (Move-to-Anything, Appendix B.1, Tab. 7): clauses and classes.
 
-The seed splits VLN-CE instructions into clauses and maps each to one of four primitives:
+Move-to-Anything splits VLN-CE instructions into clauses and maps each to one of four primitives:
 
 * **move** — direct displacement without turning or crossing a region boundary ("walk past the sofa");
 * **situation** — a pure contextual description without an explicit action request ("you will see a
-  table on your left"), and holding still ("wait in the doorway of the dining room", the seed's example);
+  table on your left"), and holding still ("wait in the doorway of the dining room", Move-to-Anything's example);
 * **change direction** — an orientation change without necessary displacement ("turn left");
 * **change region** — crossing a spatial boundary or switching areas: entering or leaving rooms or floors
-  ("walk towards the bathroom", the seed's example; "go up the stairs"; "exit the bedroom").
+  ("walk towards the bathroom", Move-to-Anything's example; "go up the stairs"; "exit the bedroom").
 
-The seed used GPT-4o plus manual checks. Here a documented rule-based classifier does the same without a
+Move-to-Anything used GPT-4o plus manual checks. Here a documented rule-based classifier does the same without a
 model, and `ChatPrimitiveClassifier` asks any chat model (an injected `complete(messages) -> str`); both
 count a corpus in `navmem.data.pipelines.primitive_stats`.
 
@@ -53,7 +53,7 @@ from enum import Enum
 
 
 class Primitive(str, Enum):
-    """The four navigation primitives of the seed's Tab. 7, in its row order."""
+    """The four navigation primitives of Move-to-Anything's Tab. 7, in its row order."""
 
     MOVE = "move"
     SITUATION = "situation"
@@ -62,7 +62,7 @@ class Primitive(str, Enum):
 
 
 PRIMITIVES: tuple[Primitive, ...] = tuple(Primitive)
-# The seed's Tab. 7 (R2R + RxR, GPT-4o + manual check): clause counts per primitive.
+# Move-to-Anything's Tab. 7 (R2R + RxR, GPT-4o + manual check): clause counts per primitive.
 SEED_TABLE7: dict[Primitive, int] = {
     Primitive.MOVE: 227_189,
     Primitive.SITUATION: 200_143,

@@ -1,6 +1,6 @@
-"""VLMB cross-validation (seed 001, Sec. 3.2-3.3): drop ambiguous or wrong episodes, each with a named reason.
+"""VLMB cross-validation (Move-to-Anything, Sec. 3.2-3.3): drop ambiguous or wrong episodes, each with a named reason.
 
-The seed collected 30K samples and kept 15K; its ablation (Tab. 5) shows the filtering is worth
+Move-to-Anything collected 30K samples and kept 15K; its ablation (Tab. 5) shows the filtering is worth
 several points of success rate. Each filter looks at one segment's view (`enrich.View`) and its
 enriched sentence and returns a reason, or None to keep it. In order:
 

@@ -1,4 +1,4 @@
-"""The seed's real-size parts as configurations: Qwen2.5-VL-3B and DINOv3-ViT-B/16, built with random weights.
+"""AstraNav-Memory's real-size parts as configurations: Qwen2.5-VL-3B and DINOv3-ViT-B/16, built with random weights.
 
 No weights can be downloaded here, so real-size work (the GPU benchmark, the `astra-3b` recipe's
 hardware estimate) builds the published architectures from these configurations (the numbers of
@@ -26,7 +26,7 @@ DINOV3_VITB16 = {
 
 
 def real_size_navigator(rate: int, device: Any = "cpu", dtype: Any = None, frame_size: tuple[int, int] | None = None) -> Any:
-    """A `QwenNavigator` of the seed's size (3.9B parameters) with random weights; device "meta" allocates nothing."""
+    """A `QwenNavigator` of AstraNav-Memory's size (3.9B parameters) with random weights; device "meta" allocates nothing."""
     import torch
     from transformers import DINOv3ViTConfig, Qwen2_5_VLConfig, Qwen2_5_VLForConditionalGeneration
 

@@ -2,7 +2,7 @@
 
 `navmem.data.loaders.coordinate.CoordinateDataset` yields samples that know nothing of a model: frames as float
 (N, 3, H, W) in [0, 1], the poses they were taken at, the instruction and the answer text.
-`AstraCollator` writes each sample as the seed's prompt in Qwen2.5-VL's chat layout
+`AstraCollator` writes each sample as AstraNav-Memory's prompt in Qwen2.5-VL's chat layout
 (`navmem.policies.astra.prompt`), with as many image placeholders per frame as the navigator spends,
 labels masked to the answer, then right-pads the batch (`input_ids` with the pad id, `labels` with
 -100, `attention_mask` 0) and concatenates every row's frames in row order, which is the order

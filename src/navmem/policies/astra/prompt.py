@@ -1,4 +1,4 @@
-"""Navigation prompts in Qwen2.5-VL's chat layout: the seed's sequence, tokenised segment by segment.
+"""Navigation prompts in Qwen2.5-VL's chat layout: AstraNav-Memory's sequence, tokenised segment by segment.
 
 Sequence (AstraNav-Memory, "Overall Architecture"), in Qwen2.5-VL's chat layout:
 
@@ -154,7 +154,7 @@ def build_navigation_prompt(
     question: str = DEFAULT_QUESTION,
     frontiers: Sequence[Sequence[float]] | None = None,
 ) -> NavPrompt:
-    """The seed's sequence for `len(poses)` frames; with `answer`, training labels mask all else."""
+    """AstraNav-Memory's sequence for `len(poses)` frames; with `answer`, training labels mask all else."""
     import torch
 
     ids = prompt_prefix_ids(tokenizer, instruction, system)

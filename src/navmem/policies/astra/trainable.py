@@ -3,11 +3,11 @@
 `TrainableAstra` builds the compressed-memory navigator from one flat dataclass config (every field
 settable with ``--set policy.KEY=VALUE``): the tiny random Qwen2.5-VL and DINOv3 of
 `navmem.policies.astra.tiny` (``base="tiny"``, the CPU recipe), or the stock parts named by ``vlm``
-and ``backbone`` (``base="stock"``, paths or hub ids: the seed's setting). Its loss is the language
+and ``backbone`` (``base="stock"``, paths or hub ids: AstraNav-Memory's setting). Its loss is the language
 model's cross-entropy on the answer tokens of `AstraCollator` batches (the prompt is masked out).
 What trains is the navigator's own rule (`QwenNavigator.configure_training`): the compressor always,
 the language model per ``lm_training``, Qwen's vision blocks with ``train_vision``, the backbone with
-``train_backbone`` (off: the seed's frozen pretrained DINOv3).
+``train_backbone`` (off: AstraNav-Memory's frozen pretrained DINOv3).
 
 A run's saved policy (`RUN/checkpoints/<step>/pretrained_model/`, `navmem.policies.pretrained`)
 holds the trainable weights, this config and the tokenizer; loading rebuilds the navigator from
@@ -43,7 +43,7 @@ class AstraTrainConfig:
     frame_width: int = 352
     lm_training: str = "full"  # "full", "lora" or "frozen"
     train_vision: bool = True  # Qwen's vision blocks and merger (random in the tiny base: they must learn)
-    # the backbone too: the seed's DINOv3 is pretrained and frozen; the tiny base's is random, and frozen
+    # the backbone too: AstraNav-Memory's DINOv3 is pretrained and frozen; the tiny base's is random, and frozen
     # it hands the compressor 32 random projections of each patch (hiermem-cpu trains its tower likewise)
     train_backbone: bool = False
     # the answer's kind word ("next" frontier / "target") weighs this many tokens in the loss: one

@@ -1,4 +1,4 @@
-"""Move-to-Anything's hierarchical-memory policy on stock LLaVA-OneVision (seed `001_…`, §4).
+"""Move-to-Anything's hierarchical-memory policy on stock LLaVA-OneVision (§4).
 
 configuration (HierMemConfig) · layout (which frame goes where) · processing (prompt, frames,
 collator) · modeling (HierMemPolicy: loss, parameter groups, trainable weights) · streaming

@@ -3,7 +3,7 @@
 The numbers are those of the `llava-hf/llava-onevision-qwen2-{0.5b,7b}-ov-hf` config files: SigLIP
 so400m-patch14-384 with its last layer removed (26 layers, 1152 wide, 729 patches a frame, so 196
 tokens after the 2×2 pooling), a two-layer GELU projector, and Qwen2-0.5B / Qwen2-7B. LLaVA-Video-7B,
-the seed's base, has the 7B's architecture. `parameter_counts` splits a model by part: the input to
+Move-to-Anything's base, has the 7B's architecture. `parameter_counts` splits a model by part: the input to
 the hiermem-7b recipe's GPU estimate. Building on the meta device allocates nothing.
 """
 

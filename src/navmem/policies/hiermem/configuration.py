@@ -1,18 +1,18 @@
 """The hierarchical-memory policy's own settings (the LLaVA-OneVision architecture is a separate config).
 
-Move-to-Anything (seed `001_…`, §4.1–4.2) keeps two memories next to the instruction:
+Move-to-Anything (§4.1–4.2) keeps two memories next to the instruction:
 
 * **short-term** (`<image>`): the current frame and the last `window` (W) frames, each through the
   vision tower, the projector and LLaVA-OneVision's stock 2×2 pooling (196 tokens a frame at 384²);
 * **long-term** (`<history>`): every older frame globally pooled into one per-frame feature (or a
   `slot_grid`² grid of them), grouped in order into at most `num_slots` groups, each slot an MLP of
-  its group's mean (`aggregator="mean_mlp"`), or the group's last frame as it is (`"none"`, the
-  seed's "N/A" ablation).
+  its group's mean (`aggregator="mean_mlp"`), or the group's last frame as it is (`"none"`,
+  Move-to-Anything's "N/A" ablation).
 
-**What M counts.** The seed's "M = 1568" (= 8 × 196, a short-term window's worth of tokens) does not
+**What M counts.** Move-to-Anything's "M = 1568" (= 8 × 196, a short-term window's worth of tokens) does not
 say whether M counts slots or tokens. `long_term_unit` picks the reading: `"slots"` — M slots of
 `slot_grid`² tokens each; `"tokens"` — M tokens in all, so M // `slot_grid`² slots. With global
-pooling (`slot_grid=1`, the seed's "globally pooled into a per-frame feature") a slot is one token and
+pooling (`slot_grid=1`, Move-to-Anything's "globally pooled into a per-frame feature") a slot is one token and
 the readings coincide; they differ for `slot_grid > 1`. **The default is `"slots"` with
 `slot_grid=1`**: the literal reading of "a fixed number of long-term memory slots (M)".
 
@@ -68,11 +68,11 @@ class HierMemConfig:
     long_term: int = 1568  # M, in `long_term_unit`s
     long_term_unit: str = "slots"  # "slots" | "tokens" (see module doc; the default reads M as slots)
     slot_grid: int = 1  # per-frame pooling grid side for long-term features: 1 = global pooling
-    aggregator: str = "mean_mlp"  # "mean_mlp" (the seed's) | "none" (the "N/A" ablation)
+    aggregator: str = "mean_mlp"  # "mean_mlp" (Move-to-Anything's) | "none" (the "N/A" ablation)
     temporal_embedding: bool = True
     segment_embedding: bool = True
     frame_size: int = 384  # square input side; must equal the vision tower's image_size
-    train_vision_tower: bool = False  # the seed freezes SigLIP; tiny random towers must be trained
+    train_vision_tower: bool = False  # Move-to-Anything freezes SigLIP; tiny random towers must be trained
     train_projector: bool = True
     train_language_model: bool = True
     action_words: tuple[str, ...] = ACTION_WORDS

@@ -1,6 +1,6 @@
 """Streaming inference: one frame in, four action logits out, without recomputing what did not change.
 
-The seed's "prefix caching and sliding-window updates" (§4.1), as `HierMemState`:
+Move-to-Anything's "prefix caching and sliding-window updates" (§4.1), as `HierMemState`:
 
 * **each frame through the vision tower once**: its pooled short-term features are kept while it is
   in the window (the last W + 1 frames), its long-term feature (slot_grid² vectors) for the rest of
@@ -12,7 +12,7 @@ The seed's "prefix caching and sliding-window updates" (§4.1), as `HierMemState
   memory tokens and the question.
 
 A full recompute of step t would encode all t frames and run the whole prompt; `stats` counts both,
-so the saving can be stated in numbers. Measured with the seed's layout (W=8, 196 tokens a frame at
+so the saving can be stated in numbers. Measured with Move-to-Anything's layout (W=8, 196 tokens a frame at
 384², M=1568 slots; a tiny random tower and LM, which changes no count) over a 100-step episode:
 1 frame through the tower per step against 50.5 on average (t at step t), and 1767 LM tokens per
 step against 1816 — the prefix is only ~50 tokens, because the window's 9 × 196 + 1 tokens must run

@@ -45,7 +45,7 @@ class HierMemTrainConfig:
     aggregator: str = "mean_mlp"
     temporal_embedding: bool = True
     segment_embedding: bool = True
-    train_vision_tower: bool = True  # a random tower must learn; the seed freezes SigLIP
+    train_vision_tower: bool = True  # a random tower must learn; Move-to-Anything freezes SigLIP
     train_projector: bool = True
     train_language_model: bool = True
     # the prompt's fixed words (a shorter prompt is a cheaper step for a model that learns them anyway)
