@@ -19,9 +19,9 @@ REAL_HOUSE_SEED = 9  # a small house: the simulator rebuilds it from the scene i
 def sample_real_episodes(n_single: int, n_chain: int, seed: int = 0) -> list[Episode]:
     """Start/goal pairs 3-8 m apart (geodesic) on the largest island of a small generated house."""
     generate = pytest.importorskip("navmem.scene.generate")
-    navgrid_mod = pytest.importorskip("navmem.sim.navgrid")
+    builders = pytest.importorskip("navmem.sim.grid_builders")
     house = generate.generate_house(REAL_HOUSE_SEED)  # as the simulator rebuilds it from the id
-    grid = navgrid_mod.NavGrid.from_house(house)
+    grid = builders.grid_from_house(house)
     rng = np.random.default_rng(seed)
     island = grid.largest_island
 

@@ -12,6 +12,7 @@ from navmem.errors import NavmemError
 from navmem.eval.runner import EvalConfig, evaluate
 from navmem.scene.generate import generate_house
 from navmem.sim.base import SimConfig
+from navmem.sim.grid_builders import grid_from_house
 from navmem.sim.navgrid import NavGrid
 
 from real_episodes import REAL_HOUSE_SEED, sample_real_episodes
@@ -53,7 +54,7 @@ def test_unreachable_goal_is_refused_before_writing(tmp_path):
 
 
 def test_goal_on_another_island_is_unreachable(tmp_path):
-    grid = NavGrid.from_house(generate_house(REAL_HOUSE_SEED))
+    grid = grid_from_house(generate_house(REAL_HOUSE_SEED))
     point = _other_island_point(grid)
     if point is None:
         pytest.skip("this house has a single navigable island")

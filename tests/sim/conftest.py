@@ -120,9 +120,9 @@ def house() -> House:
 @pytest.fixture(scope="session")
 def grid(house: House):
     """Its navigation grid at the default settings."""
-    from navmem.sim.navgrid import NavGrid
+    from navmem.sim.grid_builders import grid_from_house
 
-    return NavGrid.from_house(house)
+    return grid_from_house(house)
 
 
 @pytest.fixture(scope="session")

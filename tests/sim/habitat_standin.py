@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from navmem.sim.grid_builders import grid_from_occupancy
 from navmem.sim.navgrid import NavGrid
 
 CELL = 0.1
@@ -187,7 +188,7 @@ class Simulator:
     def reconfigure(self, cfg: Configuration) -> None:
         self.cfg = cfg
         mask = np.load(cfg.sim_cfg.scene_id)
-        self.pathfinder = PathFinder(NavGrid.from_occupancy(mask, CELL, agent_radius=cfg.agents[0].radius))
+        self.pathfinder = PathFinder(grid_from_occupancy(mask, CELL, agent_radius=cfg.agents[0].radius))
         self.agent = Agent()
         self.previous_step_collided = False
         self.closed = False

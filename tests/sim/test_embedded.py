@@ -12,6 +12,7 @@ from navmem.errors import NavmemError
 from navmem.scene.house import House
 from navmem.sim.base import Action, AgentState, SimConfig, heading_to_quaternion
 from navmem.sim.embedded import EmbeddedSimulator
+from navmem.sim.grid_builders import grid_from_house
 from navmem.sim.motion import MotionModel
 from navmem.sim.navgrid import NavGrid
 
@@ -138,7 +139,7 @@ def test_other_scene_is_generated(house: House, make_sim) -> None:
     generate = pytest.importorskip("navmem.scene.generate")
     sim = make_sim(house)
     other = generate.generate_house(11)
-    start = NavGrid.from_house(other).sample_navigable(np.random.default_rng(0))
+    start = grid_from_house(other).sample_navigable(np.random.default_rng(0))
     obs = sim.reset(Episode("g", other.scene_id, start, (0.0, 0.0, 0.0, 1.0), (Goal(start),), ""))
     assert sim.house.scene_id == other.scene_id and obs.state.position == start
 

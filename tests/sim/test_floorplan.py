@@ -10,7 +10,7 @@ import pytest
 
 from navmem.errors import NavmemError
 from navmem.sim.floorplan import FloorPlanSimulator
-from navmem.sim.navgrid import NavGrid
+from navmem.sim.grid_builders import grid_from_occupancy
 
 ASSETS = Path(__file__).resolve().parents[2] / ".." / "shared" / "ref" / "habitat-sim-test-assets"
 needs_assets = pytest.mark.skipif(not ASSETS.is_dir(), reason="shared/ref is absent")
@@ -54,7 +54,7 @@ def test_oracle_solves_100_geodesic_episodes_on_skokloster() -> None:
 def test_geodesic_on_a_small_map_matches_the_corridor_length() -> None:
     mask = np.zeros((5, 40), bool)
     mask[1:4, 1:39] = True  # a 3.8 m corridor of 0.1 m cells
-    sim = FloorPlanSimulator(NavGrid.from_occupancy(mask, 0.1), "corridor")
+    sim = FloorPlanSimulator(grid_from_occupancy(mask, 0.1), "corridor")
     assert sim.geodesic_distance((0.2, 0.0, 0.25), (3.7, 0.0, 0.25)) == pytest.approx(3.5, abs=0.05)
     assert sim.islands()[0].area_m2 == pytest.approx(3 * 38 * 0.01)
 
@@ -66,15 +66,15 @@ def test_geodesic_on_a_small_map_matches_the_corridor_length() -> None:
 ])
 def test_bad_maps_are_refused(bad: np.ndarray, message: str) -> None:
     with pytest.raises(NavmemError, match=message):
-        NavGrid.from_occupancy(bad, 0.1)
+        grid_from_occupancy(bad, 0.1)
     with pytest.raises(NavmemError, match="cell size"):
-        NavGrid.from_occupancy(np.ones((4, 4), bool), 0.0)
+        grid_from_occupancy(np.ones((4, 4), bool), 0.0)
 
 
 def test_an_episode_of_another_scene_is_refused() -> None:
     from navmem.episode import Episode, Goal
 
-    sim = FloorPlanSimulator(NavGrid.from_occupancy(np.ones((20, 20), bool), 0.1), "room")
+    sim = FloorPlanSimulator(grid_from_occupancy(np.ones((20, 20), bool), 0.1), "room")
     episode = Episode("e", "house_00001", (1.0, 0.0, 1.0), (0.0, 0.0, 0.0, 1.0), (Goal((1.5, 0.0, 1.5)),), "go")
     with pytest.raises(NavmemError, match="house_00001"):
         sim.reset(episode)

@@ -12,7 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from grid_sim import FLOOR_Y, GridSim, grid_sim_factory
+from grid_scenes import FLOOR_Y
+from grid_sim import GridSim, grid_sim_factory
 from navmem.agents.baselines import OracleAgent
 from navmem.agents.frontier import FrontierAgent
 from navmem.data.pipelines.frontier import generate_shard

@@ -10,6 +10,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from navmem.errors import NavmemError
+from navmem.sim.grid_builders import grid_from_house
 from navmem.sim.navgrid import NavGrid
 
 TABLE = ((2.5, 2.0), (0.5, 0.3))  # centre (x, z), half extents (x, z): axis-aligned
@@ -148,7 +149,7 @@ def test_geodesic_agrees_with_independent_dijkstra(grid: NavGrid) -> None:
 def test_geodesic_agrees_with_independent_dijkstra_in_a_generated_house() -> None:
     from navmem.scene.generate import generate_house
 
-    _check_against_dijkstra(NavGrid.from_house(generate_house(4)))
+    _check_against_dijkstra(grid_from_house(generate_house(4)))
 
 
 def _check_against_dijkstra(grid: NavGrid) -> None:

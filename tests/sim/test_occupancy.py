@@ -9,16 +9,9 @@ import numpy as np
 import pytest
 
 from navmem.sim.base import AgentState, SimConfig
-from navmem.sim.occupancy import (
-    FREE,
-    OCCUPIED,
-    UNKNOWN,
-    MapConfig,
-    OccupancyMap,
-    backproject,
-    cost_to_targets,
-    frontier_mask,
-)
+from navmem.sim.camera import backproject
+from navmem.sim.map_planning import cost_to_targets
+from navmem.sim.occupancy import FREE, OCCUPIED, UNKNOWN, MapConfig, OccupancyMap, frontier_mask
 
 WALL_Z = -2.05  # a wall plane in front of the agent, at a cell centre so rounding cannot flip a cell
 

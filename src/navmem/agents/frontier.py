@@ -27,7 +27,9 @@ from navmem.agents.baselines import current_goal_index, episode_rng
 from navmem.errors import NavmemError
 from navmem.scene.house import STRUCTURAL_CATEGORIES
 from navmem.sim.base import Action, AgentState, Observation, Simulator
-from navmem.sim.occupancy import CostField, MapConfig, OccupancyMap, Plan, backproject
+from navmem.sim.camera import backproject
+from navmem.sim.map_planning import CostField, Plan
+from navmem.sim.occupancy import MapConfig, OccupancyMap
 
 
 def category_of_instruction(instruction: str) -> str:

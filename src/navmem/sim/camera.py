@@ -1,4 +1,4 @@
-"""The camera, shading and scene geometry that both renderers share (and nothing else imports them).
+"""The camera, shading and scene geometry that both renderers share, and the camera's inverse.
 
 The camera is a pinhole at (x, y + camera_height, z) of the agent's base, yawed by the heading (looking
 along -z at heading 0, forward = (-sin h, 0, -cos h)), with no pitch. The horizontal field of view is
@@ -7,6 +7,9 @@ column i) samples the ray through its centre (i + 0.5, j + 0.5), row 0 at the to
 
 Shading is Lambertian under one fixed directional light, identical in both renderers:
 colour x (AMBIENT + DIFFUSE * max(0, n . LIGHT_DIR)), with n the outward normal of the face hit.
+
+The inverse, `backproject`, lifts depth pixels back to world points through the same pinhole (square
+pixels, centres at i + 0.5, z-depth along the optical axis): the agents' occupancy maps are built with it.
 """
 
 from __future__ import annotations
@@ -178,3 +181,31 @@ def egl_context(cam: Camera):  # noqa: ANN201 - a moderngl.Context
             f"cannot create an EGL OpenGL context ({exc}); install libegl1 libegl-mesa0 libgl1-mesa-dri"
         ) from exc
 
+
+def camera_focal(config: SimConfig) -> float:
+    """Focal length in pixels (square pixels: the vertical FOV follows from the aspect ratio)."""
+    return (config.width / 2.0) / math.tan(math.radians(config.hfov_deg) / 2.0)
+
+
+def backproject(depth: np.ndarray, state: AgentState, config: SimConfig, stride: int = 1) -> np.ndarray:
+    """World points (N, 3) of the depth pixels (every `stride`-th row and column), row-major order.
+
+    Heights are world y: the agent's floor (its base y) plus the camera height plus the ray's rise,
+    so the map works on any floor, not only one at y = 0.
+    """
+    h, w = depth.shape
+    f = camera_focal(config)
+    rows = np.arange(0, h, stride)
+    cols = np.arange(0, w, stride)
+    d = depth[np.ix_(rows, cols)].astype(np.float64)
+    xn = (cols + 0.5 - w / 2.0) / f  # right, per unit depth
+    yn = -(rows + 0.5 - h / 2.0) / f  # up, per unit depth
+    fwd = np.array([-math.sin(state.heading), 0.0, -math.cos(state.heading)])
+    right = np.array([math.cos(state.heading), 0.0, -math.sin(state.heading)])
+    px, py, pz = state.position
+    cam = np.array([px, py + config.camera_height, pz])
+    lateral = d * xn[None, :]
+    up = d * yn[:, None]
+    pts = cam + d[..., None] * fwd + lateral[..., None] * right
+    pts[..., 1] = py + config.camera_height + up
+    return pts.reshape(-1, 3)

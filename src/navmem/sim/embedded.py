@@ -30,6 +30,7 @@ from navmem.sim.base import (
     wrap_heading,
 )
 from navmem.sim.follower import ShortestPathFollower
+from navmem.sim.grid_builders import grid_from_house
 from navmem.sim.grid_navigable import GridNavigable
 from navmem.sim.motion import MotionModel
 from navmem.sim.navgrid import NavGrid
@@ -78,7 +79,7 @@ class EmbeddedSimulator(GridNavigable):
             self._renderer.close()
             self._renderer = None
         self._house = house
-        self._navgrid = NavGrid.from_house(
+        self._navgrid = grid_from_house(
             house, cell=self.config.grid_cell, agent_radius=self.config.agent_radius, agent_height=AGENT_HEIGHT
         )
         self._motion = MotionModel(self._navgrid, self.config.forward_step, self.config.turn_deg)

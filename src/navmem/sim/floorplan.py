@@ -2,7 +2,7 @@
 
 `FloorPlanSimulator` answers every navigation question of the `Simulator` protocol (geodesics,
 snapping, islands, the motion model with sliding and collisions, the follower) on one `NavGrid`:
-`from_map` builds it from an occupancy map (`NavGrid.from_occupancy`), with blank images, so geodesic
+`from_map` builds it from an occupancy map (`grid_builders.grid_from_occupancy`), with blank images, so geodesic
 tasks (point goals, the oracle, SR/SPL) run on real floor plans without any renderer; `from_mesh`
 builds it from a glTF/GLB scene's walkable floor (`navmem.scene.mesh`) and draws RGB, depth and
 instance ids with the mesh renderer (`navmem.sim.render_mesh`); where the scene has HM3D or MP3D
@@ -32,6 +32,7 @@ from navmem.sim.base import (
     wrap_heading,
 )
 from navmem.sim.follower import ShortestPathFollower
+from navmem.sim.grid_builders import grid_from_occupancy
 from navmem.sim.grid_navigable import GridNavigable
 from navmem.sim.motion import MotionModel
 from navmem.sim.navgrid import NavGrid
@@ -80,7 +81,7 @@ class FloorPlanSimulator(GridNavigable):
                  scene_id: str | None = None) -> FloorPlanSimulator:
         """The simulator of the occupancy map at `path` (``.npy``), `cell_size` metres per cell."""
         mask = load_occupancy(Path(path))
-        grid = NavGrid.from_occupancy(mask, cell_size, origin, agent_radius=config.agent_radius)
+        grid = grid_from_occupancy(mask, cell_size, origin, agent_radius=config.agent_radius)
         if grid.num_islands == 0:
             raise NavmemError(f"{path}: the map has no navigable region")
         name = scene_id if scene_id is not None else Path(path).name.removesuffix(".npy")

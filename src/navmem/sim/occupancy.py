@@ -2,10 +2,11 @@
 
 This is the perception-and-planning half of the classical modular baseline (`FrontierAgent`):
 
-* **Back-projection.** Each depth pixel (u, v) is lifted with the pinhole intrinsics of `SimConfig`
-  (horizontal FOV `hfov_deg`, square pixels so the vertical focal length equals the horizontal one,
-  pixel centres at i + 0.5, z-depth along the optical axis, camera at `camera_height`) into the world
-  frame of `sim/base.py` (forward = (-sin h, 0, -cos h), right = (cos h, 0, -sin h), y up).
+* **Back-projection** (`navmem.sim.camera.backproject`). Each depth pixel (u, v) is lifted with the
+  pinhole intrinsics of `SimConfig` (horizontal FOV `hfov_deg`, square pixels so the vertical focal
+  length equals the horizontal one, pixel centres at i + 0.5, z-depth along the optical axis, camera at
+  `camera_height`) into the world frame of `sim/base.py` (forward = (-sin h, 0, -cos h),
+  right = (cos h, 0, -sin h), y up).
 * **Occupancy.** A world-fixed 2-D grid centred on the episode start. A point whose height lies in the
   agent's body range (`obstacle_min_height`, `obstacle_max_height`) marks its cell OCCUPIED; cells along
   the ray to every floor point and every body-range point are FREE; the rest stays UNKNOWN. OCCUPIED is
@@ -16,7 +17,7 @@ This is the perception-and-planning half of the classical modular baseline (`Fro
   plan, so free space is traced once per column up to the farthest informative point of that column.
 * **Frontiers.** Traversable cells (FREE and farther than the inflation radius from any OCCUPIED cell)
   with an UNKNOWN 4-neighbour; clusters smaller than `min_frontier_cells` are ignored as noise.
-* **Planning.** Fast marching (scikit-fmm) from a set of target cells over a cost map, on the crop of
+* **Planning** (`navmem.sim.map_planning`). Fast marching (scikit-fmm) from a set of target cells over a cost map, on the crop of
   the grid that holds what is known (plus a margin), then steepest descent from the agent's cell to a
   look-ahead waypoint. Unknown cells may be allowed at a higher cost (optimistic planning towards a goal
   seen in the distance); obstacles inflated by the agent radius are never entered.
@@ -28,17 +29,15 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import skfmm
 from scipy import ndimage
 
 from navmem.sim.base import AgentState, SimConfig
+from navmem.sim.camera import backproject, camera_focal
+from navmem.sim.map_planning import CostField, Plan, cost_to_targets
 
 UNKNOWN = np.int8(0)
 FREE = np.int8(1)
 OCCUPIED = np.int8(2)
-
-_NEIGHBOURS_8 = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
-
 
 @dataclass(frozen=True)
 class MapConfig:
@@ -52,83 +51,6 @@ class MapConfig:
     inflation: float = 0.2  # agent radius plus a safety margin, metres
     stride: int = 2  # integrate every stride-th pixel in each direction (columns are always all traced)
     min_frontier_cells: int = 3
-
-
-def camera_focal(config: SimConfig) -> float:
-    """Focal length in pixels (square pixels: the vertical FOV follows from the aspect ratio)."""
-    return (config.width / 2.0) / math.tan(math.radians(config.hfov_deg) / 2.0)
-
-
-def backproject(depth: np.ndarray, state: AgentState, config: SimConfig, stride: int = 1) -> np.ndarray:
-    """World points (N, 3) of the depth pixels (every `stride`-th row and column), row-major order.
-
-    Heights are world y: the agent's floor (its base y) plus the camera height plus the ray's rise,
-    so the map works on any floor, not only one at y = 0.
-    """
-    h, w = depth.shape
-    f = camera_focal(config)
-    rows = np.arange(0, h, stride)
-    cols = np.arange(0, w, stride)
-    d = depth[np.ix_(rows, cols)].astype(np.float64)
-    xn = (cols + 0.5 - w / 2.0) / f  # right, per unit depth
-    yn = -(rows + 0.5 - h / 2.0) / f  # up, per unit depth
-    fwd = np.array([-math.sin(state.heading), 0.0, -math.cos(state.heading)])
-    right = np.array([math.cos(state.heading), 0.0, -math.sin(state.heading)])
-    px, py, pz = state.position
-    cam = np.array([px, py + config.camera_height, pz])
-    lateral = d * xn[None, :]
-    up = d * yn[:, None]
-    pts = cam + d[..., None] * fwd + lateral[..., None] * right
-    pts[..., 1] = py + config.camera_height + up
-    return pts.reshape(-1, 3)
-
-
-@dataclass(frozen=True)
-class Plan:
-    """Where to steer next (world x, z) and the path cost (metres) from the agent to the target."""
-
-    waypoint: tuple[float, float]
-    cost: float
-
-
-class CostField:
-    """Path cost from the agent over a crop of the map (`OccupancyMap.cost_field`), and paths on it."""
-
-    def __init__(self, cost: np.ndarray, rs: slice, cs: slice, agent: tuple[int, int], omap: OccupancyMap) -> None:
-        """Wrap a cost crop whose cell (0, 0) is map cell (rs.start, cs.start)."""
-        self.cost, self.rs, self.cs, self.agent, self.map = cost, rs, cs, agent, omap
-
-    def at(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        """Costs at map cells (inf outside the crop)."""
-        r = np.asarray(rows) - self.rs.start
-        c = np.asarray(cols) - self.cs.start
-        ok = (r >= 0) & (r < self.cost.shape[0]) & (c >= 0) & (c < self.cost.shape[1])
-        out = np.full(np.shape(r), np.inf)
-        out[ok] = self.cost[r[ok], c[ok]]
-        return out
-
-    def nearest(self, targets: np.ndarray) -> tuple[int, int] | None:
-        """The target cell (map indices, from a full-size mask) with the lowest finite cost."""
-        sub = targets[self.rs, self.cs]
-        if not sub.any():
-            return None
-        masked = np.where(sub, self.cost, np.inf)
-        i = int(np.argmin(masked))
-        if not np.isfinite(masked.flat[i]):
-            return None
-        r, c = divmod(i, self.cost.shape[1])
-        return r + self.rs.start, c + self.cs.start
-
-    def plan_to(self, target: tuple[int, int], lookahead: float) -> Plan | None:
-        """Steering waypoint `lookahead` metres along the cheapest path to a map cell; None if unreachable."""
-        cost = float(self.at(np.array([target[0]]), np.array([target[1]]))[0])
-        if not np.isfinite(cost):
-            return None
-        local = (target[0] - self.rs.start, target[1] - self.cs.start)
-        path = descend(self.cost, local, max_cells=self.cost.size)  # from the target down to the agent
-        k = max(1, int(round(lookahead / self.map.config.cell)))
-        r, c = path[max(0, len(path) - 1 - k)]
-        return Plan(self.map.cell_to_world(r + self.rs.start, c + self.cs.start), cost)
 
 
 class OccupancyMap:
@@ -441,50 +363,3 @@ def frontier_mask(grid: np.ndarray, traversable: np.ndarray, min_cells: int = 1)
         keep[0] = False
         front = keep[labels]
     return front
-
-
-def cost_to_targets(passable: np.ndarray, targets: np.ndarray, cell: float, slow: np.ndarray | None = None) -> np.ndarray:
-    """Travel cost (metres at unit speed) from every cell to the nearest target cell; inf where unreachable.
-
-    `passable` cells may be crossed, `targets` (a subset) are the sources; cells in `slow` cost twice as
-    much per metre (used for optimistic planning through unknown space).
-    """
-    targets = targets & passable
-    out = np.full(passable.shape, np.inf)
-    if not targets.any():
-        return out
-    phi = np.where(targets, -1.0, 1.0)
-    phi = np.ma.MaskedArray(phi, mask=~passable)
-    try:
-        if slow is None:
-            field = skfmm.distance(phi, dx=cell, order=1)
-        else:
-            field = skfmm.travel_time(phi, np.where(slow, 0.5, 1.0), dx=cell, order=1)
-    except ValueError:  # no zero contour: the targets touch no passable non-target cell
-        out[targets] = 0.0
-        return out
-    data = np.ma.filled(field, np.inf)
-    out[:] = np.where(np.isfinite(data), np.maximum(data, 0.0), np.inf)
-    out[targets] = 0.0
-    return out
-
-
-def descend(cost: np.ndarray, start: tuple[int, int], max_cells: int) -> list[tuple[int, int]]:
-    """Cells visited by steepest descent on `cost` from `start`, at most `max_cells` of them."""
-    path = [start]
-    r, c = start
-    h, w = cost.shape
-    for _ in range(max_cells):
-        here = cost[r, c]
-        if here <= 0.0:
-            break
-        best, best_rc = here, None
-        for dr, dc in _NEIGHBOURS_8:
-            rr, cc = r + dr, c + dc
-            if 0 <= rr < h and 0 <= cc < w and cost[rr, cc] < best:
-                best, best_rc = cost[rr, cc], (rr, cc)
-        if best_rc is None:
-            break
-        r, c = best_rc
-        path.append(best_rc)
-    return path
