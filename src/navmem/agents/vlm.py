@@ -23,7 +23,7 @@ point with no navigable place near it (`stats["unreachable"]`).
 
 Multi-step (lifelong) episodes keep the memory across sub-goals: a new sub-goal replaces the
 instruction in the prompt prefix (one cache rebuild, `StreamingMemory.set_prefix`) and forces a
-decision; `clear_memory_per_subgoal` empties it instead (the seed's memory ablation). An image
+decision; `clear_memory_per_subgoal` empties it instead (AstraNav-Memory's memory ablation). An image
 goal's picture (`obs.info["goal_image"]`) joins the memory when its sub-goal begins. Training's
 decision settings apply at inference too: `bank_every` (frames kept every k steps, plus each
 decision's current one), `max_frontiers` (the candidate frontiers of the agent's own map listed

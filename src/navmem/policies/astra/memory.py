@@ -110,7 +110,7 @@ class StreamingMemory:
     pass of the kept sequence; the rebuild restores exact equivalence with a full forward of
     ``prefix + kept frames`` (so training, which sees such sequences, and inference agree). Dropping
     a chunk rather than one frame amortises the rebuild: one prefill every `evict_chunk` appends
-    instead of one per step. Oldest-first because the seed's ablation (Tab. 3) finds the recent
+    instead of one per step. Oldest-first because AstraNav-Memory's ablation (Tab. 3) finds the recent
     frames the most informative ones.
     """
 

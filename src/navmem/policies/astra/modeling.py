@@ -17,7 +17,7 @@ The streaming memory (`navmem.policies.astra.memory`) appends segments to a KV c
 
 What trains (`configure_training`): the compressor always; the language model fully, via LoRA
 (peft, injected in place) or not at all; Qwen's vision tower optionally; the backbone only when asked
-(`train_backbone`: for a random backbone, never the seed's pretrained one).
+(`train_backbone`: for a random backbone, never AstraNav-Memory's pretrained one).
 `trainable_state()` is exactly that set (plus the compressor's BatchNorm statistics): what a
 checkpoint holds (`navmem.policies.astra.checkpoint`).
 """
@@ -138,7 +138,7 @@ class QwenNavigator(nn.Module):
     def configure_training(self, lm_training: LMTraining | str = LMTraining.FULL, train_vision: bool = False,
                            train_backbone: bool = False) -> None:
         """Set requires_grad: compressor always, LM per `lm_training`, vision tower if asked, the backbone
-        only if asked (the seed's is pretrained and frozen; a random tiny one frozen is noise)."""
+        only if asked (AstraNav-Memory's is pretrained and frozen; a random tiny one frozen is noise)."""
         mode = parse_enum(LMTraining, lm_training, "lm_training")
         if self._lora and mode is not LMTraining.LORA:
             raise NavmemError("this navigator carries LoRA adapters; it can only train with lm_training='lora'")

@@ -1,7 +1,7 @@
 """The hierarchical-memory policy: stock LLaVA-OneVision with its own memory injected via `inputs_embeds`.
 
 Composition, not subclassing: `HierMemPolicy` holds a stock `LlavaOnevisionForConditionalGeneration`
-(SigLIP tower, GELU projector, Qwen2) and adds only the seed's parts (§4.1–4.2):
+(SigLIP tower, GELU projector, Qwen2) and adds only Move-to-Anything's parts (§4.1–4.2):
 
 * `slot_mlp` — the long-term aggregator: slot = m + MLP(m), m the mean of a group's per-frame
   features. The skip and the zero-initialised last layer make a fresh slot equal the mean, which is
@@ -78,7 +78,7 @@ class HierMemPolicy(nn.Module):
     def parts(self) -> dict[str, list[nn.Module | nn.Parameter]]:
         """The four parameter groups by name (PART_NAMES): what is frozen or trained together."""
         inner = self.llava.model
-        # the modules the seed adds to LLaVA-OneVision (and the training-only auxiliary head)
+        # the modules Move-to-Anything adds to LLaVA-OneVision (and the training-only auxiliary head)
         added = (self.slot_mlp, self.time_embedding, self.segment_embedding, self.target_head, self.semantic_head)
         memory = [m for m in added if m is not None]
         return {

@@ -17,7 +17,7 @@ from torch import Tensor, nn
 
 
 class SlotMLP(nn.Module):
-    """slot = m + W2 GELU(W1 m): the seed's "mean + MLP", starting as the identity on the mean."""
+    """slot = m + W2 GELU(W1 m): Move-to-Anything's "mean + MLP", starting as the identity on the mean."""
 
     def __init__(self, dim: int) -> None:
         """Two D×D layers; the second starts at zero."""
