@@ -3,7 +3,8 @@
 `CoordinateDataset` serves a sample's memory frames as float tensors in [0, 1] at the requested frame
 size, the pose each was taken at (from the `steps` table), the instruction and the answer text. Nothing
 here knows a tokenizer or a prompt layout: a policy's processing turns samples into its batches
-(`navmem.policies.astra.processing.AstraCollator` for the compressed-memory navigator).
+(`navmem.policies.astra.processing.AstraCollator` for the compressed-memory navigator). `MixedSamples`
+serves several such datasets (a run's frontier and lifelong data) as one.
 
 **Decision-sample settings** (the released code's layout; off by default): `bank_every=k` keeps every
 k-th frame of the history counting back from the current one (memory banked every k steps while
@@ -172,3 +173,40 @@ def navigator_frame_size(navigator: Any, reader: Any, frame_size: tuple[int, int
     """The frame size to load samples at: the navigator's fixed one, else `frame_size`, else the stored one."""
     size = navigator.config.frame_size or frame_size or stored_frame_size(reader)
     return int(size[0]), int(size[1])
+
+
+class MixedSamples(Dataset):
+    """Several coordinate datasets served as one (the frontier and lifelong data of one run), epochs passed on to each."""
+
+    def __init__(self, parts: list[Any]) -> None:
+        """`parts`: `CoordinateDataset`s (empty ones allowed)."""
+        self.parts = [p for p in parts if len(p)]
+        self.offsets = [0]
+        for p in self.parts:
+            self.offsets.append(self.offsets[-1] + len(p))
+
+    def set_epoch(self, epoch: int) -> None:
+        """Every part draws its memory lengths for `epoch`."""
+        for p in self.parts:
+            p.set_epoch(epoch)
+
+    def __len__(self) -> int:
+        """Samples over every part."""
+        return self.offsets[-1]
+
+    def _locate(self, index: int) -> tuple[Any, int]:
+        if not 0 <= index < len(self):
+            raise IndexError(index)
+        k = max(i for i, o in enumerate(self.offsets[:-1]) if o <= index)
+        return self.parts[k], index - self.offsets[k]
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        """Sample `index` of the concatenation."""
+        part, i = self._locate(index)
+        return part[i]
+
+    def key_of(self, index: int) -> tuple[str, str]:
+        """(episode id, sample id) of sample `index`, without loading its frames."""
+        part, i = self._locate(index)
+        row = part.table.row(i)
+        return str(row["episode_id"]), str(row["sample_id"])

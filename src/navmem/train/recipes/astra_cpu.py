@@ -34,8 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from torch.utils.data import Dataset
-
+from navmem.data.loaders.coordinate import MixedSamples
 from navmem.errors import NavmemError
 from navmem.policies.astra.trainable import POLICY_NAME, AstraTrainConfig, TrainableAstra
 from navmem.train.chunks import FlattenChunks, SampleChunks, chunk_items
@@ -91,43 +90,6 @@ class AstraDataConfig:
             raise NavmemError(f"data.lifelong_memory_lengths {self.lifelong_memory_lengths!r}: expected lengths "
                               f"like 50,100")
         return lengths
-
-
-class MixedSamples(Dataset):
-    """Several coordinate datasets served as one, epochs passed on to each."""
-
-    def __init__(self, parts: list[Any]) -> None:
-        """`parts`: `CoordinateDataset`s (empty ones allowed)."""
-        self.parts = [p for p in parts if len(p)]
-        self.offsets = [0]
-        for p in self.parts:
-            self.offsets.append(self.offsets[-1] + len(p))
-
-    def set_epoch(self, epoch: int) -> None:
-        """Every part draws its memory lengths for `epoch`."""
-        for p in self.parts:
-            p.set_epoch(epoch)
-
-    def __len__(self) -> int:
-        """Samples over every part."""
-        return self.offsets[-1]
-
-    def _locate(self, index: int) -> tuple[Any, int]:
-        if not 0 <= index < len(self):
-            raise IndexError(index)
-        k = max(i for i, o in enumerate(self.offsets[:-1]) if o <= index)
-        return self.parts[k], index - self.offsets[k]
-
-    def __getitem__(self, index: int) -> dict[str, Any]:
-        """Sample `index` of the concatenation."""
-        part, i = self._locate(index)
-        return part[i]
-
-    def key_of(self, index: int) -> tuple[str, str]:
-        """(episode id, sample id) of sample `index`, without loading its frames."""
-        part, i = self._locate(index)
-        row = part.table.row(i)
-        return str(row["episode_id"]), str(row["sample_id"])
 
 
 def episode_chunks(samples: MixedSamples, chunk: int) -> SampleChunks:
