@@ -10,7 +10,7 @@ from typing import Literal, Optional
 import pytest
 
 from navmem.config import (BadValue, apply_settings, check_keys, describe_type, parse_assignments, parse_settings,
-                           parse_text, parse_value, settings_of)
+                           parse_text, parse_value, settings_of, split_assignment)
 from navmem.errors import NavmemError
 
 
@@ -142,7 +142,10 @@ def test_parse_settings_takes_bare_type_hints():
 
 def test_assignments():
     assert parse_assignments(["a=1", " b = x=y", "a=2"]) == {"a": "2", "b": " x=y"}
-    assert _error(parse_assignments, ["lr"]) == "--set 'lr': expected key=value, e.g. train.lr=3e-4"
+    assert _error(parse_assignments, ["lr"]) == "--set lr: expected key=value, got 'lr'"
+    assert split_assignment(" k =a=b") == ("k", "a=b")
+    with pytest.raises(BadValue, match="^expected key=value, got '=1'$"):
+        split_assignment("=1")
     assert "expected key=value" in _error(parse_assignments, ["=1"])
 
 

@@ -17,7 +17,7 @@ to when the caller says (``agent 'frontier': ``):
 
     --set train.lrr=1: unknown key; did you mean train.lr? (valid keys: ...)
     --set train.steps=ten: expected an integer, got 'ten'
-    --set lr: expected key=value, e.g. lr=3e-4
+    --set lr: expected key=value, got 'lr'
 
 Only the standard library and `navmem.errors` are imported: every floor may use this module.
 """
@@ -234,15 +234,25 @@ def settings_of(config_class: type, skip: Iterable[str] = ()) -> dict[str, Setti
     return out
 
 
+def split_assignment(item: str) -> tuple[str, str]:
+    """'key=value' -> (key, value): the key stripped, the value as given (it may hold '=' itself);
+    `BadValue` ("expected key=value, got 'lr'") without an '=' or a key."""
+    key, sep, value = item.partition("=")
+    if not sep or not key.strip():
+        raise BadValue(item, "key=value")
+    return key.strip(), value
+
+
 def parse_assignments(items: Iterable[str]) -> dict[str, str]:
     """["train.lr=0.01", ...] -> {"train.lr": "0.01"}; NavmemError for an item without '=' (a later
     assignment of the same key wins)."""
     out: dict[str, str] = {}
     for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise NavmemError(f"--set {item!r}: expected key=value, e.g. train.lr=3e-4")
-        out[key.strip()] = value
+        try:
+            key, value = split_assignment(item)
+        except BadValue as exc:
+            raise NavmemError(f"--set {item}: {exc}") from None
+        out[key] = value
     return out
 
 

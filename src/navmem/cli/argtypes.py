@@ -12,6 +12,8 @@ import argparse
 import math
 from collections.abc import Callable
 
+from navmem.config import BadValue, split_assignment
+
 # Bounds for numbers no verb declares tighter limits for: far past any real use, well inside what
 # numpy, JSON and C ints take (a seed of 10**30 or a float of 1e308 are typos or attacks).
 INT_LIMIT = 2**53
@@ -54,11 +56,10 @@ def float_in(lo: float, hi: float) -> Callable[[str], float]:
 
 def key_value(text: str) -> tuple[str, str]:
     """An argparse type: 'key=value' -> (key, value); the key non-empty, the value any text."""
-    key, sep, value = text.partition("=")
-    key = key.strip()
-    if not sep or not key:
-        raise argparse.ArgumentTypeError(f"expected key=value, got {text!r}")
-    return key, value
+    try:
+        return split_assignment(text)
+    except BadValue as exc:  # the words of every --set
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def check_number(flag: str, value: object) -> str | None:
