@@ -300,3 +300,28 @@ def test_navmem_calibrate_stop_prints_the_table_and_writes_the_best_f1(trained, 
     # every val_unseen house excluded: nothing left to calibrate on, one line
     assert main(["calibrate", "stop", str(checkpoint), str(trained / "data"), "--exclude-houses", "0:5"]) == 2
     assert "no held-out chunk outside houses 0:5" in capsys.readouterr().err
+
+
+def test_navmem_eval_takes_the_run_its_step_checkpoint_or_the_saved_policy(trained, tmp_path, capsys):
+    import shutil
+
+    from navmem.cli.main import main
+
+    episodes = tmp_path / "ep"
+    assert main(["episodes", "--houses", "0:10", "--per-house", "1", "--split", "val_unseen", "--size", "64",
+                 "--out", str(episodes)]) == 0
+    step = (trained / "checkpoints" / "latest").resolve()
+    bare = tmp_path / "saved"
+    shutil.copytree(step / "pretrained_model", bare)
+    results = {}
+    for name, form in (("run", trained), ("step", step), ("bare", bare)):
+        out = tmp_path / name
+        assert main(["eval", "--agent", "hiermem", "--checkpoint", str(form), "--episodes",
+                     str(episodes / "episodes.json.gz"), "--out", str(out), "--max-steps", "3", "--workers", "1"]) == 0
+        rows = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+        results[name] = [(r["episode_id"], r["steps"], r.get("actions")) for r in rows]
+    capsys.readouterr()
+    assert results["run"] == results["step"] == results["bare"] and results["run"]
+    # a run is recorded by the hash of the checkpoint its latest names, as that step directory is
+    hashes = {n: json.loads((tmp_path / n / "metrics.json").read_text())["agent"]["checkpoint_sha256"] for n in results}
+    assert hashes["run"] == hashes["step"] != hashes["bare"]
