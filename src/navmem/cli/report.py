@@ -22,7 +22,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument("paths", nargs="+", metavar="PATH", help="a sweep's --out directory, or a run directory")
     parser.add_argument("--table", choices=sorted(TABLES), default=None,
-                        help="the column set (default: the one the sweep file names)")
+                        help="the column set (default: the one the sweep file names): "
+                        + "; ".join(f"{name}, {table.description}" for name, table in sorted(TABLES.items())))
 
 
 def table_of(paths: list[Path], table: str | None) -> str:
