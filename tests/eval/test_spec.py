@@ -208,3 +208,24 @@ def test_eval_cli_evaluates_a_saved_tiny_navigator_and_refuses_another_checkpoin
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"checkpoint: {ckpt} != {other}" in err[0]
     assert sorted(p.name for p in out.iterdir()) == before
+
+
+def test_astra_and_its_alias_vlm_evaluate_alike_and_run_json_keeps_the_name_given(tmp_path, capsys):
+    """`--agent vlm` is `--agent astra` (the tiny random navigator here); each run records the name it was given."""
+    from real_episodes import sample_real_episodes
+
+    from navmem.cli.main import main
+
+    episodes = tmp_path / "episodes.json.gz"
+    save_episodes(episodes, sample_real_episodes(1, 0))
+    results = {}
+    for name in ("astra", "vlm"):
+        out = tmp_path / name
+        argv = ["eval", "--agent", name, "--set", "rate=4", "--set", "max_new_tokens=4", "--episodes", str(episodes),
+                "--out", str(out), "--size", "32", "--max-steps", "4", "--report-samples", "0"]
+        assert main(argv) == 0, capsys.readouterr().err
+        assert json.loads((out / "run.json").read_text())["agent"] == name
+        record = json.loads((out / "results.jsonl").read_text())
+        results[name] = {k: v for k, v in record.items() if k != "run_key"}
+    capsys.readouterr()
+    assert results["astra"] == results["vlm"]
