@@ -14,7 +14,7 @@ def test_defaults_are_the_seeds_setting_with_m_as_slots() -> None:
     assert (c.window, c.long_term, c.long_term_unit, c.slot_grid) == (8, 1568, "slots", 1)
     assert c.num_slots == 1568 and c.slot_tokens == 1
     assert c.time_table_size == 8 + 1 + 1568
-    assert not c.train_vision_tower  # the seed freezes SigLIP
+    assert not c.train_vision_tower  # Move-to-Anything freezes SigLIP
 
 
 @pytest.mark.parametrize(

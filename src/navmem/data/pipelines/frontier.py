@@ -1,4 +1,4 @@
-"""OVON-style frontier-subgoal data (seed 000, "Task-Aligned End-to-End Training"; MTU3D's recipe).
+"""OVON-style frontier-subgoal data (AstraNav-Memory, "Task-Aligned End-to-End Training"; MTU3D's recipe).
 
 One episode: a goal (`tasks/goals.py`: OVON category, GOAT description or goal image), a start pose
 on the largest navigable island at a geodesic distance in [min_distance, max_distance] from the
@@ -19,7 +19,7 @@ nearest target, from which no target is in view. The agent then explores:
 4. **Walk.** The shortest-path follower walks towards the sub-goal, every step recorded with its
    pose, action and frame, until it arrives (`subgoal_radius`), `decision_interval` steps pass, or a
    target comes into view; then the next decision. Walking to the target ends at `success_radius`
-   (seed 000: success is stopping within 1 m) with a STOP. A frontier the follower will not walk to
+   (AstraNav-Memory: success is stopping within 1 m) with a STOP. A frontier the follower will not walk to
    (it stops at once) yields no sample and is not offered again; three such refusals in a row end
    the episode ("stuck").
 

@@ -1,4 +1,4 @@
-"""GOAT-style lifelong memories (seed 000: GOAT-1M-50L/100L/200L/500L).
+"""GOAT-style lifelong memories (AstraNav-Memory: GOAT-1M-50L/100L/200L/500L).
 
 One episode is a run of `min_subtasks`..`max_subtasks` sub-tasks in one house with no reset: the
 agent, its occupancy map, its sightings and its frames carry over from one sub-task to the next,

@@ -1,4 +1,4 @@
-"""The VLMB Stage-1 move-to sampler (seed 001, Sec. 3.2 and Appendix A.1), rule by rule.
+"""The VLMB Stage-1 move-to sampler (Move-to-Anything, Sec. 3.2 and Appendix A.1), rule by rule.
 
 For one segment, from a start pose:
 
