@@ -5,7 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from pathlib import Path
+
 from navmem.data.pipelines.enrich import View
+from navmem.data.store.dataset import open_dataset
 from navmem.data.pipelines.moveto import MoveToConfig, sample_house
 from navmem.scene.house import scene_id_for_seed
 from navmem.sim.base import AgentState, SimConfig, quaternion_to_heading
@@ -83,3 +86,19 @@ def damage_shard(folder, damage: str) -> str:
     else:
         raise ValueError(f"unknown damage {damage!r}")
     return "shard.json" if damage.startswith("record") else "samples.parquet"
+
+
+def scenes(*seeds: int) -> list[str]:
+    """Scene ids of house seeds."""
+    return [scene_id_for_seed(s) for s in seeds]
+
+
+def dataset_fingerprint(root: Path) -> dict:
+    """Everything that must match between two runs: tables, manifest, and every frame's bytes."""
+    ds = open_dataset(root)
+    out = {"info": ds.info, "episodes": ds.episodes.to_pylist(), "samples": ds.samples.to_pylist(),
+           "steps": ds.steps.to_pylist()}
+    import pyarrow.parquet as pq
+
+    out["frames"] = [pq.read_table(p).to_pylist() for p in ds.shard_files("frames")]
+    return out

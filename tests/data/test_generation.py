@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from data_helpers import damage_shard
+from data_helpers import damage_shard, dataset_fingerprint, scenes
 
 from navmem.data.generation import GenerationSummary, generate_dataset
 from navmem.data.pipelines import PIPELINES, PipelineSpec, resolve_pipeline
@@ -28,16 +28,13 @@ from navmem.data.store.shard import Shard
 from navmem.data.store.dataset import open_dataset
 from navmem.data.store.layout import shard_dir
 from navmem.errors import NavmemError
-from navmem.scene.house import scene_id_for_seed, seed_from_scene_id
+from navmem.scene.house import seed_from_scene_id
 from navmem.sim.base import AgentState
 from navmem.sim.follower import ShortestPathFollower
 
 HERE = Path(__file__).resolve().parent
 
 
-def scenes(*seeds: int) -> list[str]:
-    """Scene ids of house seeds."""
-    return [scene_id_for_seed(s) for s in seeds]
 REPO = HERE.parent.parent
 
 
@@ -113,17 +110,6 @@ class WalkConfigNoSeed:
     """A config without a seed field."""
 
     episodes: int = 1
-
-
-def dataset_fingerprint(root: Path) -> dict:
-    """Everything that must match between two runs: tables, manifest, and every frame's bytes."""
-    ds = open_dataset(root)
-    out = {"info": ds.info, "episodes": ds.episodes.to_pylist(), "samples": ds.samples.to_pylist(),
-           "steps": ds.steps.to_pylist()}
-    import pyarrow.parquet as pq
-
-    out["frames"] = [pq.read_table(p).to_pylist() for p in ds.shard_files("frames")]
-    return out
 
 
 def test_generate_in_process_writes_a_readable_dataset(tmp_path: Path) -> None:
@@ -284,55 +270,6 @@ def test_sim_config_of_reads_the_pipeline_configs() -> None:
             return SimConfig(width=self.frame_size, height=self.frame_size, hfov_deg=79.0)
 
     assert sim_config_of(WithMethod()) == SimConfig(width=40, height=40, hfov_deg=79.0)
-
-
-def _real_pipeline() -> tuple[str, list[str]]:
-    """A built pipeline and small options for it (the CLI runs real pipelines only)."""
-    if (REPO / "src" / "navmem" / "data" / "frontier.py").exists():
-        return "frontier", ["--episodes-per-house", "1", "--max-steps", "40", "--size", "32"]
-    if (REPO / "src" / "navmem" / "data" / "vlmb.py").exists():
-        return "vlmb", []
-    pytest.skip("no real pipeline built yet")
-
-
-def _cli(out: Path, houses: str, workers: int, options: list[str], name: str) -> list[str]:
-    return [sys.executable, "-m", "navmem.cli.main", "generate", name, "--houses", houses, "--out", str(out),
-            "--workers", str(workers), "--quiet", "--json", *options]
-
-
-def test_cli_kill_9_then_same_command_equals_an_uninterrupted_run(tmp_path: Path) -> None:
-    name, options = _real_pipeline()
-    # The uninterrupted run, in this process (the same config the command line builds).
-    import argparse
-
-    from navmem.cli import generate as cli
-
-    parser = argparse.ArgumentParser()
-    cli.add_arguments(parser)
-    args = parser.parse_args([name, "--houses", "0:4", "--out", str(tmp_path / "whole"), *options])
-    spec = resolve_pipeline(name)
-    given = vars(args)
-    overrides = {o.dest: given[o.dest] for o in cli.config_options(spec.config_class) if o.dest in given}
-    generate_dataset(spec, scenes(0, 1, 2, 3), cli.build_config(spec.config_class, overrides, None), tmp_path / "whole",
-                     workers=1, progress=False)
-    killed = tmp_path / "killed"
-    proc = subprocess.Popen(_cli(killed, "0:4", 1, options, name), cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 240
-    while time.monotonic() < deadline and proc.poll() is None and not list((killed / "data").glob("shard-*")):
-        time.sleep(0.02)
-    assert proc.poll() is None, "the run finished before it could be killed"
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.communicate(timeout=60)
-    assert not (killed / "meta" / "info.json").exists()
-    again = subprocess.run(_cli(killed, "0:4", 1, options, name), cwd=REPO, capture_output=True, text=True,
-                           timeout=300)
-    assert again.returncode == 0, again.stderr
-    assert "samples/min" in again.stdout and "rejected:" in again.stdout
-    summary = json.loads(again.stdout.strip().splitlines()[-1])
-    assert summary["pipeline"] == name and summary["scenes_resumed"] >= 1
-    assert summary["samples"] == open_dataset(killed).samples.num_rows
-    assert dataset_fingerprint(killed) == dataset_fingerprint(tmp_path / "whole")
 
 
 @pytest.fixture(scope="module")
