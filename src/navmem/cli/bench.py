@@ -1,4 +1,4 @@
-"""`navmem bench {sim,memory,train,gpu,frames}`: print benchmark figures as JSON.
+"""`navmem bench {sim,memory,train,gpu,frames,probe}`: print benchmark figures as JSON.
 
 Each benchmark module of `navmem.bench` defines `add_arguments(parser)` and `run(args) -> int`;
 they import torch and transformers only inside `run`. Before a benchmark runs, its numeric
@@ -22,6 +22,7 @@ BENCHMARKS = {
     "train": "navmem.bench.train",
     "gpu": "navmem.bench.gpu",
     "frames": "navmem.bench.frames",
+    "probe": "navmem.bench.probe",
 }
 
 # benchmark -> flag dest -> (lowest, highest) accepted value; None values (defaults) are not checked.
@@ -62,6 +63,14 @@ BOUNDS: dict[str, dict[str, tuple[float, float]]] = {
         "time_limit": (1, 86_400),
     },
     "frames": {"houses": (1, 1000), "episodes": (1, 1000), "size": (16, 2048), "steps": (1, 100_000)},
+    "probe": {
+        "frames": (1, 100_000),
+        "fit_frames": (1, 100_000),
+        "fit_patches": (1, 10_000_000),
+        "bootstrap": (1, 100_000),
+        "batch": (1, 4096),
+        "seed": (0, 2**31 - 1),
+    },
 }
 RESOLUTION_RANGE = (16, 2048)
 _DEVICE = re.compile(r"^(auto|cpu|cuda(:\d+)?|mps)$")

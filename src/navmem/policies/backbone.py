@@ -136,11 +136,21 @@ class VisionBackbone(nn.Module):
         except (OSError, ValueError) as exc:
             raise NavmemError(f"cannot load backbone config from {source!r}: {exc}") from exc
         model_cls = _model_class(config.model_type)
+        from safetensors import SafetensorError
+
         kwargs = {"dtype": dtype} if dtype is not None else {}
         try:
-            model = model_cls.from_pretrained(source, **kwargs)
-        except (OSError, ValueError) as exc:
+            model, info = model_cls.from_pretrained(source, output_loading_info=True, **kwargs)
+        except (OSError, ValueError, SafetensorError) as exc:  # SafetensorError: truncated or damaged weights
             raise NavmemError(f"cannot load backbone weights from {source!r}: {exc}") from exc
+        # transformers fills tensors the file lacks with random ones and only warns: refuse instead,
+        # or a half-empty file would pass for a pretrained tower.
+        if info.get("missing_keys"):
+            missing = sorted(info["missing_keys"])
+            raise NavmemError(
+                f"backbone weights in {source!r} lack {len(missing)} tensors of a {config.model_type} model "
+                f"(e.g. {missing[0]!r})"
+            )
         mean, std = _load_normalisation(source, config.model_type)
         return cls(model, mean, std, micro_batch=micro_batch)
 
