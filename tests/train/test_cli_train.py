@@ -17,7 +17,7 @@ def test_list_prints_one_line_per_recipe(capsys):
     assert main(["train", "--list"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert [ln.split()[0] for ln in lines] == ["toy-cpu", "hiermem-cpu", "astra-cpu", "astra-3b", "hiermem-7b",
-                                              "hiermem-0.5b"]
+                                              "hiermem-0.5b", "vision-cpu"]
 
 
 def test_a_run_through_the_cli(action_data, tmp_path, capsys):

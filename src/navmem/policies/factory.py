@@ -32,6 +32,7 @@ _TRAINED_MODULES: dict[str, str] = {
     "toy-action-cnn": "navmem.policies.toy.modeling",  # the small CNN that exercises the loop on CPU
     "astra": "navmem.policies.astra.trainable",
     "hiermem": "navmem.policies.hiermem.trainable",
+    "vision": "navmem.policies.vision.modeling",  # a tower pretrained on renders, with its dense heads
 }
 TRAINED_POLICY_NAMES: tuple[str, ...] = tuple(_TRAINED_MODULES)
 

@@ -15,7 +15,8 @@ holds a checkpoint (the same call, or the same command, continues where a killed
 * A loss that is NaN or infinite stops the run before the optimiser step, so the last checkpoint
   (the last good state) is what `latest` keeps naming.
 * Outputs (main process): RUN/run.json, RUN/metrics.jsonl, a tqdm bar with ETA, a held-out loss every
-  `eval_every` steps, RUN/report.md with RUN/loss.png, and RUN/eval.json from the recipe's evaluation.
+  `eval_every` steps, RUN/report.md with RUN/loss.png, RUN/eval.json from the recipe's evaluation,
+  and what the recipe's export writes after each checkpoint.
 """
 
 from __future__ import annotations
@@ -344,6 +345,8 @@ def _run(recipe: Recipe, out: Path, config: dict, digest: str, accelerator: Any,
             if step % cfg.checkpoint_every == 0 or step == cfg.steps or out_of_time:
                 latest = _save(root, step, position, loss_value, recipe, config, digest, accelerator, policy,
                                optimizer, scheduler, bundle)
+                if main and recipe.export is not None:
+                    recipe.export(policy, out, step)
             if out_of_time and step < cfg.steps:
                 stopped = "time budget"
                 break
@@ -361,6 +364,8 @@ def _finish(recipe: Recipe, out: Path, config: dict, digest: str, accelerator: A
     """The recipe's evaluation (once per checkpoint) and the report, on the main process."""
     if not accelerator.is_main_process:
         return None
+    if recipe.export is not None:  # again: a run killed between its last checkpoint and the export heals
+        recipe.export(policy, out, step)
     evaluation = None
     previous = ckpt.read_json(out / EVAL_FILE) if (out / EVAL_FILE).is_file() else None
     if previous is not None and previous.get("step") == step:

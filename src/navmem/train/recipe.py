@@ -3,7 +3,9 @@
 A recipe names the policy (a builder taking its dataclass config), the data (a builder taking its
 dataclass config, the policy config, the ``--data`` directory or None, and the run's cache
 directory), the training config (`TrainConfig`: optimiser and schedule) and the evaluation run at
-the end (a callable, or None). Every recipe module defines ``RECIPE``; `RECIPES` maps names to
+the end (a callable, or None), and optionally an export: ``export(policy, run_dir, step)``, called on
+the main process after every checkpoint and once at the end, for artifacts beside the checkpoints
+(the vision recipe's stock HF tower in RUN/backbone/). Every recipe module defines ``RECIPE``; `RECIPES` maps names to
 modules, plain data, so `navmem train --list` needs no import of torch models.
 """
 
@@ -36,6 +38,9 @@ RECIPES: dict[str, tuple[str, str]] = {
                    "Move-to-Anything's setting on LLaVA-OneVision-Qwen2-7B (frozen SigLIP, Adam 3e-5, W=8, M=1568); GPUs"),
     "hiermem-0.5b": ("navmem.train.recipes.hiermem_0_5b",
                      "Move-to-Anything's setting on LLaVA-OneVision-Qwen2-0.5B (frozen SigLIP, Adam 3e-5, W=8, M=1568); GPUs"),
+    "vision-cpu": ("navmem.train.recipes.vision_cpu",
+                   "pretrains a vision tower on labelled renders of the train houses: AstraNav-Memory's DINOv3 ViT or "
+                   "Move-to-Anything's SigLIP (policy.kind=dinov3|siglip), tiny sizes; writes RUN/backbone/ (HF)"),
 }
 
 
@@ -74,6 +79,8 @@ class Recipe:
     data: Any  # the data builder's dataclass config
     train: TrainConfig
     evaluate: Callable[[Any, EvalContext], dict] | None = None
+    # (policy, run dir, step) -> None: writes what a run leaves beside its checkpoints, atomically
+    export: Callable[[Any, Path, int], None] | None = None
     # policy/data settings added after runs of this recipe existed, at those runs' values (`config_hash`)
     later_defaults: dict[str, dict[str, Any]] = field(default_factory=dict)
 

@@ -1,0 +1,96 @@
+"""What a vision pretraining run builds: the tower (which stock architecture, at which size) and its objective.
+
+Two stock Hugging Face towers, the ones the two policies freeze:
+
+* ``dinov3``: `transformers.DINOv3ViTModel`, AstraNav-Memory's backbone (a CLS token and
+  ``num_register_tokens`` registers before the patches, RoPE positions);
+* ``siglip``: `transformers.SiglipVisionModel`, LLaVA-OneVision's tower, which Move-to-Anything
+  freezes (learned absolute positions at ``image_size``, no pooling head).
+
+The objective is three supervised losses the simulator labels for free, each through a linear head
+on the tower's patch features: per-patch soft category cross-entropy (the target is the patch's
+category histogram), per-patch L1 on the log of the patch's mean depth, and "this category covers at
+least ``inview_threshold`` of the frame" binary cross-entropy on the mean-pooled patch features.
+Their weights are settings, so an ablation is one ``--set`` away.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from navmem.errors import NavmemError
+
+TOWER_KINDS: tuple[str, ...] = ("dinov3", "siglip")
+# normalisation each tower is trained with: the families' published statistics, so that a navmem
+# tower and a downloaded one take frames the same way
+TOWER_NORMALISATION: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {
+    "dinov3": ((0.485, 0.456, 0.406), (0.229, 0.224, 0.225)),
+    "siglip": ((0.5, 0.5, 0.5), (0.5, 0.5, 0.5)),
+}
+
+
+@dataclass(frozen=True)
+class VisionPretrainConfig:
+    """The tower's architecture and size, and the weights of the pretraining losses."""
+
+    kind: Literal["dinov3", "siglip"] = "dinov3"
+    image_size: int = 96  # square frames the tower trains on (and records in preprocessor_config.json)
+    patch_size: int = 8
+    hidden_size: int = 128
+    num_hidden_layers: int = 4
+    num_attention_heads: int = 4
+    intermediate_size: int = 512
+    num_register_tokens: int = 0  # dinov3 only (the published ViT-B/16 has 4; the tiny one needs none)
+    num_categories: int = 56  # the vision pipeline's category vocabulary, "<none>" included
+    category_weight: float = 1.0
+    depth_weight: float = 1.0
+    inview_weight: float = 1.0
+    inview_threshold: float = 0.01  # share of the frame a category must cover to count as in view
+    min_depth: float = 0.05  # metres: depth is clamped here before its log (the near plane, "nothing hit")
+    flip: bool = True  # horizontal-flip augmentation of training batches (labels flipped alike)
+    init_seed: int = 0  # the tower's and heads' random initialisation
+
+    def __post_init__(self) -> None:
+        """Refuse settings the towers cannot take, naming the field."""
+        if self.kind not in TOWER_KINDS:
+            raise NavmemError(f"policy.kind {self.kind!r} is not a tower kind; choose one of: {', '.join(TOWER_KINDS)}")
+        for name in ("image_size", "patch_size", "hidden_size", "num_hidden_layers", "num_attention_heads",
+                     "intermediate_size", "num_categories"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise NavmemError(f"policy.{name} must be an integer >= 1, got {value!r}")
+        if self.image_size % self.patch_size:
+            raise NavmemError(f"policy.image_size {self.image_size} is not divisible by policy.patch_size "
+                              f"{self.patch_size}")
+        if self.hidden_size % self.num_attention_heads:
+            raise NavmemError(f"policy.hidden_size {self.hidden_size} is not divisible by "
+                              f"policy.num_attention_heads {self.num_attention_heads}")
+        if self.num_register_tokens < 0 or (self.kind == "siglip" and self.num_register_tokens):
+            raise NavmemError(f"policy.num_register_tokens must be >= 0, and 0 for a siglip tower, "
+                              f"got {self.num_register_tokens}")
+        weights = (self.category_weight, self.depth_weight, self.inview_weight)
+        if min(weights) < 0 or sum(weights) <= 0:
+            raise NavmemError("policy.category_weight, depth_weight and inview_weight must be >= 0, "
+                              "and not all 0")
+        if not 0.0 < self.inview_threshold < 1.0:
+            raise NavmemError(f"policy.inview_threshold must be in (0, 1), got {self.inview_threshold}")
+        if not self.min_depth > 0:
+            raise NavmemError(f"policy.min_depth must be > 0, got {self.min_depth}")
+
+    @property
+    def grid(self) -> int:
+        """Patches along each side of a frame."""
+        return self.image_size // self.patch_size
+
+
+def tower_config(config: VisionPretrainConfig) -> object:
+    """The stock transformers config of the tower `config` describes."""
+    import transformers as tf
+
+    common = dict(hidden_size=config.hidden_size, num_hidden_layers=config.num_hidden_layers,
+                  num_attention_heads=config.num_attention_heads, intermediate_size=config.intermediate_size,
+                  patch_size=config.patch_size, image_size=config.image_size)
+    if config.kind == "dinov3":
+        return tf.DINOv3ViTConfig(num_register_tokens=config.num_register_tokens, **common)
+    return tf.SiglipVisionConfig(vision_use_head=False, **common)
