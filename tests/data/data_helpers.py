@@ -102,3 +102,27 @@ def dataset_fingerprint(root: Path) -> dict:
 
     out["frames"] = [pq.read_table(p).to_pylist() for p in ds.shard_files("frames")]
     return out
+
+
+def run_generation(cmd: list[str], out: Path, kill_after_shards: int | None = None, cwd: Path | None = None) -> None:
+    """Run a generation command to the end, or SIGKILL it (the driver only: its workers must die with
+    it) once `kill_after_shards` shards of `out` are finished."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    if kill_after_shards is None:
+        _, err = proc.communicate(timeout=240)
+        assert proc.returncode == 0, err.decode()
+        return
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and proc.poll() is None:
+        if len(list((out / "data").glob("shard-*"))) >= kill_after_shards:
+            break
+        time.sleep(0.01)
+    assert proc.poll() is None, "the run finished before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=60)
+    assert proc.returncode == -signal.SIGKILL

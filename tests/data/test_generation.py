@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import signal
 import subprocess
 import sys
@@ -20,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from data_helpers import damage_shard, dataset_fingerprint, scenes
+from data_helpers import damage_shard, dataset_fingerprint, run_generation, scenes
 
 from navmem.data.generation import GenerationSummary, generate_dataset
 from navmem.data.pipelines import PIPELINES, PipelineSpec, resolve_pipeline
@@ -176,7 +175,8 @@ def test_built_in_pipelines_record_their_config_types_by_the_names_their_dataset
     # class moved must resume, and a new dataset's manifest must not change with the code's layout.
     recorded = {name: build().config_name for name, build in PIPELINES.items()}
     assert recorded == {"vlmb": "navmem.data.vlmb.VlmbConfig", "frontier": "navmem.data.frontier.FrontierConfig",
-                        "lifelong": "navmem.data.lifelong.LifelongConfig", "bc": "navmem.data.imitation.BcConfig"}
+                        "lifelong": "navmem.data.lifelong.LifelongConfig", "bc": "navmem.data.imitation.BcConfig",
+                        "vision": "navmem.data.pipelines.vision.VisionConfig"}
     assert WALK.config_name == f"{WalkConfig.__module__}.WalkConfig"  # a pipeline of one's own: its module path
 
 
@@ -200,21 +200,7 @@ generate_dataset(WALK, ["house_%05d" % s for s in range(5, 9)], WalkConfig(episo
 
 
 def _run_driver(out: Path, kill_after_shards: int | None) -> None:
-    cmd = [sys.executable, "-c", _DRIVER.format(here=str(HERE)), str(out)]
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    if kill_after_shards is None:
-        _, err = proc.communicate(timeout=240)
-        assert proc.returncode == 0, err.decode()
-        return
-    deadline = time.monotonic() + 240
-    while time.monotonic() < deadline and proc.poll() is None:
-        if len(list((out / "data").glob("shard-*"))) >= kill_after_shards:
-            break
-        time.sleep(0.02)
-    assert proc.poll() is None, "the run finished before it could be killed"
-    os.kill(proc.pid, signal.SIGKILL)  # the driver only: its workers must die with it
-    proc.communicate(timeout=60)
-    assert proc.returncode == -signal.SIGKILL
+    run_generation([sys.executable, "-c", _DRIVER.format(here=str(HERE)), str(out)], out, kill_after_shards, REPO)
 
 
 def test_sigkill_then_rerun_equals_an_uninterrupted_run(tmp_path: Path) -> None:

@@ -1,4 +1,4 @@
-"""`navmem generate {vlmb,frontier,lifelong}`: sharded, resumable training-data generation into a dataset store.
+"""`navmem generate {vlmb,frontier,lifelong,bc,vision}`: sharded, resumable training-data generation into a dataset store.
 
 Each pipeline's options are built from the fields of its dataclass config (`--field-name VALUE`,
 booleans as `--flag/--no-flag`, tuples as several values, the fields of a nested dataclass config as
@@ -22,7 +22,7 @@ from navmem.config import BadValue, parse_text, replace_fields, settings_of, unw
 from navmem.errors import NavmemError
 from navmem.scene.splits import parse_houses
 
-HELP = "generate a training dataset (vlmb, frontier or lifelong) into DIR, sharded by scene, resumable"
+HELP = "generate a training dataset (vlmb, frontier, lifelong, bc or vision) into DIR, sharded by scene, resumable"
 
 _SCALARS = (int, float, str)
 

@@ -11,7 +11,9 @@ loads no pipeline:
 - ``frontier``: OVON-style frontier sub-goal decisions of an exploring agent (AstraNav-Memory);
 - ``lifelong``: GOAT-style runs of sub-tasks in one house without reset (AstraNav-Memory);
 - ``bc``: the follower's rollouts of vlmb episodes as behaviour-cloning samples (`bc`, on the
-  rollouts, labels and inflection weights of `imitation`).
+  rollouts, labels and inflection weights of `imitation`);
+- ``vision``: labelled views of houses (RGB, category map, depth) at several sizes, for pretraining
+  and probing vision towers (`vision`, on `vision_frames.render_views`).
 
 The other modules are stages of those, or pipelines that write elsewhere: `primitives` and
 `primitive_stats` (the navigation primitives of R2R/RxR instructions, `navmem primitives`).
@@ -74,8 +76,15 @@ def _bc() -> PipelineSpec:
     return PipelineSpec("bc", generate_shard, BcConfig, "navmem.data.imitation.BcConfig")
 
 
+def _vision() -> PipelineSpec:
+    from navmem.data.pipelines.vision import VisionConfig, generate_shard
+
+    return PipelineSpec("vision", generate_shard, VisionConfig, "navmem.data.pipelines.vision.VisionConfig")
+
+
 # pipeline name -> builder, which imports the pipeline's module when called
-PIPELINES: dict[str, Callable[[], PipelineSpec]] = {"vlmb": _vlmb, "frontier": _frontier, "lifelong": _lifelong, "bc": _bc}
+PIPELINES: dict[str, Callable[[], PipelineSpec]] = {"vlmb": _vlmb, "frontier": _frontier, "lifelong": _lifelong, "bc": _bc,
+                                                  "vision": _vision}
 
 
 def resolve_pipeline(name: str) -> PipelineSpec:

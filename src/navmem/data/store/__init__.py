@@ -13,6 +13,8 @@ Layout of a dataset directory ``ROOT`` (format version 1)::
         samples.parquet           that scene's sample rows
         frames.parquet            PNG frames: episode_id, frame_index, png (bytes); one row group per
                                   episode chunk of at most FRAMES_PER_ROW_GROUP frames
+        labels.parquet            only where the pipeline gives dense labels (vision): each frame's
+                                  category map and depth as PNGs, grouped as frames.parquet (`labels`)
         shard.json                counts, rejections per reason, and each file's row count and
                                   sha256, written last inside the shard (`verify_shard` checks them)
       data/.tmp-shard-house_00003.<pid>  a shard being written (deleted by the next run)
@@ -51,6 +53,7 @@ access matters. A file per frame spends a 4 KiB block and a directory entry on a
 disk use at the PNG size, five files per house, and a random frame at one row-group read.
 
 The package: `shard` (the unit a pipeline returns: columns and schemas), `layout` (paths, the
-format version, file readers), `write` (encoding, writing and verifying one shard), `manifest`
+format version, file readers), `write` (encoding, writing and verifying one shard), `labels` (the
+optional dense labels), `manifest`
 (meta/episodes.parquet, then meta/info.json), `dataset` (the reader), `card` (the dataset card).
 """

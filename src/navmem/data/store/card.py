@@ -14,6 +14,7 @@ from typing import Any
 # table -> the files holding it (globs relative to ROOT, as HF's data_files take them)
 TABLE_FILES = {"samples": "data/shard-*/samples.parquet", "episodes": "meta/episodes.parquet",
                "steps": "data/shard-*/steps.parquet", "frames": "data/shard-*/frames.parquet"}
+_IMAGES = {("frames", "png"), ("labels", "category_png"), ("labels", "depth_png")}  # decode to PIL images
 _DTYPES = {"string": "string", "int64": "int64", "double": "float64", "binary": "binary", "list<item: int64>": None}
 
 
@@ -21,7 +22,7 @@ def _features(table: str, schema: dict[str, str]) -> list[str]:
     lines = [f"  - config_name: {table}", "    features:"]
     for name, kind in schema.items():
         lines.append(f"      - name: {name}")
-        if table == "frames" and name == "png":
+        if (table, name) in _IMAGES:
             lines.append("        dtype: image")
         elif kind.startswith("list<"):
             lines += ["        sequence: int64"]
@@ -33,12 +34,15 @@ def _features(table: str, schema: dict[str, str]) -> list[str]:
 def dataset_card(info: dict[str, Any]) -> str:
     """README.md for a finished dataset whose manifest is `info` (the store's meta/info.json)."""
     front = ["---", "configs:"]
-    for table, files in TABLE_FILES.items():
+    tables = dict(TABLE_FILES)
+    if "labels" in info.get("files", {}):  # a dataset with dense labels (the vision pipeline)
+        tables["labels"] = info["files"]["labels"]
+    for table, files in tables.items():
         front += [f"  - config_name: {table}", f"    data_files: \"{files}\""]
         if table == "samples":
             front.append("    default: true")
     front.append("dataset_info:")
-    for table in TABLE_FILES:
+    for table in tables:
         front += _features(table, info.get("schema", {}).get(table, {}))
     front += ["tags:", "  - navigation", "  - vision-language-navigation", "  - navmem", "---", ""]
     counts = info.get("counts", {})

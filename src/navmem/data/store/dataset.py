@@ -83,17 +83,18 @@ class Dataset:
         except KeyError:
             raise NavmemError(f"{self.root}: no episode {episode_id!r} in this dataset") from None
 
-    def _frames_file(self, scene: str) -> pq.ParquetFile:
+    def _frames_file(self, scene: str, table: str = "frames") -> pq.ParquetFile:
         if os.getpid() != self._pid:  # forked (a DataLoader worker): do not share open handles
             self._files.clear()
             self._pid = os.getpid()
-        if scene not in self._files:
-            path = shard_dir(self.root, scene) / "frames.parquet"
+        key = scene if table == "frames" else f"{table}:{scene}"
+        if key not in self._files:
+            path = shard_dir(self.root, scene) / f"{table}.parquet"
             if not path.is_file():
-                raise NavmemError(f"{path}: frames file missing (the dataset was modified)")
+                raise NavmemError(f"{path}: {table} file missing (the dataset was modified, or has no {table})")
             with parquet_errors(path):
-                self._files[scene] = pq.ParquetFile(path)
-        return self._files[scene]
+                self._files[key] = pq.ParquetFile(path)
+        return self._files[key]
 
     def _index_of(self, scene: str) -> dict[str, dict[int, tuple[int, int]]]:
         """episode -> frame index -> (row group, row within it), read once per scene."""
@@ -133,6 +134,35 @@ class Dataset:
             h, w = (self.info["frames"]["sizes_hw"] or [[0, 0]])[0]
             return np.zeros((0, h, w, 3), np.uint8)
         return np.stack([decoded[i] for i in wanted])
+
+    def labels(self, episode_id: str, indices: list[int] | np.ndarray | range) -> tuple[np.ndarray, np.ndarray]:
+        """The dense labels of frames `indices` of one episode: category (N, H, W) uint8 and depth
+        (N, H, W) float32 metres (`navmem.data.store.labels`); NavmemError for a dataset without them."""
+        from navmem.data.store.labels import decode_label_png, mm_to_depth
+
+        scene = self._scene_of(episode_id)
+        path = shard_dir(self.root, scene) / "labels.parquet"
+        where = self._index_of(scene).get(episode_id, {})  # labels are grouped exactly as the frames
+        pf = self._frames_file(scene, "labels")
+        groups: dict[int, pa.Table] = {}
+        categories, depths = [], []
+        for i in (int(i) for i in indices):
+            if i not in where:
+                raise NavmemError(f"{path}: episode {episode_id!r} has no frame {i} (it keeps {len(where)} frames)")
+            rg, row = where[i]
+            if rg not in groups:
+                with parquet_errors(path):
+                    groups[rg] = pf.read_row_group(rg)
+            part = groups[rg]
+            if part.column("episode_id")[row].as_py() != episode_id or part.column("frame_index")[row].as_py() != i:
+                raise NavmemError(f"{path}: row {row} of row group {rg} is not the labels of frame {i} of "
+                                  f"episode {episode_id!r} (the dataset was modified)")
+            what = f"{path} episode {episode_id!r} frame {i}"
+            categories.append(decode_label_png(part.column("category_png")[row].as_py(), np.uint8, what))
+            depths.append(mm_to_depth(decode_label_png(part.column("depth_png")[row].as_py(), np.uint16, what)))
+        if not categories:
+            return np.zeros((0, 0, 0), np.uint8), np.zeros((0, 0, 0), np.float32)
+        return np.stack(categories), np.stack(depths)
 
     def frame(self, episode_id: str, index: int) -> np.ndarray:
         """One (H, W, 3) uint8 frame."""

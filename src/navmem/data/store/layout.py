@@ -17,6 +17,7 @@ FORMAT_NAME = "navmem-dataset"
 FORMAT_VERSION = 2  # 2: shards named and keyed by scene id (no house_seed column), file hashes in shard.json
 FRAMES_PER_ROW_GROUP = 32  # a random frame read costs at most this many PNGs of I/O
 SHARD_TABLES = ("episodes", "steps", "samples", "frames")
+OPTIONAL_TABLES = ("labels",)  # written only by pipelines that give them (`navmem.data.store.labels`)
 
 
 # ----------------------------------------------------------------------------- paths

@@ -66,6 +66,14 @@ def finalise_dataset(root: str | Path, scene_ids: list[str], generation: dict) -
                   **{t: f"data/shard-*/{t}.parquet" for t in ("steps", "samples", "frames")}},
         "schema": {name: {f.name: str(f.type) for f in schema} for name, schema in TABLE_SCHEMAS.items()},
     }
+    if any("labels.parquet" in r["files"] for r in records):  # only datasets with labels say so
+        from navmem.data.store.labels import LABEL_SCHEMA
+
+        info["labels"] = {"encoding": "png", "container": "parquet", "category": "uint8 greyscale",
+                          "depth": "uint16 greyscale, millimetres",
+                          "rows": sum(r["files"].get("labels.parquet", {}).get("rows", 0) for r in records)}
+        info["files"]["labels"] = "data/shard-*/labels.parquet"
+        info["schema"]["labels"] = {f.name: str(f.type) for f in LABEL_SCHEMA}
     from navmem.data.store.card import dataset_card
 
     atomic_write_text(root / "README.md", dataset_card(info))  # before the manifest, which marks the end

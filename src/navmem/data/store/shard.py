@@ -19,6 +19,8 @@ Row shapes (the column names are part of the on-disk format; keep them exactly):
   memory_frames (list[int]: frame indices of the episode, oldest first), target_action (int or -1),
   goal_image_frame (int or -1), extra_json (str).
 - ``frames``: episode_id -> (N, H, W, 3) uint8 array in frame_index order.
+- ``labels`` (optional, `navmem.data.store.labels`): episode_id -> (category (N, H, W) uint8, depth
+  (N, H, W) float metres) of that episode's frames; written as ``labels.parquet`` only when present.
 - ``rejected``: rejected episodes/samples counted per named reason.
 """
 
@@ -106,6 +108,7 @@ class Shard:
     steps: list[dict] = field(default_factory=list)
     samples: list[dict] = field(default_factory=list)
     frames: dict[str, np.ndarray] = field(default_factory=dict)
+    labels: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     rejected: Counter[str] = field(default_factory=Counter)
 
 

@@ -12,10 +12,11 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from navmem.data.store.layout import FRAMES_PER_ROW_GROUP, SHARD_TABLES, read_json, shard_dir, shard_name
+from navmem.data.store.labels import check_labels, labels_bytes
+from navmem.data.store.layout import FRAMES_PER_ROW_GROUP, OPTIONAL_TABLES, SHARD_TABLES, read_json, shard_dir, shard_name
 from navmem.data.store.shard import EPISODE_SCHEMA, FRAME_SCHEMA, SAMPLE_SCHEMA, STEP_SCHEMA, Shard, check_shard, shard_table
 from navmem.errors import NavmemError
-from navmem.files import atomic_write_bytes, atomic_write_json, encode_png, seal_directory
+from navmem.files import PNG_COMPRESS_LEVEL, atomic_write_bytes, atomic_write_json, encode_png, seal_directory
 
 
 # ----------------------------------------------------------------------------- writing one shard
@@ -72,6 +73,12 @@ def encode_shard(shard: Shard) -> EncodedShard:
     files["frames.parquet"], frames_written = _frames_bytes(shard)
     rows = {name: table.num_rows for name, table in tables.items()}
     rows["frames"] = frames_written
+    if shard.labels:  # optional: a shard without labels keeps the four files it always had
+        shapes = {eid: tuple(np.asarray(f).shape[1:3]) for eid, f in shard.frames.items()}
+        check_labels(scene, shard.labels, n_frames, shapes)
+        order = [str(e["episode_id"]) for e in shard.episodes]
+        files["labels.parquet"], rows["labels"] = labels_bytes(order, shard.labels, FRAMES_PER_ROW_GROUP,
+                                                               PNG_COMPRESS_LEVEL)
     sizes = {tuple(np.asarray(f).shape[1:3]) for f in shard.frames.values() if len(f)}
     record = {
         "scene_id": scene,
@@ -147,7 +154,8 @@ def verify_shard(root: str | Path, scene_id: str) -> str | None:
     files = record.get("files")
     if record.get("scene_id") != scene_id or not isinstance(files, dict):
         return f"{path} is not the record of scene {scene_id}"
-    if sorted(files) != sorted(f"{t}.parquet" for t in SHARD_TABLES):
+    required = sorted(f"{t}.parquet" for t in SHARD_TABLES)
+    if sorted(set(files) - {f"{t}.parquet" for t in OPTIONAL_TABLES}) != required:
         return f"{path} lists files {sorted(files)}"
     for name, want in sorted(files.items()):
         file = folder / name
