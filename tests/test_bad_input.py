@@ -150,6 +150,11 @@ CLI_CASES = [
      r"--min-target-fraction: expected a finite number"),
     ("generate-inf-option", "generate vlmb --houses 0:2 --chat-timeout-s=-inf --out {out}",
      r"--chat-timeout-s: expected a finite number"),
+    ("generate-vision-bad-size", "generate vision --houses 0:2 --sizes 48,400x --out {out}", r"sizes '48,400x': '400x' is not a size"),
+    ("generate-vision-tiny-size", "generate vision --houses 0:2 --sizes 4 --out {out}", r"size 4x4: each side must lie in 8\.\.2048"),
+    ("generate-vision-zero-views", "generate vision --houses 0:2 --views-per-house 0 --out {out}",
+     r"--views-per-house: expected an integer in \[1, 100000\], got '0'"),
+    ("generate-vision-bad-split", "generate vision --houses 0:2 --split test --out {out}", r"split 'test': choose one of"),
     # demo
     ("demo-out-is-file", "demo --out {file}", r"--out .*: exists and is not a directory"),
     ("demo-negative-seed", "demo --seed -2 --out {out}", r"--seed: must be >= 0, got -2"),

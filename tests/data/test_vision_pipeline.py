@@ -150,3 +150,11 @@ def test_the_cli_refuses_a_bad_size_in_one_line(tmp_path: Path) -> None:
     assert "sizes '48,3': size 3x3: each side must lie in 8..2048 pixels" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "x").exists()
+
+
+def test_depth_is_stored_in_whole_millimetres() -> None:
+    from navmem.data.store.labels import depth_to_mm, mm_to_depth
+
+    metres = np.array([np.nan, -1.0, 0.0004, 0.0006, 1.25, 10.0, 70.0, np.inf], np.float32)
+    assert depth_to_mm(metres).tolist() == [0, 0, 0, 1, 1250, 10000, 65535, 65535]
+    assert mm_to_depth(np.array([1250], np.uint16)).tolist() == [1.25]

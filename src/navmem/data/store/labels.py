@@ -33,8 +33,13 @@ MAX_STORED_DEPTH = 65535  # the largest 16-bit value
 
 def depth_to_mm(depth: np.ndarray) -> np.ndarray:
     """Metres -> whole millimetres as uint16 (NaN and negatives as 0, beyond 65.535 m clipped)."""
-    d = np.nan_to_num(np.asarray(depth, np.float64), nan=0.0, posinf=MAX_STORED_DEPTH / DEPTH_SCALE)
-    return np.clip(np.rint(d * DEPTH_SCALE), 0, MAX_STORED_DEPTH).astype(np.uint16)
+    # float32 in place: this runs on every stored pixel, and nan_to_num on float64 cost a quarter of
+    # the pipeline's time at 400x352.
+    mm = np.multiply(np.asarray(depth, np.float32), np.float32(DEPTH_SCALE), dtype=np.float32)
+    np.rint(mm, out=mm)
+    mm[~(mm >= 0)] = 0  # NaN compares false: it goes with the negatives
+    np.minimum(mm, MAX_STORED_DEPTH, out=mm)  # +inf included
+    return mm.astype(np.uint16)
 
 
 def mm_to_depth(mm: np.ndarray) -> np.ndarray:
