@@ -38,13 +38,21 @@ def patch_targets(category: Tensor, depth: Tensor, patch: int, classes: int) -> 
     def patches(x: Tensor) -> Tensor:
         return x.reshape(b, gh, patch, gw, patch).permute(0, 1, 3, 2, 4).reshape(b, gh * gw, patch * patch)
 
-    hist = F.one_hot(patches(category), classes).float().mean(2)
-    return hist, patches(depth.float()).mean(2)
+    return _histograms(patches(category), classes), patches(depth.float()).mean(2)
 
 
 def coverage(category: Tensor, classes: int) -> Tensor:
     """The share of each frame's pixels (B, classes) that each category covers."""
-    return F.one_hot(category.reshape(category.shape[0], -1), classes).float().mean(1)
+    return _histograms(category.reshape(category.shape[0], 1, -1), classes)[:, 0]
+
+
+def _histograms(labels: Tensor, classes: int) -> Tensor:
+    """(B, P, n) integer labels -> (B, P, classes) shares; one bincount, not a (B, P, n, classes) one-hot
+    (which costs half of a training step at 96 px)."""
+    b, p, n = labels.shape
+    cell = torch.arange(b * p, device=labels.device).view(b, p, 1) * classes
+    counts = torch.bincount((cell + labels.long()).reshape(-1), minlength=b * p * classes)
+    return counts.view(b, p, classes).float() / n
 
 
 class VisionPretrainer(nn.Module):
