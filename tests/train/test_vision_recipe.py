@@ -39,12 +39,15 @@ def cli_sets(kind: str, **train) -> list[str]:
 
 @pytest.fixture(scope="module")
 def frames(tmp_path_factory):
-    """The tiny recipe's rendered views, shared by the runs here."""
-    from navmem.train.recipes.vision_cache import generated_frames
+    """A vision dataset of houses 0-4 (both splits) at the tiny size, shared by the runs here."""
+    from navmem.data.generation import generate_dataset
+    from navmem.data.pipelines.vision import VisionConfig
+    from navmem.scene.splits import parse_houses
 
-    root = tmp_path_factory.mktemp("vision-frames")
-    return generated_frames(DATA["houses"], DATA["frames_per_house"], DATA["val_frames_per_house"],
-                            POLICY["image_size"], 0, root)
+    root = tmp_path_factory.mktemp("vision-frames") / "views"
+    config = VisionConfig(sizes=str(POLICY["image_size"]), views_per_house=DATA["frames_per_house"], split="all")
+    generate_dataset("vision", parse_houses(DATA["houses"]), config, root, progress=False)
+    return root
 
 
 @pytest.fixture(scope="module", params=["dinov3", "siglip"])
@@ -58,18 +61,18 @@ def run(request, frames, tmp_path_factory):
     return request.param, out
 
 
-def test_views_are_of_train_houses_only_and_rendered_again_the_same(frames, tmp_path):
+def test_without_data_it_generates_train_views_to_train_on_and_val_unseen_ones_to_hold_out(tmp_path):
     from navmem.scene.splits import split_of
-    from navmem.train.recipes.vision_cache import generated_frames
+    from navmem.train.recipes.vision_cpu import build_data
 
-    train = json.loads((frames / "train" / "scenes.json").read_text())
-    val = json.loads((frames / "val_unseen" / "scenes.json").read_text())
-    assert len(train) == 4 * DATA["frames_per_house"] and len(val) == DATA["val_frames_per_house"]
-    assert {split_of(s) for s in train} == {"train"} and {split_of(s) for s in val} == {"val_unseen"}
-    again = generated_frames(DATA["houses"], DATA["frames_per_house"], DATA["val_frames_per_house"],
-                             POLICY["image_size"], 0, tmp_path / "again")
-    for name in ("rgb.npy", "category.npy", "depth.npy"):
-        assert (again / "train" / name).read_bytes() == (frames / "train" / name).read_bytes()
+    recipe = tiny_recipe("dinov3")
+    bundle = build_data(recipe.data, recipe.policy, None, tmp_path / "data")
+    assert len(bundle.train) == 4 * DATA["frames_per_house"] and len(bundle.val) == DATA["val_frames_per_house"]
+    for views, split in ((bundle.train, "train"), (bundle.val, "val_unseen")):
+        assert {split_of(s) for s in views.frames.dataset.episodes.column("scene_id").to_pylist()} == {split}
+    batch = bundle.collate([bundle.train[0], bundle.train[1]])
+    assert batch["frames"].shape == (2, 3, 32, 32) and batch["category"].shape == (2, 32, 32)
+    assert bundle.sources == (str(tmp_path / "data" / "train"), str(tmp_path / "data" / "val_unseen"))
 
 
 def test_flip_moves_frames_and_labels_together():

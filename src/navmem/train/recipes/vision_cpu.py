@@ -6,11 +6,13 @@ recipes' sizes (`navmem.policies.vision`). Its objective is supervised by the si
 labels: per-patch category, per-patch log depth and the categories in view, each through a linear
 head (weights ``policy.*_weight``), with flip augmentation.
 
-Data: without ``--data``, ``data.frames_per_house`` labelled views of each *train* house of
-``data.houses`` (and ``data.val_frames_per_house`` of each val_unseen one, for the held-out loss and
-the end-of-run evaluation only) are rendered at ``policy.image_size`` into RUN/data
-(`navmem.train.recipes.vision_cache`) and reused on a rerun; ``--data DIR`` reads such a directory
-made by another run. No frame of a val_unseen house is trained on.
+Data: the ``vision`` pipeline's labelled views (`navmem.data.pipelines.vision`). Without ``--data``,
+``data.frames_per_house`` views of each *train* house of ``data.houses`` are generated at
+``policy.image_size`` into RUN/data/train, and ``data.val_frames_per_house`` of each val_unseen house
+into RUN/data/val_unseen (for the held-out loss and the end-of-run evaluation only), both reused or
+resumed on a rerun; ``--data DIR`` trains on the train-split views of a dataset made by ``navmem
+generate vision`` (its val_unseen views, if any, are held out). No view of a val_unseen house is
+trained on.
 
 Output: besides the checkpoints, RUN/backbone/ is the tower alone as a stock Hugging Face model
 directory (`navmem.policies.vision.export`), rewritten in one rename with every checkpoint, so it
@@ -27,6 +29,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch.utils.data import Dataset
 
 from navmem.errors import NavmemError
 from navmem.policies.vision.configuration import VisionPretrainConfig
@@ -34,7 +37,6 @@ from navmem.policies.vision.modeling import POLICY_NAME, VisionPretrainer, cover
 from navmem.train.batches import fixed_batches
 from navmem.train.config import TrainConfig
 from navmem.train.recipe import DataBundle, EvalContext, Recipe
-from navmem.train.recipes.vision_cache import FrameSet, collate_frames, generated_frames, open_frames
 
 BACKBONE_DIR = "backbone"
 
@@ -59,26 +61,79 @@ class VisionDataConfig:
             raise NavmemError("data.frames_per_house must be >= 1 and data.val_frames_per_house >= 0")
 
 
+class Views(Dataset):
+    """The views of one split of a vision dataset at one size; a batch is read in one call (`__getitems__`)."""
+
+    def __init__(self, root: Path, size: int, split: str) -> None:
+        """Index the `split` views of `size` px in `root`."""
+        from navmem.data.loaders.vision import VisionFrames
+
+        self.frames = VisionFrames(root, size=size, splits=[split])
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        return self.frames[index]
+
+    def __getitems__(self, indices: list[int]) -> list[dict[str, Any]]:
+        # the DataLoader's batched fetch: each episode's frames decoded together, not once per view
+        return self.frames.items(indices)
+
+
+def collate(items: list[dict[str, Any]]) -> dict[str, torch.Tensor]:
+    """A batch: frames (B, 3, S, S) float in [0, 1], category (B, S, S) int64, depth (B, S, S) float32 metres."""
+    from navmem.data.loaders.vision import collate_views
+
+    batch = collate_views(items)
+    return {"frames": batch["rgb"].permute(0, 3, 1, 2).float() / 255.0, "category": batch["category"],
+            "depth": batch["depth"]}
+
+
+def generated_views(data: VisionDataConfig, size: int, split: str, root: Path) -> Path | None:
+    """The vision dataset of `split`'s houses of ``data.houses`` under `root`, generated or resumed now
+    (None when the config asks for no view of that split)."""
+    from navmem.data.generation import generate_dataset
+    from navmem.data.pipelines.vision import VisionConfig
+    from navmem.data.store.layout import info_path
+    from navmem.scene.house import scene_id_for_seed
+    from navmem.scene.splits import parse_house_range, split_of
+
+    count = data.frames_per_house if split == "train" else data.val_frames_per_house
+    scenes = [scene_id_for_seed(h) for h in parse_house_range(data.houses) if split_of(h) == split]
+    if count == 0 or not scenes:
+        return None
+    if not info_path(root).is_file():
+        config = VisionConfig(seed=data.seed, sizes=str(size), views_per_house=count, split=split)
+        generate_dataset("vision", scenes, config, root, progress=False)
+    return root
+
+
 def build_data(data: VisionDataConfig, policy: VisionPretrainConfig, data_dir: Path | None,
                cache_dir: Path) -> DataBundle:
     """Views of the train houses to train on, of the val_unseen ones for the held-out loss."""
     from navmem.data.pipelines.vision_frames import CATEGORY_NAMES
+    from navmem.train.recipe import open_data_dir
 
     if policy.num_categories != len(CATEGORY_NAMES):
         raise NavmemError(f"policy.num_categories is {policy.num_categories}; the vision vocabulary has "
                           f"{len(CATEGORY_NAMES)} (CATEGORY_NAMES)")
+    size = policy.image_size
     if data_dir is not None:
         root = Path(data_dir)
-    else:
-        root = generated_frames(data.houses, data.frames_per_house, data.val_frames_per_house, policy.image_size,
-                                data.seed, Path(cache_dir))
-    splits = open_frames(root, policy.image_size)
-    train = splits.get("train")
-    if train is None or len(train) == 0:
-        raise NavmemError(f"{root}: no views of a train house (data.houses {data.houses!r})")
-    val = splits.get("val_unseen")
-    return DataBundle(train=train, collate=collate_frames, val=val if val is not None and len(val) else None,
-                      source=str(root))
+        info = open_data_dir(root).info
+        splits = info.get("splits") or {}
+        train = Views(root, size, "train")
+        val = Views(root, size, "val_unseen") if splits.get("val_unseen") else None
+        return DataBundle(train=train, collate=collate, val=val, source=str(root))
+    train_root = generated_views(data, size, "train", Path(cache_dir) / "train")
+    if train_root is None:
+        raise NavmemError(f"data.houses {data.houses!r} holds no train house")
+    val_root = generated_views(data, size, "val_unseen", Path(cache_dir) / "val_unseen")
+    val = Views(val_root, size, "val_unseen") if val_root is not None else None
+    sources = (str(train_root),) + ((str(val_root),) if val_root is not None else ())
+    return DataBundle(train=Views(train_root, size, "train"), collate=collate, val=val, source=str(train_root),
+                      sources=sources)
 
 
 def _auc(score: np.ndarray, label: np.ndarray) -> float:
@@ -97,7 +152,7 @@ def evaluate(policy: VisionPretrainer, ctx: EvalContext) -> dict[str, Any]:
     from accelerate.utils import send_to_device
 
     c = policy.config
-    data: FrameSet = ctx.data.val if ctx.data.val is not None else ctx.data.train
+    data = ctx.data.val if ctx.data.val is not None else ctx.data.train
     correct = patches = 0
     rel_sum, rel_n = 0.0, 0
     scores, present = [], []
