@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from navmem.bench.probe import print_table
 from navmem.cli.main import main
 
 SMALL = ["--size", "32", "--frames", "24", "--fit-frames", "24", "--houses", "0:10", "--bootstrap", "20", "--json"]
@@ -44,6 +45,9 @@ def test_probe_prints_both_towers_and_a_summary(tmp_path: Path, capsys: pytest.C
             assert 0 <= lo <= hi and 0 <= line[key]
         assert 0 < line["majority_acc"] <= 1 and line["n_categories"] == len(line["categories"]) > 0
     assert summary["diff"]["patch_acc"] == pytest.approx(pre["patch_acc"] - rnd["patch_acc"], abs=2e-4)
+    print_table(lines[:2], summary)  # the view without --json shows the same figures
+    table = capsys.readouterr().out
+    assert f"patch acc {rnd['patch_acc']:.3f}" in table and table.rstrip().endswith("FAIL")
 
 
 def test_a_tower_probed_against_its_own_init_differs_by_nothing(tmp_path: Path,
