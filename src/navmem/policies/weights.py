@@ -8,7 +8,9 @@ must be exactly the policy's trainable ones.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -63,3 +65,14 @@ def load_trainable_safetensors(module: nn.Module, directory: Path, filename: str
     with torch.no_grad():
         for name, tensor in tensors.items():
             params[name].copy_(tensor.to(params[name].dtype))
+
+
+def weight_decay_groups(module: nn.Module, lr: float,
+                        exempt: Callable[[str, nn.Parameter], bool]) -> list[dict[str, Any]]:
+    """Two AdamW groups of `module`'s trainable parameters at `lr`: those `exempt(name, p)` names get no
+    weight decay, the rest the optimiser's own (parameter order kept, so optimiser state is stable)."""
+    decay, no_decay = [], []
+    for name, p in module.named_parameters():
+        if p.requires_grad:
+            (no_decay if exempt(name, p) else decay).append(p)
+    return [{"params": decay, "lr": lr}, {"params": no_decay, "lr": lr, "weight_decay": 0.0}]

@@ -29,7 +29,7 @@ from torch import Tensor, nn
 from torch.utils.checkpoint import checkpoint
 
 from navmem.errors import NavmemError
-from navmem.policies.weights import load_trainable_safetensors, save_trainable_safetensors
+from navmem.policies.weights import load_trainable_safetensors, save_trainable_safetensors, weight_decay_groups
 
 POLICY_NAME = "toy-action-cnn"
 NUM_ACTIONS = 4
@@ -136,12 +136,7 @@ class ToyActionPolicy(nn.Module):
 
     def parameter_groups(self, lr: float) -> list[dict[str, Any]]:
         """One AdamW group of every trainable parameter; biases and the embedding without weight decay."""
-        decay, no_decay = [], []
-        for name, p in self.named_parameters():
-            if not p.requires_grad:
-                continue
-            (no_decay if name.endswith("bias") or name.startswith("text.") else decay).append(p)
-        return [{"params": decay, "lr": lr}, {"params": no_decay, "lr": lr, "weight_decay": 0.0}]
+        return weight_decay_groups(self, lr, lambda name, p: name.endswith("bias") or name.startswith("text."))
 
     def save_trainable(self, directory: Path) -> None:
         """model.safetensors in `directory`."""

@@ -24,7 +24,7 @@ from torch import Tensor, nn
 from navmem.errors import NavmemError
 from navmem.policies.backbone import VisionBackbone
 from navmem.policies.vision.configuration import TOWER_NORMALISATION, VisionPretrainConfig, tower_config
-from navmem.policies.weights import load_trainable_safetensors, save_trainable_safetensors
+from navmem.policies.weights import load_trainable_safetensors, save_trainable_safetensors, weight_decay_groups
 
 POLICY_NAME = "vision"
 
@@ -128,14 +128,7 @@ class VisionPretrainer(nn.Module):
 
     def parameter_groups(self, lr: float) -> list[dict[str, Any]]:
         """Weights decay; biases, norms, position embeddings and the CLS/register/mask tokens do not (as ViTs train)."""
-        decay, no_decay = [], []
-        for name, p in self.named_parameters():
-            if not p.requires_grad:
-                continue
-            leaf = name.rsplit(".", 1)[-1]
-            plain = p.ndim < 2 or "token" in leaf or "position_embedding" in name
-            (no_decay if plain else decay).append(p)
-        return [{"params": decay, "lr": lr}, {"params": no_decay, "lr": lr, "weight_decay": 0.0}]
+        return weight_decay_groups(self, lr, _no_decay)
 
     def save_trainable(self, directory: Path) -> None:
         """model.safetensors in `directory`: tower and heads."""
@@ -144,6 +137,11 @@ class VisionPretrainer(nn.Module):
     def load_trainable(self, directory: Path) -> None:
         """Load model.safetensors from `directory` (names and shapes must match)."""
         load_trainable_safetensors(self, directory)
+
+
+def _no_decay(name: str, p: nn.Parameter) -> bool:
+    """Biases, norms, position embeddings and the CLS/register/mask tokens (1-D or token tensors)."""
+    return p.ndim < 2 or "token" in name.rsplit(".", 1)[-1] or "position_embedding" in name
 
 
 # what `navmem.policies.pretrained` rebuilds a saved vision run with
