@@ -182,6 +182,7 @@ def test_kill_9_then_the_same_command_resumes_bit_equal(frames, tmp_path):
 @pytest.mark.parametrize("setting,words", [
     ("policy.kind=vit", ["policy.kind=vit", "dinov3", "siglip"]),
     ("policy.image_size=30", ["policy.image_size 30 is not divisible by policy.patch_size 8"]),
+    ("policy.image_height=36", ["policy.image_height 36 is not divisible by policy.patch_size 8"]),
 ])
 def test_bad_settings_are_one_line_and_write_nothing(setting, words, tmp_path, capsys):
     run = tmp_path / "run"
@@ -196,3 +197,33 @@ def test_the_recipe_is_listed_naming_both_papers_towers(capsys):
     assert main(["train", "--list"]) == 0
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("vision-cpu"))
     assert "AstraNav-Memory" in line and "Move-to-Anything" in line and "not built" not in line
+
+
+def test_a_dinov3_tower_trains_on_frames_taller_than_wide_and_records_their_size(tmp_path):
+    """AstraNav-Memory's frames keep 720x640's aspect: the DINOv3 tower (RoPE positions) trains at H x W."""
+    from navmem.bench.probe import trained_size
+    from navmem.data.generation import generate_dataset
+    from navmem.data.pipelines.vision import VisionConfig
+    from navmem.policies.backbone import VisionBackbone
+    from navmem.scene.splits import parse_houses
+    from navmem.train.loop import train
+
+    views = tmp_path / "views"
+    generate_dataset("vision", parse_houses("0:2"), VisionConfig(sizes="40x32", views_per_house=8), views, progress=False)
+    recipe = tiny_recipe("dinov3", steps=2, checkpoint_every=2, eval_every=2)
+    s = recipe.sections()
+    s["policy"] = dataclasses.replace(s["policy"], image_height=40)
+    out = tmp_path / "run"
+    assert train(recipe.with_sections(s), out, data_dir=views, progress=False).step == 2
+    assert trained_size(out / "backbone") == (40, 32)
+    assert json.loads((out / "backbone" / "navmem.json").read_text())["frame_size"] == [40, 32]
+    tower = VisionBackbone.from_pretrained(out / "backbone")
+    assert tuple(tower(torch.rand(1, 3, 40, 32)).shape) == (1, 32, 5, 4)
+
+
+def test_a_siglip_tower_refuses_frames_that_are_not_square():
+    from navmem.errors import NavmemError
+    from navmem.policies.vision.configuration import VisionPretrainConfig
+
+    with pytest.raises(NavmemError, match="square position embeddings"):
+        VisionPretrainConfig(kind="siglip", image_size=32, image_height=40, patch_size=8)

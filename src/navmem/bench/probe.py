@@ -76,9 +76,22 @@ def random_tower(directory: str, like: Any, seed: int) -> Any:
     return tower
 
 
-def frame_size(text: str | None, backbone: Any) -> tuple[int, int]:
-    """--size as (H, W): 'H,W', 'N' or the config's image_size; each side a multiple of the patch size."""
-    if text is None:
+def trained_size(directory: str | Path) -> tuple[int, int] | None:
+    """The (H, W) a tower directory's preprocessor_config.json resizes to (what it was trained on), if it says."""
+    try:
+        size = json.loads((Path(directory) / "preprocessor_config.json").read_text())["size"]
+        return int(size["height"]), int(size["width"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def frame_size(text: str | None, backbone: Any, directory: str | Path | None = None) -> tuple[int, int]:
+    """--size as (H, W): 'H,W', 'N', or the size the tower was trained on (its preprocessor_config.json,
+    else its config's image_size); each side a multiple of the patch size."""
+    trained = trained_size(directory) if directory is not None and text is None else None
+    if trained is not None:
+        size = trained
+    elif text is None:
         side = getattr(backbone.model.config, "image_size", None)
         side = side[0] if isinstance(side, (list, tuple)) else side
         if not isinstance(side, int):
@@ -193,7 +206,7 @@ def run(args: argparse.Namespace) -> int:
     from navmem.scene.splits import parse_house_range
 
     backbone = load_backbone(args.backbone)
-    size = frame_size(args.size, backbone)
+    size = frame_size(args.size, backbone, args.backbone)
     train, val = split_houses(parse_house_range(args.houses))
     towers = {"pretrained": backbone, "random": random_tower(args.backbone, backbone, args.seed)}
     t0 = time.perf_counter()

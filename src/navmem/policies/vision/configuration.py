@@ -35,7 +35,8 @@ class VisionPretrainConfig:
     """The tower's architecture and size, and the weights of the pretraining losses."""
 
     kind: Literal["dinov3", "siglip"] = "dinov3"
-    image_size: int = 96  # square frames the tower trains on (and records in preprocessor_config.json)
+    image_size: int = 96  # width of the frames the tower trains on (and records in preprocessor_config.json)
+    image_height: int = 0  # their height; 0: square frames (SigLIP's learned positions are square)
     patch_size: int = 8
     hidden_size: int = 128
     num_hidden_layers: int = 4
@@ -60,9 +61,14 @@ class VisionPretrainConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise NavmemError(f"policy.{name} must be an integer >= 1, got {value!r}")
-        if self.image_size % self.patch_size:
-            raise NavmemError(f"policy.image_size {self.image_size} is not divisible by policy.patch_size "
-                              f"{self.patch_size}")
+        if isinstance(self.image_height, bool) or not isinstance(self.image_height, int) or self.image_height < 0:
+            raise NavmemError(f"policy.image_height must be an integer >= 0 (0: square), got {self.image_height!r}")
+        for name, side in (("image_size", self.image_size), ("image_height", self.image_height)):
+            if side % self.patch_size:
+                raise NavmemError(f"policy.{name} {side} is not divisible by policy.patch_size {self.patch_size}")
+        if self.kind == "siglip" and self.image_height not in (0, self.image_size):
+            raise NavmemError(f"policy.image_height {self.image_height}: a siglip tower learns square position "
+                              f"embeddings, so its frames are square (leave image_height at 0)")
         if self.hidden_size % self.num_attention_heads:
             raise NavmemError(f"policy.hidden_size {self.hidden_size} is not divisible by "
                               f"policy.num_attention_heads {self.num_attention_heads}")
@@ -79,9 +85,15 @@ class VisionPretrainConfig:
             raise NavmemError(f"policy.min_depth must be > 0, got {self.min_depth}")
 
     @property
-    def grid(self) -> int:
-        """Patches along each side of a frame."""
-        return self.image_size // self.patch_size
+    def frame_size(self) -> tuple[int, int]:
+        """(height, width) of the frames the tower trains on."""
+        return (self.image_height or self.image_size, self.image_size)
+
+    @property
+    def grid(self) -> tuple[int, int]:
+        """Patches down and across a frame."""
+        height, width = self.frame_size
+        return height // self.patch_size, width // self.patch_size
 
 
 def tower_config(config: VisionPretrainConfig) -> object:

@@ -32,7 +32,7 @@ def preprocessor_config(config: VisionPretrainConfig, mean: list[float], std: li
     """The stock preprocessor_config.json of the tower: resize to the trained size, rescale to [0, 1], normalise."""
     return {
         "image_processor_type": _PROCESSOR_TYPE[config.kind],
-        "do_resize": True, "size": {"height": config.image_size, "width": config.image_size},
+        "do_resize": True, "size": {"height": config.frame_size[0], "width": config.frame_size[1]},
         "resample": 2 if config.kind == "dinov3" else 3,  # bilinear (DINOv3's), bicubic (SigLIP's)
         "do_rescale": True, "rescale_factor": 1 / 255,
         "do_normalize": True, "image_mean": mean, "image_std": std,
@@ -73,7 +73,8 @@ def export_backbone(pretrainer: Any, target: str | Path, step: int | None = None
                                                       "micro_batch": 16})  # navmem's default, not training's
             atomic_write_json(tmp / "preprocessor_config.json", preprocessor_config(config, mean, std))
             record = {"sha256": weights_sha256(tmp), "kind": config.kind, "model_type": backbone.model_type,
-                      "image_size": config.image_size, "patch_size": config.patch_size,
+                      "image_size": config.image_size, "frame_size": list(config.frame_size),
+                      "patch_size": config.patch_size,
                       "hidden_size": config.hidden_size, "image_mean": mean, "image_std": std, "step": step}
             atomic_write_json(tmp / NAVMEM_FILE, record)
     finally:

@@ -80,11 +80,11 @@ class VisionPretrainer(nn.Module):
 
     # --------------------------------------------------------------------------- model
     def features(self, frames: Tensor) -> Tensor:
-        """Patch features (B, P, C) of frames (B, 3, S, S) in [0, 1], patches row-major."""
-        c = self.config
-        if tuple(frames.shape[-2:]) != (c.image_size, c.image_size):
+        """Patch features (B, P, C) of frames (B, 3, H, W) in [0, 1], patches row-major."""
+        height, width = self.config.frame_size
+        if tuple(frames.shape[-2:]) != (height, width):
             raise NavmemError(f"frames are {tuple(frames.shape[-2:])}; this tower trains on "
-                              f"{c.image_size}x{c.image_size} (policy.image_size)")
+                              f"{height}x{width} (policy.image_height x policy.image_size)")
         return self.backbone(frames).flatten(2).transpose(1, 2)
 
     def _augment(self, batch: dict[str, Any]) -> tuple[Tensor, Tensor, Tensor]:

@@ -8,7 +8,7 @@ head (weights ``policy.*_weight``), with flip augmentation.
 
 Data: the ``vision`` pipeline's labelled views (`navmem.data.pipelines.vision`). Without ``--data``,
 ``data.frames_per_house`` views of each *train* house of ``data.houses`` are generated at
-``policy.image_size`` into RUN/data/train, and ``data.val_frames_per_house`` of each val_unseen house
+``policy.image_height`` x ``policy.image_size`` (square when the height is 0) into RUN/data/train, and ``data.val_frames_per_house`` of each val_unseen house
 into RUN/data/val_unseen (for the held-out loss and the end-of-run evaluation only), both reused or
 resumed on a rerun; ``--data DIR`` trains on the train-split views of a dataset made by ``navmem
 generate vision`` (its val_unseen views, if any, are held out). No view of a val_unseen house is
@@ -64,8 +64,8 @@ class VisionDataConfig:
 class Views(Dataset):
     """The views of one split of a vision dataset at one size; a batch is read in one call (`__getitems__`)."""
 
-    def __init__(self, root: Path, size: int, split: str) -> None:
-        """Index the `split` views of `size` px in `root`."""
+    def __init__(self, root: Path, size: tuple[int, int], split: str) -> None:
+        """Index the `split` views of `size` (H, W) in `root`."""
         from navmem.data.loaders.vision import VisionFrames
 
         self.frames = VisionFrames(root, size=size, splits=[split])
@@ -90,7 +90,7 @@ def collate(items: list[dict[str, Any]]) -> dict[str, torch.Tensor]:
             "depth": batch["depth"]}
 
 
-def generated_views(data: VisionDataConfig, size: int, split: str, root: Path) -> Path | None:
+def generated_views(data: VisionDataConfig, size: tuple[int, int], split: str, root: Path) -> Path | None:
     """The vision dataset of `split`'s houses of ``data.houses`` under `root`, generated or resumed now
     (None when the config asks for no view of that split)."""
     from navmem.data.generation import generate_dataset
@@ -104,7 +104,7 @@ def generated_views(data: VisionDataConfig, size: int, split: str, root: Path) -
     if count == 0 or not scenes:
         return None
     if not info_path(root).is_file():
-        config = VisionConfig(seed=data.seed, sizes=str(size), views_per_house=count, split=split)
+        config = VisionConfig(seed=data.seed, sizes=f"{size[0]}x{size[1]}", views_per_house=count, split=split)
         generate_dataset("vision", scenes, config, root, progress=False)
     return root
 
@@ -118,7 +118,7 @@ def build_data(data: VisionDataConfig, policy: VisionPretrainConfig, data_dir: P
     if policy.num_categories != len(CATEGORY_NAMES):
         raise NavmemError(f"policy.num_categories is {policy.num_categories}; the vision vocabulary has "
                           f"{len(CATEGORY_NAMES)} (CATEGORY_NAMES)")
-    size = policy.image_size
+    size = policy.frame_size
     if data_dir is not None:
         root = Path(data_dir)
         info = open_data_dir(root).info
@@ -205,4 +205,6 @@ RECIPE = Recipe(
                       checkpoint_every=100, eval_every=200, eval_batches=2),
     evaluate=evaluate,
     export=export,
+    # non-square frames came after the first towers, which were square
+    later_defaults={"policy": {"image_height": 0}},
 )
