@@ -18,6 +18,9 @@ HERE = Path(__file__).parent
 
 def test_commands_write_what_they_wrote_before(tmp_path, monkeypatch):
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    # the toy training's floats depend on torch's thread count: pin the one the digest was captured with
+    # (2, the cores of the machines it runs on), whatever the caller's OMP_NUM_THREADS says
+    monkeypatch.setenv("OMP_NUM_THREADS", "2")
     navmem = str(Path(sys.executable).with_name("navmem"))
     expected = json.loads((HERE / "digest.json").read_text())
     got = run_all(tmp_path, navmem)
