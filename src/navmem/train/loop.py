@@ -37,6 +37,7 @@ from navmem.errors import NavmemError
 from navmem.train import checkpoint as ckpt
 from navmem.train.batches import Position, batch_stream, epoch_batches, fixed_batches
 from navmem.train.config import TrainConfig, config_diff, config_hash, config_to_json, resolve_schedule, run_config
+from navmem.policies.backbone_ref import resolve_backbone
 from navmem.policies.lora import apply_lora
 from navmem.policies.pretrained import TRAIN_CONFIG_FILE, save_pretrained
 from navmem.train.policy import LossModule, check_policy, optimizer_groups
@@ -165,6 +166,7 @@ def train(recipe: Recipe, out: str | Path, data_dir: str | Path | None = None, m
     if out.exists() and not out.is_dir():
         raise NavmemError(f"--out {out}: exists and is not a directory")
     cfg = recipe.train
+    recipe = dataclasses.replace(recipe, policy=resolve_backbone(recipe.policy))  # absolute path + sha in the hash
     config = run_config(recipe.sections())
     digest = config_hash(config, recipe.later_defaults)
     resume = check_resume(recipe, out, config)
