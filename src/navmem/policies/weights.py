@@ -55,16 +55,22 @@ def load_trainable_safetensors(module: nn.Module, directory: Path, filename: str
     except (SafetensorError, OSError, ValueError) as exc:
         raise NavmemError(f"{path}: not a readable safetensors file ({exc})") from None
     params = {n: p for n, p in module.named_parameters() if p.requires_grad}
-    extra, absent = sorted(set(tensors) - set(params)), sorted(set(params) - set(tensors))
-    if extra or absent:
-        raise NavmemError(f"{path}: weights do not fit this policy (unexpected {extra[:3]}, missing {absent[:3]})")
-    for name, tensor in tensors.items():
-        if tuple(tensor.shape) != tuple(params[name].shape):
-            raise NavmemError(f"{path}: {name} has shape {tuple(tensor.shape)}, this policy's is "
-                              f"{tuple(params[name].shape)}")
+    check_tensors_fit(path, tensors, params, "this policy")
     with torch.no_grad():
         for name, tensor in tensors.items():
             params[name].copy_(tensor.to(params[name].dtype))
+
+
+def check_tensors_fit(path: Path, tensors: dict[str, Tensor], targets: dict[str, Tensor], what: str) -> None:
+    """Refuse `tensors` (read from `path`) unless their names and shapes are exactly `targets`', naming the
+    first that differ; `what` names the targets' owner ("this policy")."""
+    extra, absent = sorted(set(tensors) - set(targets)), sorted(set(targets) - set(tensors))
+    if extra or absent:
+        raise NavmemError(f"{path}: weights do not fit {what} (unexpected {extra[:3]}, missing {absent[:3]})")
+    for name, tensor in tensors.items():
+        if tuple(tensor.shape) != tuple(targets[name].shape):
+            raise NavmemError(f"{path}: {name} has shape {tuple(tensor.shape)}, {what}'s is "
+                              f"{tuple(targets[name].shape)}")
 
 
 def weight_decay_groups(module: nn.Module, lr: float,

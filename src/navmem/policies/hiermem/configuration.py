@@ -72,6 +72,9 @@ class HierMemConfig:
     temporal_embedding: bool = True
     segment_embedding: bool = True
     frame_size: int = 384  # square input side; must equal the vision tower's image_size
+    # the tower's normalisation of frames in [0, 1] (SigLIP's published one; a pretrained tower's own)
+    image_mean: tuple[float, ...] = (0.5, 0.5, 0.5)
+    image_std: tuple[float, ...] = (0.5, 0.5, 0.5)
     train_vision_tower: bool = False  # Move-to-Anything freezes SigLIP; tiny random towers must be trained
     train_projector: bool = True
     train_language_model: bool = True
@@ -105,6 +108,15 @@ class HierMemConfig:
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not 0.0 <= float(value) < float("inf"):
                 raise NavmemError(f"hiermem config: {name} must be a number >= 0, got {value!r}")
             object.__setattr__(self, name, float(value))
+        for name in ("image_mean", "image_std"):
+            value = getattr(self, name)
+            try:
+                numbers = tuple(float(v) for v in value)
+            except (TypeError, ValueError):
+                numbers = ()
+            if len(numbers) != 3 or (name == "image_std" and min(numbers) <= 0):
+                raise NavmemError(f"hiermem config: {name} must be 3 numbers (std > 0), got {value!r}")
+            object.__setattr__(self, name, numbers)
         words = tuple(self.action_words)
         if len(words) != 4 or len(set(words)) != 4 or not all(isinstance(w, str) and w for w in words):
             raise NavmemError(f"hiermem config: action_words must be 4 distinct words, got {self.action_words!r}")
@@ -137,7 +149,8 @@ class HierMemConfig:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready fields (tuples become lists)."""
         out = dataclasses.asdict(self)
-        out["action_words"] = list(self.action_words)
+        for name in ("action_words", "image_mean", "image_std"):
+            out[name] = list(getattr(self, name))
         return out
 
     @classmethod
@@ -155,6 +168,10 @@ class HierMemConfig:
             if key == "action_words":
                 if not isinstance(value, (list, tuple)):
                     raise NavmemError(f"{where}: action_words must be a list of 4 words, got {value!r}")
+                value = tuple(value)
+            elif key in ("image_mean", "image_std"):
+                if not isinstance(value, (list, tuple)):
+                    raise NavmemError(f"{where}: {key} must be a list of 3 numbers, got {value!r}")
                 value = tuple(value)
             elif isinstance(default, bool) and not isinstance(value, bool):
                 raise NavmemError(f"{where}: {key} must be true or false, got {value!r}")

@@ -16,7 +16,9 @@ embeddings off the logits equal stock LLaVA-OneVision's own forward. The answer 
 rows of the LM head at the prompt's last position (`action_logits`): nothing is generated or parsed.
 
 Each distinct frame of a batch goes through the vision tower once (the collator deduplicates them,
-`frame_index` says which frames a sample has), since the tower dominates CPU cost.
+`frame_index` says which frames a sample has), since the tower dominates CPU cost. A frozen tower's
+output can be computed once per frame and cached (`tower_features`): a batch that carries
+`vision_features` instead of `pixel_values` skips the tower and gives the same logits.
 """
 
 from __future__ import annotations
@@ -144,8 +146,12 @@ class HierMemPolicy(nn.Module):
         self.llava.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
 
     # ---- visual features -----------------------------------------------------------------------
-    def encode_frames(self, pixel_values: Tensor) -> Tensor:
-        """(N, 3, S, S) normalised frames → (N, tokens_per_frame, D): tower, projector, stock 2×2 pooling."""
+    def tower_features(self, pixel_values: Tensor) -> Tensor:
+        """(N, 3, S, S) normalised frames → (N, patches, C): the tower's hidden state LLaVA-OneVision selects.
+
+        What a feature cache stores for a frozen tower (`vision_feature_layer`, and the CLS dropped
+        under the "default" strategy). No graph unless the tower trains.
+        """
         inner = self.llava.model
         cfg = self.llava.config
         dtype = self.llava.get_input_embeddings().weight.dtype
@@ -154,14 +160,33 @@ class HierMemPolicy(nn.Module):
         # a frozen tower needs no graph: its activations are the largest of the model
         with torch.set_grad_enabled(torch.is_grad_enabled() and tower_trains):
             out = inner.vision_tower(pixel_values, output_hidden_states=True, return_dict=True)
-        layer = cfg.vision_feature_layer
-        if isinstance(layer, int):
-            hidden = out.hidden_states[layer]
-        else:
-            hidden = torch.cat([out.hidden_states[i] for i in layer], dim=-1)
-        if cfg.vision_feature_select_strategy == "default":
-            hidden = hidden[:, 1:]
+            layer = cfg.vision_feature_layer
+            if isinstance(layer, int):
+                hidden = out.hidden_states[layer]
+            else:
+                hidden = torch.cat([out.hidden_states[i] for i in layer], dim=-1)
+            if cfg.vision_feature_select_strategy == "default":
+                hidden = hidden[:, 1:]
+        return hidden
+
+    def project_features(self, hidden: Tensor) -> Tensor:
+        """(N, patches, C) tower features → (N, tokens_per_frame, D): the projector, then the stock 2×2 pooling."""
+        inner = self.llava.model
+        dtype = self.llava.get_input_embeddings().weight.dtype
+        hidden = hidden.to(device=self.action_ids.device, dtype=dtype)
         return inner.apply_pooling(inner.multi_modal_projector(hidden))
+
+    def encode_frames(self, pixel_values: Tensor) -> Tensor:
+        """(N, 3, S, S) normalised frames → (N, tokens_per_frame, D): tower, projector, stock 2×2 pooling."""
+        return self.project_features(self.tower_features(pixel_values))
+
+    def batch_features(self, batch: Mapping[str, Any]) -> Tensor:
+        """The batch's per-frame tokens: from cached `vision_features` (U, patches, C) when it carries
+        them — the frozen tower's output, so the tower is skipped — else from `pixel_values`."""
+        cached = batch.get("vision_features")
+        if cached is not None:
+            return self.project_features(cached)
+        return self.encode_frames(batch["pixel_values"])
 
     def pool_frames(self, features: Tensor) -> Tensor:
         """(N, tokens_per_frame, D) → (N, slot_grid², D): each frame pooled to its long-term feature."""
@@ -226,7 +251,7 @@ class HierMemPolicy(nn.Module):
         if len(frame_index) != ids.shape[0]:
             raise NavmemError(f"batch: {len(frame_index)} frame_index rows for {ids.shape[0]} input rows")
         text = self.llava.get_input_embeddings()(ids)
-        features = self.encode_frames(batch["pixel_values"])
+        features = self.batch_features(batch)
         layouts = [self.processor.layout(len(ix)) for ix in frame_index]
         pooled = self.pool_frames(features) if any(lay.groups for lay in layouts) else None
         st_id, lt_id = self.processor.short_term_token_id, self.processor.long_term_token_id

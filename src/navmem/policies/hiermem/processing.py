@@ -47,9 +47,6 @@ PROMPT_TEMPLATE = (
 )
 HISTORY_PLACEHOLDER = "<history>"
 IMAGE_PLACEHOLDER = "<image>"
-# SigLIP's normalisation (LLaVA-OneVision's image and video processors use the same numbers)
-IMAGE_MEAN = 0.5
-IMAGE_STD = 0.5
 
 
 def _split_template() -> tuple[str, str, str]:
@@ -139,7 +136,10 @@ class HierMemProcessor:
                 t = F.interpolate(t[None], size=(self.image_size, self.image_size), mode="bilinear",
                                   align_corners=False, antialias=True)[0]  # fmt: skip
             out.append(t)
-        return (torch.stack(out) - IMAGE_MEAN) / IMAGE_STD
+        # the tower's own normalisation (HierMemConfig: SigLIP's 0.5 / 0.5 unless a pretrained tower says otherwise)
+        mean = torch.tensor(self.config.image_mean).view(1, 3, 1, 1)
+        std = torch.tensor(self.config.image_std).view(1, 3, 1, 1)
+        return (torch.stack(out) - mean) / std
 
     @staticmethod
     def _to_float(frame: Any, index: int) -> Tensor:
@@ -154,13 +154,17 @@ class HierMemProcessor:
         raise NavmemError(f"frame {index}: expected a uint8 array or a tensor, got {type(frame).__name__}")
 
     # ---- batches -------------------------------------------------------------------------------
-    def collate(self, samples: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    def collate(self, samples: Sequence[Mapping[str, Any]], features: Any = None) -> dict[str, Any]:
         """Samples → batch: distinct frames once, right-padded ids, per-sample frame indices, labels.
 
         Keys: `pixel_values` (U, 3, S, S), `input_ids` / `attention_mask` (B, L), `last_index` (B,),
         `frame_index` (B tensors of indices into `pixel_values`, oldest first), `weights` (B,) (1 where
         a sample has none), and when every sample has one, `actions` (B,) and `episode_ids`. Frames
         dedup by a sample's `frame_ids` ((episode_id, index) pairs) when it has them, else by content.
+
+        With `features` (a frozen tower's `navmem.policies.feature_cache.FeatureCache`), the batch
+        carries `vision_features` (U, patches, C) looked up by frame id instead of `pixel_values`, and
+        every sample must have `frame_ids`.
         """
         from navmem.sim.base import Action
 
@@ -169,6 +173,7 @@ class HierMemProcessor:
         keys: dict[bytes, int] = {}
         by_object: dict[int, bytes] = {}  # the same array object in many samples: hash it once
         unique: list[Any] = []
+        unique_ids: list[tuple[str, int]] = []
         frame_index: list[Tensor] = []
         rows: list[list[int]] = []
         for b, sample in enumerate(samples):
@@ -176,6 +181,8 @@ class HierMemProcessor:
             if frames is None or len(frames) == 0:
                 raise NavmemError(f"sample {b}: 'frames' is missing or empty (the current frame is needed)")
             ids = sample.get("frame_ids")
+            if ids is None and features is not None:
+                raise NavmemError(f"sample {b}: no 'frame_ids', so its frames cannot be found in the feature cache")
             if ids is not None and len(ids) != len(frames):
                 raise NavmemError(f"sample {b}: {len(ids)} frame_ids for {len(frames)} frames")
             indices = []
@@ -190,6 +197,8 @@ class HierMemProcessor:
                 if key not in keys:
                     keys[key] = len(unique)
                     unique.append(frame)
+                    if ids is not None:
+                        unique_ids.append((str(ids[j][0]), int(ids[j][1])))
                 indices.append(keys[key])
             frame_index.append(torch.tensor(indices, dtype=torch.long))
             rows.append(self.input_ids(str(sample.get("instruction", "")), self.layout(len(indices))))
@@ -200,12 +209,15 @@ class HierMemProcessor:
             input_ids[b, : len(row)] = torch.tensor(row)
             attention[b, : len(row)] = 1
         batch: dict[str, Any] = {
-            "pixel_values": self.preprocess(unique),
             "input_ids": input_ids,
             "attention_mask": attention,
             "last_index": torch.tensor([len(r) - 1 for r in rows], dtype=torch.long),
             "frame_index": frame_index,
         }
+        if features is not None:
+            batch["vision_features"] = features.lookup(unique_ids)
+        else:
+            batch["pixel_values"] = self.preprocess(unique)
         if all("action" in s for s in samples):
             try:
                 batch["actions"] = torch.tensor([int(Action.parse(s["action"])) for s in samples], dtype=torch.long)

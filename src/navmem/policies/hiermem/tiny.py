@@ -88,9 +88,14 @@ def tiny_llava_config(
     vision_layers: int = 2,
     hidden_size: int = 128,
     num_layers: int = 2,
+    vision_config: dict[str, Any] | None = None,
     **text_overrides: Any,
 ) -> LlavaOnevisionConfig:
-    """A miniature LLaVA-OneVision (SigLIP tower + 2-layer GELU projector + Qwen2) matching `tiny_tokenizer()`."""
+    """A miniature LLaVA-OneVision (SigLIP tower + 2-layer GELU projector + Qwen2) matching `tiny_tokenizer()`.
+
+    `vision_config` (a `SiglipVisionConfig` as a dict: a pretrained tower's own) replaces the tiny
+    tower, and with it `image_size`, `patch_size`, `vision_hidden` and `vision_layers`.
+    """
     from transformers import LlavaOnevisionConfig
 
     tok = tiny_tokenizer()
@@ -120,6 +125,8 @@ def tiny_llava_config(
         "patch_size": patch_size,
         "vision_use_head": False,
     }
+    if vision_config is not None:
+        vision = dict(vision_config)
     return LlavaOnevisionConfig(
         vision_config=vision,
         text_config=text,
