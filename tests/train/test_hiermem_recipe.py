@@ -14,7 +14,7 @@ from navmem.errors import NavmemError
 
 # Houses 3 (train) and 4 (val_unseen), two episodes each, 32 px: generation takes a few seconds.
 DATA = {"houses": "3:5", "episodes_per_house": 2, "noisy_rollouts": 1, "chunk": 8, "eval_per_house": 0}
-POLICY = {"image_size": 32, "vision_hidden": 32, "hidden_size": 64, "num_layers": 1, "window": 2, "long_term": 3}
+POLICY = {"backbone": "", "image_size": 32, "vision_hidden": 32, "hidden_size": 64, "num_layers": 1, "window": 2, "long_term": 3}
 TRAIN = {"steps": 4, "batch_size": 2, "warmup_steps": 1, "checkpoint_every": 2, "eval_every": 2,
          "eval_batches": 1, "keep_checkpoints": 2}
 
@@ -47,7 +47,9 @@ def test_recipes_resolve_and_list():
 
     recipe = resolve_recipe("hiermem-cpu")
     assert recipe.policy_name == "hiermem"
-    assert recipe.policy.train_vision_tower  # random tower: it must train
+    # the pretrained SigLIP tower, frozen as Move-to-Anything's; from scratch, the random tower trains
+    assert recipe.policy.backbone == "runs/vision-siglip/backbone" and not recipe.policy.tower_trains
+    assert dataclasses.replace(recipe.policy, backbone="").tower_trains
     lines = "\n".join(recipe_lines())
     for name in ("hiermem-cpu", "hiermem-7b", "hiermem-0.5b"):
         assert name in lines and f"{name}  " in lines

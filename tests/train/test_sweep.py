@@ -121,7 +121,7 @@ def test_eval_fields_come_from_the_cell_and_its_calibration(tmp_path: Path) -> N
     assert "t={calibrate.stop_threshold}" in dry.args
 
 
-@pytest.mark.parametrize("name, cells, per_cell", [("hiermem_ablations.toml", 7, ["train", "calibrate", "eval"]),
+@pytest.mark.parametrize("name, cells, per_cell", [("hiermem_ablations.toml", 8, ["train", "calibrate", "eval"]),
                                                    ("astra_table4.toml", 6, ["train", "eval", "eval"])])
 def test_the_experiment_files_resolve_against_their_recipes(name: str, cells: int, per_cell: list[str],
                                                              tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -44,8 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 # The demo's training: hiermem-cpu on a small cache; the steps fit about 3 minutes on 2 cores, so
-# the learning-rate schedule ends with the budget rather than being cut off.
-DEMO_TRAIN_SETTINGS = ("data.episodes_per_house=8", "data.eval_per_house=0", "train.steps=1400",
+# the learning-rate schedule ends with the budget rather than being cut off. Its tower trains from
+# scratch: a fresh clone has no pretrained one, and making one takes longer than the demo.
+DEMO_TRAIN_SETTINGS = ("policy.backbone=", "data.episodes_per_house=8", "data.eval_per_house=0", "train.steps=1400",
                        "train.eval_every=700", "train.checkpoint_every=700")
 
 

@@ -66,8 +66,9 @@ def calibrate_stop(checkpoint: str | Path, data: str | Path, exclude_houses: str
 
     checkpoint, data = Path(checkpoint), Path(data)
     saved, config = _train_config(checkpoint)
-    data_config = HierMemDataConfig(**{**config["data"], "dagger_checkpoint": ""})  # the base data's held-out split
-    # DATA is read as it is; with no DAgger round nothing is generated, so no cache directory is used
+    # the base data's held-out split, read as it is: with no DAgger round nothing is generated, so no cache
+    # directory is used, and a few hundred chunks are not worth a feature cache over the whole data
+    data_config = HierMemDataConfig(**{**config["data"], "dagger_checkpoint": "", "cache_features": False})
     bundle = build_data(data_config, HierMemTrainConfig(**config["policy"]), data, Path("/nonexistent-cache"))
     if bundle.val is None:
         raise NavmemError(f"{data}: no val_unseen samples")

@@ -165,6 +165,8 @@ def train(recipe: Recipe, out: str | Path, data_dir: str | Path | None = None, m
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise NavmemError(f"--out {out}: exists and is not a directory")
+    if recipe.prepare_policy is not None:
+        recipe = dataclasses.replace(recipe, policy=recipe.prepare_policy(recipe.policy))
     cfg = recipe.train
     recipe = dataclasses.replace(recipe, policy=resolve_backbone(recipe.policy))  # absolute path + sha in the hash
     config = run_config(recipe.sections())

@@ -83,6 +83,9 @@ class Recipe:
     export: Callable[[Any, Path, int], None] | None = None
     # policy/data settings added after runs of this recipe existed, at those runs' values (`config_hash`)
     later_defaults: dict[str, dict[str, Any]] = field(default_factory=dict)
+    # policy config -> the one the run records, hashes and builds: what it names made explicit (a
+    # pretrained tower's absolute path and sha256, the frame size it fixes), or refused in one line
+    prepare_policy: Callable[[Any], Any] | None = None
 
     def sections(self) -> dict[str, Any]:
         """The three config sections, keyed as on the command line."""

@@ -61,7 +61,7 @@ def resources(recipe: Recipe) -> dict[str, Any]:
     model, extra = build_on_meta(size, hier)
     counts = parameter_counts(model)
     text = model.config.text_config
-    frozen = 0 if recipe.policy.train_vision_tower else counts["vision_tower"]
+    frozen = 0 if recipe.policy.tower_trains else counts["vision_tower"]
     total = counts["total"] + extra
     trained = total - frozen
     state = trained * 16 + frozen * 2
