@@ -138,7 +138,15 @@ def _rebuild(meta: dict[str, Any], config: AstraConfig, source: str, dtype: torc
             bb_config = AutoConfig.for_model(bb_data.pop("model_type", ""), **bb_data)
     except (TypeError, ValueError, KeyError) as exc:
         raise NavmemError(f"{source}: unreadable model config ({exc})") from None
-    return QwenNavigator.from_random(vlm_config, bb_config, config)
+    from navmem.policies.astra.tiny import TINY_BACKBONE_SOURCE
+
+    backbone = None
+    if config.rate != 1 and config.base.backbone != TINY_BACKBONE_SOURCE:
+        # a random language model on a pretrained tower (the tiny base on a vision run's tower): read it again
+        from navmem.policies.backbone import VisionBackbone
+
+        backbone, bb_config = VisionBackbone.from_pretrained(config.base.backbone, dtype=dtype), None
+    return QwenNavigator.from_random(vlm_config, bb_config, config, backbone=backbone)
 
 
 def _unshared(state: dict[str, Tensor]) -> dict[str, Tensor]:

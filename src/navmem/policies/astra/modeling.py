@@ -35,7 +35,8 @@ from navmem.errors import NavmemError
 from navmem.policies.astra.configuration import POLICY_NAME, AstraConfig, LMTraining, parse_enum
 from navmem.policies.astra.positions import image_runs, mrope_positions
 from navmem.policies.astra.stock import load_stock_vlm, qwen_normalisation
-from navmem.policies.astra.vision import merge_order, qwen_pixel_patches, run_vision_tower, vision_grid
+from navmem.policies.astra.vision import (check_backbone_features, check_frames, merge_order, qwen_pixel_patches,
+                                          run_vision_tower, vision_grid)
 from navmem.policies.backbone import VisionBackbone
 from navmem.policies.compression import CompressionTokenizer, seeded_compressor
 
@@ -103,24 +104,27 @@ class QwenNavigator(nn.Module):
         return cls(vlm, backbone, compressor, config, tokenizer)
 
     @classmethod
-    def from_base(cls, config: AstraConfig, seed: int = 0, dtype: torch.dtype | None = None) -> QwenNavigator:
-        """Start training: the stock Qwen2.5-VL and backbone of `config.base` (paths or hub ids), new compressor.
-
-        Qwen's image mean/std are read from its preprocessor config when it has one.
-        """
+    def from_base(cls, config: AstraConfig, seed: int = 0, dtype: torch.dtype | None = None,
+                  backbone: VisionBackbone | None = None) -> QwenNavigator:
+        """Start training: the stock Qwen2.5-VL and backbone of `config.base` (paths or hub ids; `backbone` when
+        already loaded from there), new compressor. Qwen's image mean/std are read from its preprocessor config."""
         vlm = load_stock_vlm(config.base.vlm, dtype)
-        bb = VisionBackbone.from_pretrained(config.base.backbone, dtype=dtype) if config.rate != 1 else None
+        if backbone is None and config.rate != 1:
+            backbone = VisionBackbone.from_pretrained(config.base.backbone, dtype=dtype)
+        bb = backbone if config.rate != 1 else None
         mean, std = qwen_normalisation(config.base.vlm)
         return cls.build(vlm, bb, replace(config, qwen_image_mean=mean, qwen_image_std=std), seed=seed)
 
     @classmethod
     def from_random(
-        cls, vlm_config: Any, backbone_config: Any, config: AstraConfig, tokenizer: Any = None
+        cls, vlm_config: Any, backbone_config: Any, config: AstraConfig, tokenizer: Any = None,
+        backbone: VisionBackbone | None = None,
     ) -> QwenNavigator:
         """Random stock parts from Hugging Face configs, seeded by `config.base.random_seed`.
 
         The vlm draws from the seed, the backbone from seed + 1, the compressor from seed + 2: the
         same numbers every time, which is what lets a checkpoint of a random base leave it out.
+        A pretrained `backbone` given instead of `backbone_config` is used as it is.
         """
         from transformers import Qwen2_5_VLForConditionalGeneration
 
@@ -131,7 +135,8 @@ class QwenNavigator(nn.Module):
             torch.manual_seed(seed)
             vlm = Qwen2_5_VLForConditionalGeneration(vlm_config)
         vlm.eval()
-        backbone = VisionBackbone.from_config(backbone_config, seed=seed + 1) if config.rate != 1 else None
+        if backbone is None and config.rate != 1:
+            backbone = VisionBackbone.from_config(backbone_config, seed=seed + 1)
         return cls.build(vlm, backbone, config, seed=seed + 2, tokenizer=tokenizer)
 
     # ------------------------------------------------------------------------------- training
@@ -216,37 +221,34 @@ class QwenNavigator(nn.Module):
             self.config.min_pixels, self.config.max_pixels,
         )  # fmt: skip
 
-    def _check_frames(self, frames: Tensor) -> None:
-        if not isinstance(frames, Tensor) or frames.ndim != 4 or frames.shape[1] != 3:
-            shape = tuple(frames.shape) if isinstance(frames, Tensor) else type(frames).__name__
-            raise NavmemError(f"frames must be a float tensor (N, 3, H, W), got {shape}")
-        if not frames.is_floating_point():
-            raise NavmemError(f"frames must be float in [0, 1], got dtype {frames.dtype}")
-        h, w = frames.shape[-2:]
-        if self.config.frame_size is not None and (h, w) != self.config.frame_size:
-            fh, fw = self.config.frame_size
-            raise NavmemError(f"frames are {h}x{w} but this navigator takes {fh}x{fw} (H x W) frames")
-        if self.backbone is not None and (h < self.backbone.patch_size or w < self.backbone.patch_size):
-            raise NavmemError(f"frames {h}x{w} are smaller than one backbone patch ({self.backbone.patch_size} px)")
-        if frames.numel() and (float(frames.min()) < -1e-3 or float(frames.max()) > 1.0 + 1e-3):
-            raise NavmemError("frames must hold values in [0, 1] (divide uint8 images by 255)")
-
     # ------------------------------------------------------------------------------- vision
-    def vision_grid_features(self, frames: Tensor) -> Tensor:
-        """Frames → (N, C_vision, H, W): the grid entering Qwen's first vision block, raster layout."""
-        self._check_frames(frames)
-        visual = self.vlm.model.visual
-        if self.rate == 1:
-            vcfg = self.vlm.config.vision_config
-            patches, (hp, wp) = qwen_pixel_patches(
-                frames, self.config.qwen_image_mean, self.config.qwen_image_std, int(vcfg.patch_size),
-                int(vcfg.temporal_patch_size), self.merge_size, self.config.min_pixels, self.config.max_pixels,
-            )  # fmt: skip
-            emb = visual.patch_embed(patches.to(visual.patch_embed.proj.weight.dtype))
-            return emb.reshape(frames.shape[0], hp, wp, -1).permute(0, 3, 1, 2)
-        assert self.backbone is not None and self.compressor is not None
-        feats = self.backbone(frames).to(next(self.compressor.parameters()).dtype)
-        return self.compressor(feats)
+    def vision_grid_features(self, frames: Tensor | None = None, backbone_features: Tensor | None = None) -> Tensor:
+        """Frames → (N, C_vision, H, W): the grid entering Qwen's first vision block, raster layout.
+
+        `backbone_features` (N, C, Hp, Wp), the frozen backbone's output cached beforehand, stand in
+        for `frames`: the backbone is skipped and the compressor takes them as they are.
+        """
+        if (frames is None) == (backbone_features is None):
+            raise NavmemError("the navigator's vision takes frames or backbone_features (one of them)")
+        if self.rate != 1:
+            assert self.backbone is not None and self.compressor is not None
+            if backbone_features is None:
+                check_frames(frames, self.config.frame_size, self.backbone.patch_size)
+                backbone_features = self.backbone(frames)
+            else:
+                check_backbone_features(backbone_features, self.config.frame_size, self.backbone.hidden_size,
+                                        self.backbone.patch_size)
+            return self.compressor(backbone_features.to(next(self.compressor.parameters()).dtype))
+        if frames is None:
+            raise NavmemError("rate 1 has no backbone: it takes frames, not backbone_features")
+        check_frames(frames, self.config.frame_size, None)
+        visual, vcfg = self.vlm.model.visual, self.vlm.config.vision_config
+        patches, (hp, wp) = qwen_pixel_patches(
+            frames, self.config.qwen_image_mean, self.config.qwen_image_std, int(vcfg.patch_size),
+            int(vcfg.temporal_patch_size), self.merge_size, self.config.min_pixels, self.config.max_pixels,
+        )  # fmt: skip
+        emb = visual.patch_embed(patches.to(visual.patch_embed.proj.weight.dtype))
+        return emb.reshape(frames.shape[0], hp, wp, -1).permute(0, 3, 1, 2)
 
     def visual_tokens_from_grid(self, grid: Tensor) -> Tensor:
         """(N, C_vision, H, W) raster grid → (N, H·W/4, lm_hidden) via Qwen's stock blocks and merger."""
@@ -255,30 +257,36 @@ class QwenNavigator(nn.Module):
         merged = run_vision_tower(self.vlm.model.visual, tokens, (h, w))
         return merged.reshape(n, (h // self.merge_size) * (w // self.merge_size), -1)
 
-    def visual_tokens(self, frames: Tensor) -> Tensor:
-        """Frames (N, 3, H, W) float in [0, 1] → (N, T, lm_hidden), T = tokens_per_frame(H, W)."""
-        return self.visual_tokens_from_grid(self.vision_grid_features(frames))
+    def visual_tokens(self, frames: Tensor | None = None, backbone_features: Tensor | None = None) -> Tensor:
+        """Frames (N, 3, H, W) float in [0, 1], or their `backbone_features` (N, C, Hp, Wp) → (N, T, lm_hidden),
+        T = tokens_per_frame(H, W)."""
+        return self.visual_tokens_from_grid(self.vision_grid_features(frames, backbone_features))
 
     # ------------------------------------------------------------------------------- prompt
     def segment_embeddings(
-        self, input_ids: LongTensor, frames: Tensor | None, start_position: int
+        self, input_ids: LongTensor, frames: Tensor | None, start_position: int,
+        backbone_features: Tensor | None = None,
     ) -> tuple[Tensor, LongTensor, int]:
         """Embed one prompt segment at M-RoPE position `start_position`.
 
         Returns inputs_embeds (1, L, D), position_ids (3, 1, L) and the next free position.
-        Image pad tokens are replaced by the frames' visual tokens, frame after frame.
+        Image pad tokens are replaced by the frames' visual tokens (or their `backbone_features`'), frame
+        after frame.
         """
-        ids = input_ids.reshape(-1)
-        if frames is None:
-            vis, grid = None, (0, 0)
-        else:
-            vis = self.visual_tokens(frames)
-            grid = self._merged_grid(frames)
-        return self._embed_row(ids, vis, grid, start_position)
+        vis, grid = self._vision_input(frames, backbone_features)
+        return self._embed_row(input_ids.reshape(-1), vis, grid, start_position)
 
-    def _merged_grid(self, frames: Tensor) -> tuple[int, int]:
-        gh, gw = self._vision_grid(int(frames.shape[-2]), int(frames.shape[-1]))
-        return gh // self.merge_size, gw // self.merge_size
+    def _vision_input(self, frames: Tensor | None, backbone_features: Tensor | None) -> tuple[Tensor | None, tuple[int, int]]:
+        """The visual tokens of frames or of their backbone features, and the merged grid (h, w) of one frame."""
+        if frames is None and backbone_features is None:
+            return None, (0, 0)
+        vis = self.visual_tokens(frames, backbone_features)
+        if backbone_features is None:
+            h, w = frames.shape[-2:]  # type: ignore[union-attr]
+        else:  # a frame of that many patches: the same grid
+            h, w = (v * self.backbone.patch_size for v in backbone_features.shape[-2:])  # type: ignore[union-attr]
+        gh, gw = self._vision_grid(int(h), int(w))
+        return vis, (gh // self.merge_size, gw // self.merge_size)
 
     def _embed_row(
         self, ids: Tensor, vis: Tensor | None, grid: tuple[int, int], start: int
@@ -355,16 +363,18 @@ class QwenNavigator(nn.Module):
         labels: LongTensor | None = None,
         attention_mask: Tensor | None = None,
         frame_index: LongTensor | None = None,
+        backbone_features: Tensor | None = None,
     ) -> CausalLMOutputWithPast:
         """Whole prompts (B, L); `frames` holds every image of the batch in order, all one size.
 
         With `frame_index`, `frames` holds each distinct frame once and the prompts' images are
         `frames[frame_index]` in order (each frame is encoded once however many prompts show it).
+        `backbone_features` (the backbone's output for those frames, cached) may stand in for `frames`.
         Padded positions (attention_mask 0) are skipped when numbering positions, as Qwen does.
         """
         if input_ids.ndim == 1:
             input_ids = input_ids[None]
-        vis, grid = (None, (0, 0)) if frames is None else (self.visual_tokens(frames), self._merged_grid(frames))
+        vis, grid = self._vision_input(frames, backbone_features)
         if vis is not None and frame_index is not None:
             vis = vis[frame_index]
         rows_e, rows_p = [], []

@@ -9,6 +9,9 @@ labels masked to the answer, then right-pads the batch (`input_ids` with the pad
 `QwenNavigator.forward` consumes them. Samples that say which stored frame each of theirs is
 (`frame_keys`) share frames: the batch holds each distinct frame once and `frame_index` maps the
 rows' frames onto them, so samples of one episode, whose memories overlap, encode a frame once.
+Given the frozen backbone's cached features (``features``: `FeatureSources` over feature caches,
+`navmem.policies.feature_cache`), the batch carries ``backbone_features`` (U, C, Hp, Wp) of those
+distinct frames in place of ``frames``, and samples need not hold pixels at all (``frames`` None).
 
 `NavProcessor` checks that a tokenizer speaks Qwen's special tokens, adds the `<coordinate>` tags when
 missing, and saves/loads it inside a checkpoint.
@@ -33,13 +36,15 @@ COORDINATE_TAGS = (OPEN_TAG, CLOSE_TAG)
 class AstraCollator:
     """Model-agnostic coordinate samples → the navigator's batch (see the module doc)."""
 
-    def __init__(self, tokenizer: Any, tokens_per_frame: int) -> None:
-        """`tokens_per_frame`: the navigator's count at the samples' frame size (`for_navigator` computes it)."""
+    def __init__(self, tokenizer: Any, tokens_per_frame: int, features: Any = None) -> None:
+        """`tokens_per_frame`: the navigator's count at the samples' frame size (`for_navigator` computes it);
+        `features`: what gives the backbone features of (episode_id, frame) keys (``lookup``), or None."""
         if isinstance(tokens_per_frame, bool) or not isinstance(tokens_per_frame, int) or tokens_per_frame < 1:
             raise NavmemError(f"tokens_per_frame must be an integer >= 1, got {tokens_per_frame!r}")
         self.tokenizer = tokenizer
         self.tokens_per_frame = tokens_per_frame
         self.pad_token_id = int(tokenizer.pad_token_id)
+        self.features = features
 
     @classmethod
     def for_navigator(cls, navigator: Any, frame_size: tuple[int, int], tokenizer: Any = None) -> AstraCollator:
@@ -54,10 +59,8 @@ class AstraCollator:
         poses: list[Any] = [format_pose(position, heading) for position, heading in item["poses"]]
         if item["goal_image"]:
             poses.insert(0, GOAL_IMAGE_TEXT)
-        if len(poses) != int(item["frames"].shape[0]):
-            raise NavmemError(
-                f"sample {item['sample_id']!r}: {int(item['frames'].shape[0])} frames but {len(poses)} poses/goal images"
-            )
+        if len(poses) != _count(item):
+            raise NavmemError(f"sample {item['sample_id']!r}: {_count(item)} frames but {len(poses)} poses/goal images")
         return build_navigation_prompt(self.tokenizer, item["instruction"], poses, self.tokens_per_frame, item["answer"],
                                        frontiers=item.get("frontiers") or None)
 
@@ -75,40 +78,89 @@ class AstraCollator:
             ids[b, :n] = p.input_ids
             labels[b, :n] = p.labels
             mask[b, :n] = 1
+        num_frames = torch.tensor([_count(it) for it in items], dtype=torch.long)
+        batch = {"input_ids": ids, "labels": labels, "attention_mask": mask, "frames": None, "frame_index": None,
+                 "num_frames": num_frames, "sample_ids": [it["sample_id"] for it in items]}
+        if self.features is not None:
+            if not all("frame_keys" in it for it in items):
+                raise NavmemError("cached backbone features need samples that name their frames (frame_keys)")
+            keys, batch["frame_index"] = _shared_keys(items)
+            if keys:
+                batch["backbone_features"] = self.features.lookup(keys)
+            return batch
+        if any(it["frames"] is None for it in items):
+            raise NavmemError("samples without pixels (frames None) need the collator's cached features")
         chunks = [it["frames"] for it in items if it["frames"].shape[0]]
         if chunks and len({tuple(c.shape[-2:]) for c in chunks}) > 1:
             sizes = sorted({tuple(c.shape[-2:]) for c in chunks})
             raise NavmemError(f"frames of one batch must share a size, got {sizes}; set the dataset's frame_size")
-        frames, index = _shared_frames(items) if all("frame_keys" in it for it in items) else (
-            torch.cat(chunks) if chunks else None, None)
-        return {
-            "input_ids": ids,
-            "labels": labels,
-            "attention_mask": mask,
-            "frames": frames,
-            "frame_index": index,
-            "num_frames": torch.tensor([int(it["frames"].shape[0]) for it in items], dtype=torch.long),
-            "sample_ids": [it["sample_id"] for it in items],
-        }
+        if all("frame_keys" in it for it in items):
+            batch["frames"], batch["frame_index"] = _shared_frames(items)
+        elif chunks:
+            batch["frames"] = torch.cat(chunks)
+        return batch
+
+
+def _count(item: dict[str, Any]) -> int:
+    """The frames a sample shows (its keys when it holds no pixels)."""
+    return len(item["frame_keys"]) if item["frames"] is None else int(item["frames"].shape[0])
+
+
+def _shared_keys(items: Sequence[dict[str, Any]]) -> tuple[list[tuple[str, int]], Any]:
+    """The batch's distinct (episode_id, frame) keys in first-seen order, and every row's frame's index among them."""
+    slot: dict[tuple[str, int], int] = {}
+    index = []
+    for it in items:
+        for key in it["frame_keys"]:
+            index.append(slot.setdefault((str(key[0]), int(key[1])), len(slot)))
+    return list(slot), (torch.tensor(index, dtype=torch.long) if index else None)
+
+
+class FeatureSources:
+    """The cached backbone features of several datasets (a run's frontier and lifelong data) as one ``lookup``:
+    each key is read from the one cache that holds it (episode ids name their dataset's pipeline)."""
+
+    def __init__(self, caches: Sequence[Any]) -> None:
+        """`caches`: feature caches (``lookup(keys)``, ``key in cache``), one per dataset."""
+        self.caches = list(caches)
+
+    def lookup(self, keys: Sequence[tuple[str, int]]) -> torch.Tensor:
+        """(n, C, Hp, Wp) features of `keys` in their order; NavmemError naming a key no cache holds (or two do)."""
+        if len(self.caches) == 1:
+            return self.caches[0].lookup(keys)
+        owner = []
+        for key in keys:
+            holders = [i for i, cache in enumerate(self.caches) if key in cache]
+            if len(holders) != 1:
+                where = "no feature cache holds" if not holders else f"{len(holders)} feature caches hold"
+                raise NavmemError(f"{where} frame {key[1]} of episode {key[0]!r}")
+            owner.append(holders[0])
+        out: torch.Tensor | None = None
+        for i, cache in enumerate(self.caches):
+            rows = [r for r, o in enumerate(owner) if o == i]
+            if rows:
+                part = cache.lookup([keys[r] for r in rows])
+                if out is None:
+                    out = part.new_empty((len(keys), *part.shape[1:]))
+                out[rows] = part
+        assert out is not None
+        return out
 
 
 def _shared_frames(items: Sequence[dict[str, Any]]) -> tuple[Any, Any]:
     """Each distinct frame of the batch once, and the index of every row's frame among them (row order)."""
-    slot: dict[tuple[str, int], int] = {}
-    unique, index = [], []
     for it in items:
-        keys = it["frame_keys"]
-        if len(keys) != int(it["frames"].shape[0]):
-            raise NavmemError(f"sample {it['sample_id']!r}: {len(keys)} frame keys for {it['frames'].shape[0]} frames")
-        for k, key in enumerate(keys):
-            key = (str(key[0]), int(key[1]))
-            if key not in slot:
-                slot[key] = len(unique)
-                unique.append(it["frames"][k])
-            index.append(slot[key])
-    if not unique:
+        if len(it["frame_keys"]) != int(it["frames"].shape[0]):
+            raise NavmemError(f"sample {it['sample_id']!r}: {len(it['frame_keys'])} frame keys for "
+                              f"{it['frames'].shape[0]} frames")
+    keys, index = _shared_keys(items)
+    if not keys:
         return None, None
-    return torch.stack(unique), torch.tensor(index, dtype=torch.long)
+    first = {}
+    for it in items:
+        for k, key in enumerate(it["frame_keys"]):
+            first.setdefault((str(key[0]), int(key[1])), it["frames"][k])
+    return torch.stack([first[key] for key in keys]), index
 
 
 class NavProcessor:

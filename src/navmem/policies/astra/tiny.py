@@ -27,6 +27,7 @@ if TYPE_CHECKING:
     from transformers import PreTrainedTokenizerFast
 
     from navmem.policies.astra.modeling import QwenNavigator
+    from navmem.policies.backbone import VisionBackbone
 
 # What a tiny navigator's config records as its base: random weights, never a download.
 TINY_VLM_SOURCE = "tiny-qwen2.5-vl"
@@ -203,18 +204,24 @@ def tiny_navigator(
     frame_size: tuple[int, int] | None = None,
     hidden_channels: int | None = None,
     shape: TinyShape = TinyShape(),
+    backbone: VisionBackbone | None = None,
+    backbone_source: str = TINY_BACKBONE_SOURCE,
 ) -> QwenNavigator:
     """A `QwenNavigator` with random weights (depending only on `seed`) from the tiny configs.
 
     Its config records a random base (`BaseWeights.random_seed = seed`), so a checkpoint of it
-    rebuilds the frozen parts exactly.
+    rebuilds the frozen parts exactly. `backbone` (a pretrained tower, read from the directory
+    `backbone_source`) takes the random tiny DINOv3's place; the compressor is sized to it.
     """
     from navmem.policies.astra.modeling import QwenNavigator
 
+    if (backbone is None) != (backbone_source == TINY_BACKBONE_SOURCE):
+        raise NavmemError("tiny_navigator: a pretrained backbone needs its source directory, and only it")
     config = AstraConfig(
         rate=rate, hidden_channels=hidden_channels, frame_size=frame_size, lm_training=lm_training,
-        base=BaseWeights(vlm=TINY_VLM_SOURCE, backbone=TINY_BACKBONE_SOURCE, random_seed=seed),
+        base=BaseWeights(vlm=TINY_VLM_SOURCE, backbone=backbone_source, random_seed=seed),
     )  # fmt: skip
     return QwenNavigator.from_random(
-        tiny_qwen_config(shape), tiny_backbone_config() if rate != 1 else None, config, tokenizer=tiny_tokenizer()
+        tiny_qwen_config(shape), tiny_backbone_config() if rate != 1 and backbone is None else None, config,
+        tokenizer=tiny_tokenizer(), backbone=backbone,
     )

@@ -3,7 +3,9 @@
 `TrainableAstra` builds the compressed-memory navigator from one flat dataclass config (every field
 settable with ``--set policy.KEY=VALUE``): the tiny random Qwen2.5-VL and DINOv3 of
 `navmem.policies.astra.tiny` (``base="tiny"``, the CPU recipe), or the stock parts named by ``vlm``
-and ``backbone`` (``base="stock"``, paths or hub ids: AstraNav-Memory's setting). Its loss is the language
+and ``backbone`` (``base="stock"``, paths or hub ids: AstraNav-Memory's setting). Either base runs on a
+pretrained DINOv3 given by directory (``backbone``, its weights' sha256 in ``backbone_sha256``:
+`navmem.policies.astra.tower`). Its loss is the language
 model's cross-entropy on the answer tokens of `AstraCollator` batches (the prompt is masked out).
 What trains is the navigator's own rule (`QwenNavigator.configure_training`): the compressor always,
 the language model per ``lm_training``, Qwen's vision blocks with ``train_vision``, the backbone with
@@ -24,20 +26,19 @@ from typing import Any
 from torch import Tensor, nn
 
 from navmem.errors import NavmemError
-from navmem.policies.astra.configuration import (DEFAULT_BACKBONE_ID, DEFAULT_RATE, DEFAULT_VLM_ID, LMTraining,
-                                                 parse_enum)
+from navmem.policies.astra.configuration import DEFAULT_RATE, DEFAULT_VLM_ID, LMTraining, parse_enum
+from navmem.policies.astra.tower import BACKBONE_PATCH, BASES_TOWERS, check_tower, stock_source, tower_directory
 from navmem.policies.weights import load_trainable_safetensors, save_trainable_safetensors
 
 POLICY_NAME = "astra"
-BASES = ("tiny", "stock")
-BACKBONE_PATCH = 16  # DINOv3's patch, tiny and stock alike
+BASES = tuple(BASES_TOWERS)
 
 
 @dataclass(frozen=True)
 class AstraTrainConfig:
     """The policy section of an astra recipe: base model, compression, frame size, what trains."""
 
-    base: str = "tiny"  # "tiny" (random init from code) or "stock" (`vlm` and `backbone` below)
+    base: str = "tiny"  # "tiny" (random init from code) or "stock" (`vlm` below)
     rate: int = DEFAULT_RATE  # compression 1, 4, 16 or 64
     frame_height: int = 400  # every frame's size; 400 x 352 keeps 720 x 640's aspect, 12 tokens at 16x
     frame_width: int = 352
@@ -51,7 +52,10 @@ class AstraTrainConfig:
     kind_weight: float = 1.0
     init_seed: int = 0  # the tiny base's random weights
     vlm: str = DEFAULT_VLM_ID  # base="stock"
-    backbone: str = DEFAULT_BACKBONE_ID
+    # the vision tower: "" the base's own (tiny: random; stock: DINOv3-ViT-B/16), or a DINOv3 directory
+    # (either base; stock also takes a hub id): `navmem.policies.astra.tower`
+    backbone: str = ""
+    backbone_sha256: str = ""  # of that directory's weights, recorded before training; another tower is refused
     # the tiny language model
     hidden_size: int = 64
     intermediate_size: int = 128
@@ -89,17 +93,26 @@ def build_navigator(config: AstraTrainConfig) -> Any:
     from navmem.policies.astra.modeling import QwenNavigator
     from navmem.policies.astra.tiny import TinyShape, tiny_navigator
 
+    directory = tower_directory(config.base, config.backbone)
+    backbone = None
+    if directory is not None:
+        from navmem.policies.backbone import VisionBackbone
+
+        check_tower(directory, config.base, config.backbone_sha256)
+        backbone = VisionBackbone.from_pretrained(directory)
     if config.base == "tiny":
         shape = TinyShape(config.hidden_size, config.intermediate_size, config.num_hidden_layers,
                           config.num_attention_heads, config.num_key_value_heads, config.max_position_embeddings)
+        source = {} if backbone is None else {"backbone": backbone, "backbone_source": str(directory)}
         navigator = tiny_navigator(rate=config.rate, seed=config.init_seed, lm_training=config.lm_training,
-                                   frame_size=config.frame_size, shape=shape)
+                                   frame_size=config.frame_size, shape=shape, **source)
     else:
         from navmem.policies.astra.processing import NavProcessor
 
+        tower = str(directory) if directory is not None else stock_source(config.backbone)
         astra = AstraConfig(rate=config.rate, frame_size=config.frame_size, lm_training=config.lm_training,
-                            train_vision=config.train_vision, base=BaseWeights(vlm=config.vlm, backbone=config.backbone))
-        navigator = QwenNavigator.from_base(astra, seed=config.init_seed)
+                            train_vision=config.train_vision, base=BaseWeights(vlm=config.vlm, backbone=tower))
+        navigator = QwenNavigator.from_base(astra, seed=config.init_seed, backbone=backbone)
         navigator.fit_tokenizer(NavProcessor.from_pretrained(config.vlm).tokenizer)
     navigator.configure_training(config.lm_training, config.train_vision, config.train_backbone)
     return navigator
@@ -127,9 +140,11 @@ class TrainableAstra(nn.Module):
         return int(self.navigator.tokens_per_frame(*self.config.frame_size))
 
     def forward_batch(self, batch: dict[str, Any]) -> Any:
-        """The navigator's output (loss and logits) on an `AstraCollator` batch."""
-        return self.navigator(batch["input_ids"], frames=batch["frames"], labels=batch["labels"],
-                              attention_mask=batch["attention_mask"], frame_index=batch.get("frame_index"))
+        """The navigator's output (loss and logits) on an `AstraCollator` batch: frames, or the frozen
+        backbone's features of them (``backbone_features``, from a feature cache) in their place."""
+        return self.navigator(batch["input_ids"], frames=batch.get("frames"), labels=batch["labels"],
+                              attention_mask=batch["attention_mask"], frame_index=batch.get("frame_index"),
+                              backbone_features=batch.get("backbone_features"))
 
     def loss(self, batch: dict[str, Any]) -> Tensor:
         """Mean cross-entropy over the answer tokens of an `AstraCollator` batch (the kind word weighted

@@ -101,6 +101,39 @@ def tokens_per_frame(height: int, width: int, rate: int, merge_size: int = QWEN_
     return (gh // merge_size) * (gw // merge_size)
 
 
+def check_frames(frames: Tensor, frame_size: tuple[int, int] | None, patch_size: int | None) -> None:
+    """Refuse frames that are not float (N, 3, H, W) in [0, 1] of `frame_size` (when set), or are smaller than
+    one backbone patch (`patch_size`, None at rate 1), naming what is wrong."""
+    if not isinstance(frames, Tensor) or frames.ndim != 4 or frames.shape[1] != 3:
+        shape = tuple(frames.shape) if isinstance(frames, Tensor) else type(frames).__name__
+        raise NavmemError(f"frames must be a float tensor (N, 3, H, W), got {shape}")
+    if not frames.is_floating_point():
+        raise NavmemError(f"frames must be float in [0, 1], got dtype {frames.dtype}")
+    h, w = frames.shape[-2:]
+    if frame_size is not None and (h, w) != tuple(frame_size):
+        raise NavmemError(f"frames are {h}x{w} but this navigator takes {frame_size[0]}x{frame_size[1]} (H x W) frames")
+    if patch_size is not None and (h < patch_size or w < patch_size):
+        raise NavmemError(f"frames {h}x{w} are smaller than one backbone patch ({patch_size} px)")
+    if frames.numel() and (float(frames.min()) < -1e-3 or float(frames.max()) > 1.0 + 1e-3):
+        raise NavmemError("frames must hold values in [0, 1] (divide uint8 images by 255)")
+
+
+def check_backbone_features(features: Tensor, frame_size: tuple[int, int] | None, channels: int, patch_size: int) -> None:
+    """Refuse backbone features (cached in place of frames) that are not float (N, `channels`, Hp, Wp), with
+    the patch grid of `frame_size` frames when that is set."""
+    if not isinstance(features, Tensor) or features.ndim != 4 or not features.is_floating_point():
+        shape = tuple(features.shape) if isinstance(features, Tensor) else type(features).__name__
+        raise NavmemError(f"backbone_features must be a float tensor (N, C, Hp, Wp), got {shape}")
+    n, c, hp, wp = features.shape
+    if c != channels:
+        raise NavmemError(f"backbone_features have {c} channels but the navigator's backbone gives {channels}")
+    if frame_size is not None and (hp, wp) != (frame_size[0] // patch_size, frame_size[1] // patch_size):
+        raise NavmemError(f"backbone_features are a {hp}x{wp} patch grid but this navigator's {frame_size[0]}x"
+                          f"{frame_size[1]} frames give {frame_size[0] // patch_size}x{frame_size[1] // patch_size}")
+    if hp < 1 or wp < 1:
+        raise NavmemError(f"backbone_features hold an empty {hp}x{wp} patch grid")
+
+
 def merge_order(grid: Tensor, merge_size: int = QWEN_MERGE) -> Tensor:
     """(N, C, H, W) grid → (N, H·W, C) tokens in Qwen's merger-window order (H, W divisible by merge)."""
     n, c, h, w = grid.shape

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from navmem.policies.astra.configuration import DEFAULT_BACKBONE_ID
 from navmem.policies.astra.trainable import POLICY_NAME, AstraTrainConfig, TrainableAstra
 from navmem.train.config import TrainConfig
 from navmem.train.recipe import Recipe
@@ -38,7 +39,7 @@ RECIPE = Recipe(
     policy_name=POLICY_NAME,
     build_policy=TrainableAstra,
     policy=AstraTrainConfig(base="stock", rate=16, frame_height=720, frame_width=640, lm_training="full",
-                            train_vision=False),
+                            train_vision=False, backbone=DEFAULT_BACKBONE_ID),
     build_data=build_data,
     data=AstraDataConfig(houses="0:1000", frontier_episodes_per_house=8, lifelong_houses="0:500",
                          lifelong_episodes_per_house=2, memory=100, current_views=4, workers=8, eval_houses="0:500",
