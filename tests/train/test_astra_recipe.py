@@ -14,7 +14,9 @@ from navmem.errors import NavmemError
 # houses 3 (train) and 4 (val_unseen), 64 x 64 frames (16x: 1 token), short memories: seconds to generate
 DATA = {"houses": "3:5", "frontier_episodes_per_house": 1, "lifelong_houses": "3:5", "lifelong_memory_lengths": "8",
         "memory": 6, "bank_every": 2, "max_frontiers": 3, "chunk": 3, "workers": 1, "eval_per_house": 0}
-POLICY = {"frame_height": 64, "frame_width": 64, "hidden_size": 64, "intermediate_size": 128, "num_hidden_layers": 2}
+# on the random tiny tower (policy.backbone=): test_astra_tower_run trains on a pretrained one
+POLICY = {"frame_height": 64, "frame_width": 64, "hidden_size": 64, "intermediate_size": 128, "num_hidden_layers": 2,
+          "backbone": ""}
 TRAIN = {"steps": 3, "batch_size": 1, "warmup_steps": 1, "checkpoint_every": 3, "eval_every": 3, "eval_batches": 1,
          "keep_checkpoints": 1}
 

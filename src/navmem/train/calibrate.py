@@ -120,8 +120,9 @@ def calibrate_target(checkpoint: str | Path, data: str | Path, split: str = "val
     nav = load_policy(saved, "astra")
 
     def forward(batch: dict[str, Any]) -> Any:
-        return nav(batch["input_ids"], frames=batch["frames"], labels=batch["labels"],
-                   attention_mask=batch["attention_mask"], frame_index=batch.get("frame_index"))
+        return nav(batch["input_ids"], frames=batch.get("frames"), labels=batch["labels"],
+                   attention_mask=batch["attention_mask"], frame_index=batch.get("frame_index"),
+                   backbone_features=batch.get("backbone_features"))
 
     picked = list(range(0, len(samples), max(1, stride)))[:chunks]
     reading = read_answers(forward, (bundle.collate([samples[i]]) for i in picked), nav.tokenizer)

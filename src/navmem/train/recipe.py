@@ -30,8 +30,8 @@ RECIPES: dict[str, tuple[str, str]] = {
     "hiermem-cpu": ("navmem.train.recipes.hiermem_cpu",
                     "Move-to-Anything's hierarchical-memory policy, tiny configs, <= 15 min on 2 CPU cores"),
     "astra-cpu": ("navmem.train.recipes.astra_cpu",
-                  "AstraNav-Memory's compressed-memory navigator, tiny configs, 400x352 frames at 16x (12 tokens), "
-                  "<= 30 min on 2 CPU cores"),
+                  "AstraNav-Memory's compressed-memory navigator, tiny configs on a pretrained frozen DINOv3 "
+                  "(cached features), 400x352 frames at 16x (12 tokens), <= 30 min on 2 CPU cores"),
     "astra-3b": ("navmem.train.recipes.astra_3b",
                  "AstraNav-Memory's setting: Qwen2.5-VL-3B + frozen DINOv3-ViT-B/16, 16x, 720x640, lr 1e-5, 2 epochs; GPUs"),
     "hiermem-7b": ("navmem.train.recipes.hiermem_7b",

@@ -15,6 +15,11 @@ in the item's `frontiers` (a target decision lists the frontiers that were in vi
 (`FrontierConfig.current_views`; view 0 is the current frame, already last in the memory, so the
 others follow it, each with its own heading), as the released code's four views after turning in place.
 
+**Without pixels** (``pixels=False``): when a policy reads its frozen tower's features of the frames
+from a cache (`navmem.policies.feature_cache`), decoding the frames would be wasted: ``frames`` is
+None and the sample's ``frame_keys`` say which stored frames it shows. `frame_keys(index)` gives
+those keys alone, so a cache can be built over exactly the frames the samples use.
+
 **Image goals** (GOAT's third kind, `goal_kind == "image"`): with `include_goal_image` the goal frame is
 put first among the frames, and the sample says so (`goal_image: True`); it has no pose.
 """
@@ -58,14 +63,16 @@ class CoordinateDataset(Dataset):
         bank_every: int = 1,
         max_frontiers: int = 0,
         current_views: bool = False,
+        pixels: bool = True,
     ) -> None:
         """`frame_size` (H, W) resizes every frame (None keeps the stored size); see `AnswerStyle` and
-        the module doc for `bank_every`, `max_frontiers` and `current_views`."""
+        the module doc for `bank_every`, `max_frontiers`, `current_views` and `pixels`."""
         if isinstance(bank_every, bool) or not isinstance(bank_every, int) or bank_every < 1:
             raise NavmemError(f"bank_every must be an integer >= 1, got {bank_every!r}")
         if isinstance(max_frontiers, bool) or not isinstance(max_frontiers, int) or max_frontiers < 0:
             raise NavmemError(f"max_frontiers must be an integer >= 0, got {max_frontiers!r}")
         self.bank_every, self.max_frontiers, self.current_views = bank_every, max_frontiers, bool(current_views)
+        self.pixels = bool(pixels)
         try:
             self.answer_style = AnswerStyle(answer_style)
         except ValueError:
@@ -91,22 +98,15 @@ class CoordinateDataset(Dataset):
         return len(self.table.rows)
 
     def __getitem__(self, index: int) -> dict[str, Any]:
-        """sample_id, instruction, answer, answer_kind, frames (N, 3, H, W) in [0, 1], poses, goal_image,
-        memory_frames. `poses[i]` is (position, heading) of memory frame i; with `goal_image` the goal
-        frame comes first in `frames`, so N = len(poses) + goal_image."""
-        row, memory = self.table.row_and_memory(index, self.seed, self.epoch, self.memory_lengths,
-                                                bank_every=self.bank_every)
+        """sample_id, instruction, answer, answer_kind, frames (N, 3, H, W) in [0, 1] (None without pixels),
+        poses, goal_image, memory_frames, frame_keys. `poses[i]` is (position, heading) of memory frame i;
+        with `goal_image` the goal frame comes first in `frames`, so N = len(poses) + goal_image."""
+        row, memory, frame_ids, goal_image = self._frames(index)
         eid = row["episode_id"]
         poses = [self.poses.pose(eid, f) for f in memory]
-        frame_ids = list(memory)
         if self.current_views:
-            for frame, heading in current_views(row)[1:]:  # view 0 is the current frame, last in the memory
+            for _, heading in current_views(row)[1:]:  # view 0 is the current frame, last in the memory
                 poses.append((poses[-1][0], float(heading)))
-                frame_ids.append(int(frame))
-        goal = int(row["goal_image_frame"] if row["goal_image_frame"] is not None else -1)
-        goal_image = self.include_goal_image and row["goal_kind"] == "image" and goal >= 0
-        if goal_image:
-            frame_ids.insert(0, goal)
         answer = str(row["answer"])
         if self.answer_style is AnswerStyle.SENTENCE:
             if row["answer_x"] is None or row["answer_y"] is None:
@@ -117,7 +117,7 @@ class CoordinateDataset(Dataset):
             "instruction": str(row["instruction"]),
             "answer": answer,
             "answer_kind": str(row["answer_kind"]),
-            "frames": load_frames(self.reader, eid, frame_ids, self.frame_size),
+            "frames": load_frames(self.reader, eid, frame_ids, self.frame_size) if self.pixels else None,
             "poses": poses,
             "goal_image": goal_image,
             "memory_frames": memory,
@@ -125,6 +125,25 @@ class CoordinateDataset(Dataset):
             # which stored frame each of `frames` is, so a batch can encode a frame shared by samples once
             "frame_keys": [(str(eid), int(f)) for f in frame_ids],
         }
+
+    def frame_keys(self, index: int) -> list[tuple[str, int]]:
+        """The (episode_id, frame) keys of sample `index`'s frames, in order, read without its pixels."""
+        row, _, frame_ids, _ = self._frames(index)
+        return [(str(row["episode_id"]), int(f)) for f in frame_ids]
+
+    def _frames(self, index: int) -> tuple[dict[str, Any], list[int], list[int], bool]:
+        """Row `index`, its memory, every frame it shows (goal image, memory, current views) and whether the
+        first is its goal image."""
+        row, memory = self.table.row_and_memory(index, self.seed, self.epoch, self.memory_lengths,
+                                                bank_every=self.bank_every)
+        frame_ids = list(memory)
+        if self.current_views:
+            frame_ids += [int(frame) for frame, _ in current_views(row)[1:]]
+        goal = int(row["goal_image_frame"] if row["goal_image_frame"] is not None else -1)
+        goal_image = self.include_goal_image and row["goal_kind"] == "image" and goal >= 0
+        if goal_image:
+            frame_ids.insert(0, goal)
+        return row, list(memory), frame_ids, goal_image
 
 
 def current_views(row: dict[str, Any]) -> list[tuple[int, float]]:

@@ -1,9 +1,12 @@
-"""`astra-cpu`: AstraNav-Memory's compressed-memory navigator on tiny random configs, trained on 2 CPU cores.
+"""`astra-cpu`: AstraNav-Memory's compressed-memory navigator on tiny configs, trained on 2 CPU cores.
 
 No weights can be downloaded here, so the navigator starts from the tiny random Qwen2.5-VL (its
-language model 128 wide, 4 layers) and DINOv3 (`navmem.policies.astra.tiny`); the backbone stays
-frozen (as AstraNav-Memory's DINOv3), the compressor, Qwen's vision blocks and the language model train
-(900 steps of 4 decisions at lr 1e-3). Frames are 400 x 352 (height x width:
+language model 128 wide, 4 layers) on a DINOv3 pretrained on the world's own renders: the tower of a
+vision run (``policy.backbone``, default `astra_tower.DEFAULT_TOWER`; ``--set policy.backbone=`` runs on
+the random tiny DINOv3 of `navmem.policies.astra.tiny` instead). The tower stays frozen (as
+AstraNav-Memory's DINOv3) and its features are computed once per frame into caches beside the data
+(``data.cache_features``, `navmem.train.recipes.astra_tower`); the compressor, Qwen's vision blocks and
+the language model train (900 steps of 4 decisions at lr 1e-3). Frames are 400 x 352 (height x width:
 720 x 640's aspect), which the 16x compressor turns into 12 tokens a frame (4x: 42, 64x: 4).
 
 Data (`data` section), generated on the train houses of ``data.houses`` into RUN/data with
@@ -40,6 +43,7 @@ from navmem.policies.astra.trainable import POLICY_NAME, AstraTrainConfig, Train
 from navmem.train.chunks import FlattenChunks, SampleChunks, chunk_items
 from navmem.train.config import TrainConfig
 from navmem.train.recipe import DataBundle, EvalContext, Recipe, open_data_dir
+from navmem.train.recipes.astra_tower import DEFAULT_TOWER
 
 PIPELINES = ("frontier", "lifelong")
 
@@ -66,6 +70,9 @@ class AstraDataConfig:
     eval_per_house: int = 2  # object-goal episodes per val_unseen house (0: no closed-loop evaluation)
     eval_workers: int = 2
     eval_max_steps: int = 500
+    # a frozen tower directory's features computed once per frame, beside each dataset (false: the tower runs
+    # in the loop on every batch)
+    cache_features: bool = True
 
     def __post_init__(self) -> None:
         from navmem.scene.splits import parse_house_range
@@ -145,20 +152,27 @@ def build_data(data: AstraDataConfig, policy: AstraTrainConfig, data_dir: Path |
     from navmem.data.loaders.coordinate import CoordinateDataset
     from navmem.policies.astra.processing import AstraCollator
 
+    from navmem.train.recipes.astra_tower import caches_features, feature_caches, run_tower
+
+    tower = run_tower(policy)  # before any data is made: a missing tower stops the run at once
+    cached = caches_features(policy, data, tower)
     dirs = _dataset_dirs(Path(data_dir)) if data_dir is not None else generate_data(data, policy, Path(cache_dir))
     readers = [open_data_dir(p) for p in dirs.values()]
     kw = dict(frame_size=policy.frame_size, memory_lengths=[data.memory], seed=data.seed, bank_every=data.bank_every,
-              max_frontiers=data.max_frontiers, current_views=data.current_views > 0)
-    train = MixedSamples([CoordinateDataset(r, splits=["train"], **kw) for r in readers])
-    val = MixedSamples([CoordinateDataset(r, splits=["val_unseen"], **kw) for r in readers])
+              max_frontiers=data.max_frontiers, current_views=data.current_views > 0, pixels=not cached)
+    parts = [(CoordinateDataset(r, splits=["train"], **kw), CoordinateDataset(r, splits=["val_unseen"], **kw))
+             for r in readers]
+    train, val = MixedSamples([t for t, _ in parts]), MixedSamples([v for _, v in parts])
     if not len(train):
         raise NavmemError(f"{', '.join(map(str, dirs.values()))}: no train-split decision sample")
+    # one memory length, not a draw: the samples show the same frames at every epoch, so a cache of them holds
+    features = feature_caches(tower, policy, list(zip(dirs.values(), readers, parts))) if cached else None
     tokens = _tokens_per_frame(policy)
     from navmem.policies.astra.tiny import tiny_tokenizer
 
     tokenizer = tiny_tokenizer() if policy.base == "tiny" else _stock_tokenizer(policy)
     sources = tuple(str(p) for p in dirs.values())
-    collate = FlattenChunks(AstraCollator(tokenizer, tokens))
+    collate = FlattenChunks(AstraCollator(tokenizer, tokens, features=features))
     return DataBundle(train=episode_chunks(train, data.chunk), collate=collate,
                       val=episode_chunks(val, data.chunk) if len(val) else None, source=" + ".join(sources),
                       sources=sources)
@@ -239,18 +253,20 @@ def evaluate(policy: Any, ctx: EvalContext) -> dict[str, Any]:
 
 
 # Settings added after the first astra-cpu runs (A1-A3), at their values then: those runs still resume.
-LATER_DEFAULTS = {"data": {"current_views": 0, "min_target_fraction": 0.004},
-                  "policy": {"kind_weight": 1.0, "train_backbone": False}}
+# (policy.backbone is not among them: it existed, recorded as the stock hub id, which the tiny base reads
+# as its random tiny tower; `--set policy.backbone=facebook/dinov3-vitb16-pretrain-lvd1689m` resumes them.)
+LATER_DEFAULTS = {"data": {"current_views": 0, "min_target_fraction": 0.004, "cache_features": True},
+                  "policy": {"kind_weight": 1.0, "train_backbone": False, "backbone_sha256": ""}}
 
 RECIPE = Recipe(
     name="astra-cpu",
-    summary=("AstraNav-Memory's compressed-memory navigator, tiny configs, 400x352 frames at 16x (12 tokens), "
-             "<= 30 min on 2 CPU cores"),
+    summary=("AstraNav-Memory's compressed-memory navigator, tiny configs on a pretrained frozen DINOv3 "
+             "(cached features), 400x352 frames at 16x (12 tokens), <= 30 min on 2 CPU cores"),
     policy_name=POLICY_NAME,
     build_policy=TrainableAstra,
     # a 128-wide, 4-layer language model at lr 1e-3: the 64-wide, 2-layer one at 5e-4 never learned
     # to name the target in 900 steps (held-out loss 0.81); this one starts to by step 839 (0.74)
-    policy=AstraTrainConfig(hidden_size=128, intermediate_size=256, num_hidden_layers=4),
+    policy=AstraTrainConfig(hidden_size=128, intermediate_size=256, num_hidden_layers=4, backbone=DEFAULT_TOWER),
     build_data=build_data,
     data=AstraDataConfig(),
     train=TrainConfig(steps=900, batch_size=1, lr=1e-3, weight_decay=0.01, warmup_steps=100, min_lr_ratio=0.05,
