@@ -174,3 +174,20 @@ def test_the_tiny_base_reads_the_old_hub_id_as_its_random_tower():
     assert old.navigator.config.base.backbone == TINY_BACKBONE_SOURCE
     a, b = old.state_dict(), new.state_dict()
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_a_run_from_before_towers_resumes_with_its_recorded_hub_id():
+    """An old run recorded the stock hub id with the tiny base, and had no backbone_sha256 or cache_features:
+    the same command with that --set hashes as it did then (the random tiny tower, features in the loop)."""
+    from navmem.policies.astra.configuration import DEFAULT_BACKBONE_ID
+    from navmem.train.config import config_hash, run_config
+    from navmem.train.recipes.astra_cpu import LATER_DEFAULTS, RECIPE
+
+    new = {"policy": {"backbone_sha256"}, "data": {"cache_features"}}
+    s = RECIPE.sections()
+    s["policy"] = dataclasses.replace(s["policy"], backbone=DEFAULT_BACKBONE_ID)
+    config = run_config(s)
+    old = {name: {k: v for k, v in section.items() if k not in new.get(name, set())} for name, section in config.items()}
+    before = {name: {k: v for k, v in keys.items() if k not in new.get(name, set())} for name, keys in LATER_DEFAULTS.items()}
+    assert config_hash(config, LATER_DEFAULTS) == config_hash(old, before)
+    assert config_hash(run_config(RECIPE.sections()), LATER_DEFAULTS) != config_hash(old, before)  # the tower's default
