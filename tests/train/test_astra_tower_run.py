@@ -82,7 +82,7 @@ def test_cached_features_equal_recomputed_ones_over_exactly_the_samples_frames(r
     recipe = recipe_on(run.tower)
     policy = dataclasses.replace(recipe.policy, backbone=str(run.tower.resolve()))
     bundle = recipe.build_data(recipe.data, policy, run.run / "data", run.run / "data")
-    sources = bundle.collate.collate.features  # FlattenChunks(AstraCollator(features=FeatureSources))
+    sources = bundle.collate.collate.features  # FlattenChunks(AstraCollator(features=FeatureCaches))
     used = {k for part in (bundle.train, bundle.val) for i in range(len(part)) for s in part[i] for k in s["frame_keys"]}
     assert all(s["frames"] is None for s in bundle.train[0])  # no frame decoded
     assert sum(len(c) for c in sources.caches) == len(used)

@@ -1,5 +1,5 @@
 """The navigator on cached backbone features: the same visual tokens, prompt embeddings and loss as on the frames
-they were computed from, and a collator that batches features by frame key from several caches."""
+they were computed from, and a collator that batches features by frame key."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from navmem.errors import NavmemError
-from navmem.policies.astra.processing import AstraCollator, FeatureSources
+from navmem.policies.astra.processing import AstraCollator
 from navmem.policies.astra.tiny import tiny_navigator
 
 
@@ -99,15 +99,3 @@ def test_bad_features_are_refused_by_name(frames_of):
     items, _ = _items(frames_of)
     with pytest.raises(NavmemError, match="cached features"):
         AstraCollator(nav.tokenizer, 1)([dict(it, frames=None) for it in items])
-
-
-def test_feature_sources_read_each_key_from_its_own_cache():
-    one = _Table({("f_0", 1): torch.full((2, 1, 1), 1.0), ("f_0", 2): torch.full((2, 1, 1), 2.0)})
-    two = _Table({("l_0", 1): torch.full((2, 1, 1), 3.0)})
-    sources = FeatureSources([one, two])
-    got = sources.lookup([("l_0", 1), ("f_0", 2), ("f_0", 1)])
-    assert got[:, 0, 0, 0].tolist() == [3.0, 2.0, 1.0]
-    with pytest.raises(NavmemError, match="no feature cache holds frame 5 of episode 'l_0'"):
-        sources.lookup([("l_0", 5)])
-    with pytest.raises(NavmemError, match="2 feature caches hold"):
-        FeatureSources([one, one]).lookup([("f_0", 1)])

@@ -9,8 +9,8 @@ labels masked to the answer, then right-pads the batch (`input_ids` with the pad
 `QwenNavigator.forward` consumes them. Samples that say which stored frame each of theirs is
 (`frame_keys`) share frames: the batch holds each distinct frame once and `frame_index` maps the
 rows' frames onto them, so samples of one episode, whose memories overlap, encode a frame once.
-Given the frozen backbone's cached features (``features``: `FeatureSources` over feature caches,
-`navmem.policies.feature_cache`), the batch carries ``backbone_features`` (U, C, Hp, Wp) of those
+Given the frozen backbone's cached features (``features``: `navmem.policies.feature_caches.FeatureCaches`
+over a feature cache per dataset), the batch carries ``backbone_features`` (U, C, Hp, Wp) of those
 distinct frames in place of ``frames``, and samples need not hold pixels at all (``frames`` None).
 
 `NavProcessor` checks that a tokenizer speaks Qwen's special tokens, adds the `<coordinate>` tags when
@@ -114,37 +114,6 @@ def _shared_keys(items: Sequence[dict[str, Any]]) -> tuple[list[tuple[str, int]]
         for key in it["frame_keys"]:
             index.append(slot.setdefault((str(key[0]), int(key[1])), len(slot)))
     return list(slot), (torch.tensor(index, dtype=torch.long) if index else None)
-
-
-class FeatureSources:
-    """The cached backbone features of several datasets (a run's frontier and lifelong data) as one ``lookup``:
-    each key is read from the one cache that holds it (episode ids name their dataset's pipeline)."""
-
-    def __init__(self, caches: Sequence[Any]) -> None:
-        """`caches`: feature caches (``lookup(keys)``, ``key in cache``), one per dataset."""
-        self.caches = list(caches)
-
-    def lookup(self, keys: Sequence[tuple[str, int]]) -> torch.Tensor:
-        """(n, C, Hp, Wp) features of `keys` in their order; NavmemError naming a key no cache holds (or two do)."""
-        if len(self.caches) == 1:
-            return self.caches[0].lookup(keys)
-        owner = []
-        for key in keys:
-            holders = [i for i, cache in enumerate(self.caches) if key in cache]
-            if len(holders) != 1:
-                where = "no feature cache holds" if not holders else f"{len(holders)} feature caches hold"
-                raise NavmemError(f"{where} frame {key[1]} of episode {key[0]!r}")
-            owner.append(holders[0])
-        out: torch.Tensor | None = None
-        for i, cache in enumerate(self.caches):
-            rows = [r for r, o in enumerate(owner) if o == i]
-            if rows:
-                part = cache.lookup([keys[r] for r in rows])
-                if out is None:
-                    out = part.new_empty((len(keys), *part.shape[1:]))
-                out[rows] = part
-        assert out is not None
-        return out
 
 
 def _shared_frames(items: Sequence[dict[str, Any]]) -> tuple[Any, Any]:

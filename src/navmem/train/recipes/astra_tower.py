@@ -53,16 +53,16 @@ def caches_features(policy: Any, data: Any, tower: Path | None) -> bool:
 
 
 def feature_caches(tower: Path, policy: Any, datasets: Sequence[tuple[Path, Any, Sequence[Any]]]) -> Any:
-    """`FeatureSources` over one feature cache per dataset, built now where missing or unfinished.
+    """`FeatureCaches` over one feature cache per dataset, built now where missing or unfinished.
 
     `datasets`: (dataset directory, its reader, the decision-sample datasets read from it), whose
     samples' frames are the ones cached.
     """
     from navmem.data.loaders.coordinate import stored_frame_size
-    from navmem.policies.astra.processing import FeatureSources
     from navmem.policies.astra.tower import check_tower
     from navmem.policies.backbone import VisionBackbone
     from navmem.policies.feature_cache import FeatureSpec, build_feature_cache
+    from navmem.policies.feature_caches import FeatureCaches
 
     info = check_tower(tower, policy.base, policy.backbone_sha256)
     backbone = VisionBackbone.from_pretrained(tower)
@@ -84,7 +84,7 @@ def feature_caches(tower: Path, policy: Any, datasets: Sequence[tuple[Path, Any,
         caches.append(build_feature_cache(Path(directory) / "features", spec, sorted(episodes.items()), reader.frames,
                                           frame_encoder(backbone, policy.frame_size), progress=False,
                                           log=lambda m: print(m, file=sys.stderr, flush=True)))
-    return FeatureSources(caches)
+    return FeatureCaches(caches)
 
 
 def frame_encoder(backbone: Any, frame_size: tuple[int, int]) -> Any:
