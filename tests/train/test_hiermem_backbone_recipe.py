@@ -163,3 +163,38 @@ def test_runs_from_before_the_tower_hash_as_they_did():
         del old[section][key]
     assert (old["policy"]["image_size"], old["policy"]["train_vision_tower"]) == (48, True)
     assert config_hash(config, RECIPE.later_defaults) == config_hash(old, RECIPE.later_defaults)
+
+
+def test_a_chained_readers_frames_are_cached_beside_each_reader(run, tmp_path):
+    """As a DAgger run reads its data and its rounds (RUN/dagger/round-k), chained: each reader's served frames
+    are cached under its own root, and the batches read every frame from the cache that holds it."""
+    from navmem.data.loaders.imitation import ChainedReader, ImitationDataset
+    from navmem.data.pipelines.house_cache import CachedReader
+    from navmem.policies.hiermem.trainable import HierMemTrainConfig, TrainableHierMem, resolve_config
+    from navmem.train.recipes.hiermem_features import feature_collate
+
+    info = json.loads((run / "data" / "meta" / "info.json").read_text())
+    assert len(info["houses"]) == 2
+    roots = [tmp_path / "data", tmp_path / "dagger" / "round-1"]
+    for root, house in zip(roots, info["houses"]):  # one house each: disjoint episodes, as a round's rollouts are
+        shutil.copytree(run / "data", root, ignore=shutil.ignore_patterns("features"))
+        (root / "meta" / "info.json").write_text(json.dumps({**info, "houses": [house]}))
+    readers = [CachedReader(root) for root in roots]
+    data = ImitationDataset(ChainedReader(readers))
+    config = resolve_config(HierMemTrainConfig(**json.loads((run / "run.json").read_text())["config"]["policy"]))
+    collate = feature_collate(config, list(zip(roots, readers)), [data], progress=False)
+    owned = [{str(r["episode_id"]) for r in reader.episodes} for reader in readers]
+    for root, ids in zip(roots, owned):
+        (manifest,) = (root / "features").glob("*/manifest.json")
+        cached = {(e, f) for e, frames in json.loads(manifest.read_text())["episodes"] for f in frames}
+        served = {(r["episode_id"], int(f)) for r in data.rows if r["episode_id"] in ids for f in r["memory"]}
+        assert served and cached == served
+    # a batch of both readers' samples (chained in order: the first row is the first reader's, the last the
+    # second's): the loss of the tower run on their pixels
+    assert data.rows[0]["episode_id"] in owned[0] and data.rows[-1]["episode_id"] in owned[1]
+    policy = TrainableHierMem(config).policy.eval()
+    items = [data[0], data[len(data.rows) - 1]]
+    cached_batch, pixel_batch = collate(items), policy.processor.collate(items)
+    assert "vision_features" in cached_batch and "pixel_values" not in cached_batch
+    with torch.no_grad():
+        assert abs(float(policy.loss(cached_batch)) - float(policy.loss(pixel_batch))) < 1e-5

@@ -64,9 +64,13 @@ def build_data(data: HierMemDataConfig, policy: HierMemTrainConfig, data_dir: Pa
         root = generate_cache(data, policy.image_size, Path(cache_dir),
                               log=lambda m: print(m, file=sys.stderr, flush=True))
         reader, source = CachedReader(root), str(root)
+    readers: list[Any] = [reader]
     sources: tuple[str, ...] = (source,)
     if data.dagger_checkpoint:
-        reader, sources = _with_dagger(reader, source, data, policy.image_size, Path(cache_dir).parent)
+        from navmem.data.loaders.imitation import ChainedReader
+
+        readers, sources = _with_dagger(reader, source, data, policy.image_size, Path(cache_dir).parent)
+        reader = ChainedReader(readers)
     kw: dict[str, Any] = {"inflection_weight": data.inflection_weight, "max_history": data.max_history or None,
                           "sources": None if data.sources == "all" else [data.sources]}
     try:
@@ -87,19 +91,19 @@ def build_data(data: HierMemDataConfig, policy: HierMemTrainConfig, data_dir: Pa
         chunks.items = repeat_for_share(chunks.items, flags, data.dagger_share)
     collate: Any = processor.collate
     if caches_features(policy, data.cache_features):
-        # a frozen pretrained tower: its features once per frame, beside the frames (hiermem_features)
-        collate = feature_collate(policy, reader, [d for d in (train, val) if d is not None],
-                                  Path(source) / "features", progress=sys.stderr.isatty())
+        # a frozen pretrained tower: its features once per frame, beside each reader's frames (hiermem_features)
+        collate = feature_collate(policy, [(Path(s), r) for s, r in zip(sources, readers)],
+                                  [d for d in (train, val) if d is not None], progress=sys.stderr.isatty())
     return DataBundle(train=chunks, collate=FlattenChunks(collate),
                       val=episode_chunks(val, data.chunk) if val is not None else None, source=" + ".join(sources),
                       sources=sources)
 
 
 def _with_dagger(reader: Any, source: str, data: HierMemDataConfig, image_size: int,
-                 run_dir: Path) -> tuple[Any, tuple[str, ...]]:
-    """`reader` chained with every DAgger round of ``data.dagger_checkpoint`` (generated under `run_dir` if needed)."""
+                 run_dir: Path) -> tuple[list[Any], tuple[str, ...]]:
+    """`reader` and a reader of every DAgger round of ``data.dagger_checkpoint`` (generated under `run_dir` if
+    needed), with their directories."""
     from navmem.data.pipelines.dagger import dagger_checkpoints, dagger_root, generate_dagger_cache
-    from navmem.data.loaders.imitation import ChainedReader
     from navmem.data.pipelines.house_cache import CachedReader
 
     readers, sources = [reader], [source]
@@ -108,7 +112,7 @@ def _with_dagger(reader: Any, source: str, data: HierMemDataConfig, image_size: 
                                      log=lambda m: print(m, file=sys.stderr, flush=True))
         readers.append(CachedReader(root, image_size))
         sources.append(str(root))
-    return ChainedReader(readers), tuple(sources)
+    return readers, tuple(sources)
 
 
 def _drop_noisy(samples: Any) -> None:

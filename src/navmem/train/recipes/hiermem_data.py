@@ -41,7 +41,7 @@ class HierMemDataConfig:
     inflection_weight: float = 1.0  # 1 = off; VLN-CE weighting of samples where the label changes
     sources: str = "all"  # instruction sources served: all (what was generated), rnav or vlmb
     serve_noisy: bool = True  # serve the perturbed rollouts (False: the follower's own only)
-    # a frozen pretrained tower's features computed once per frame, under the data's features/ (hiermem_features);
+    # a frozen pretrained tower's features computed once per frame, under each reader's features/ (hiermem_features);
     # false keeps the tower in every step
     cache_features: bool = True
     seed: int = 0
