@@ -1,17 +1,22 @@
 """Features of a frozen vision tower, computed once per frame and stored beside the frames.
 
 A frozen tower gives the same features for a frame at every epoch, so computing them again is
-wasted time: `build_feature_cache` runs the tower once over every (episode_id, frame) a dataset
-holds and writes the results under ``root/<spec.key()>/``, where the key is a hash of a
-`FeatureSpec` (the tower's content hash, what the features are, the frame size, their shape).
-Another tower or another encoder is another key, so another directory: a cache is never read for
-features it does not hold.
+wasted time: `build_feature_cache` runs the tower once over every (episode_id, frame) asked for and
+writes the results under ``root/<spec.key()>-<frames>/``: the key is a hash of a `FeatureSpec` (the
+tower's content hash, what the features are, the frame size, their shape), so another tower or
+encoder is another directory and a cache is never read for features it does not hold; ``<frames>``
+(8 hex chars, `frames_key`) hashes the frame set, so runs of one data directory that serve different
+frames (other instruction sources, history lengths, memory settings) each get a cache and never
+refuse one another. A build whose frames a finished cache of the same spec already holds opens that
+one instead (nothing recomputed). `navmem.policies.feature_caches` reads several caches as one.
 
-    root/<key>/plan.json         spec, frame order, shard and batch sizes (written first)
-    root/<key>/shard-00000.npy   float32 (rows, *shape): the features of `shard_frames` frames
-    root/<key>/...
-    root/<key>/manifest.json     the plan plus each shard's size and sha256 (written last)
-    root/.<key>.lock             held while a process builds
+    root/<key>-<frames>/plan.json         spec, frame order, shard and batch sizes (written first)
+    root/<key>-<frames>/shard-00000.npy   float32 (rows, *shape): the features of `shard_frames` frames
+    root/<key>-<frames>/...
+    root/<key>-<frames>/manifest.json     the plan plus each shard's size and sha256 (written last)
+    root/.<key>-<frames>.lock             held while a process builds that directory
+    root/<key>/                           a finished cache written before the frame hash was in the
+                                          name: still read (reused like the others), never written
 
 Frames are put in one canonical order (episode ids sorted, frames sorted) and shard k holds rows
 [k * shard_frames, (k + 1) * shard_frames) of it; the index (episode_id, frame) -> (shard, row)
@@ -90,6 +95,12 @@ def canonical_frames(episodes: Sequence[tuple[str, Sequence[int]]]) -> list[list
     return [[e, sorted(merged[e])] for e in sorted(merged) if merged[e]]
 
 
+def frames_key(order: list[list[Any]]) -> str:
+    """8 hex chars of sha256 over a canonical frame order (`canonical_frames`): the frame set's part of a name."""
+    text = json.dumps(order, separators=(",", ":"))
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:8]
+
+
 def _keys(order: list[list[Any]]) -> list[tuple[str, int]]:
     return [(e, f) for e, frames in order for f in frames]
 
@@ -106,15 +117,36 @@ class FeatureCache:
         self._maps: dict[int, np.ndarray] = {}
 
     @classmethod
-    def open(cls, root: str | Path, spec: FeatureSpec) -> FeatureCache:
-        """The finished cache of `spec` under `root`; NavmemError naming what is missing, unfinished,
-        of another backbone (both hashes) or truncated."""
-        directory = Path(root) / spec.key()
-        if not directory.is_dir():
-            raise NavmemError(_missing(Path(root), spec))
+    def open(cls, root: str | Path, spec: FeatureSpec,
+             episodes: Sequence[tuple[str, Sequence[int]]] | None = None) -> FeatureCache:
+        """The finished cache of `spec` under `root` that holds the frames of `episodes` (its own directory or a
+        finished cache of more frames); without `episodes`, the one finished cache of `spec` there (several are
+        refused, listed). NavmemError naming what is missing, unfinished, of another backbone (both hashes) or
+        truncated."""
+        root = Path(root)
+        if episodes is not None:
+            order = canonical_frames(episodes)
+            cache = _holding(root, spec, order)
+            if cache is not None:
+                return cache
+            own = root / _name(spec, order)
+            if own.is_dir():
+                raise NavmemError(_unfinished(own))
+            raise NavmemError(_missing(root, spec, len(_keys(order))))
+        finished = _finished(root, spec)
+        if len(finished) > 1:
+            names = ", ".join(c.directory.name for c in finished)
+            raise NavmemError(f"{len(finished)} feature caches of backbone {spec.backbone_sha256} under {root} "
+                              f"({names}), each of other frames; name the frames (episodes=...) to open one")
+        if finished:
+            return finished[0]
+        unfinished = _candidates(root, spec)
+        raise NavmemError(_unfinished(unfinished[0]) if unfinished else _missing(root, spec))
+
+    @classmethod
+    def _open_directory(cls, directory: Path, spec: FeatureSpec) -> FeatureCache:
+        """The finished cache in `directory`, its manifest checked against `spec` and its shards' sizes."""
         path = directory / MANIFEST
-        if not path.is_file():
-            raise NavmemError(f"feature cache {directory} is unfinished (no {MANIFEST}); rerun the build to finish it")
         manifest = _read_json(path)
         _check_spec(path, manifest, spec)
         cache = cls(directory, spec, manifest)
@@ -141,7 +173,7 @@ class FeatureCache:
             row = self._rows.get((episode_id, int(frame)))
             if row is None:
                 raise NavmemError(f"feature cache {self.directory} has no frame {frame} of episode {episode_id!r}; "
-                                  f"it was built for other frames ({REBUILD})")
+                                  "it was built for other frames (build the cache of the frames served)")
             rows[i] = row
         out = np.empty((len(keys), *self.spec.shape), dtype=np.float32)
         shard_of = rows // self.shard_frames
@@ -196,7 +228,43 @@ def _check_spec(path: Path, saved: dict[str, Any], spec: FeatureSpec) -> None:
         raise NavmemError(f"{path}: a cache of another spec ({'; '.join(diff)}); {REBUILD}")
 
 
-def _missing(root: Path, spec: FeatureSpec) -> str:
+def _name(spec: FeatureSpec, order: list[list[Any]]) -> str:
+    """The directory of `spec`'s cache of the frames `order`."""
+    return f"{spec.key()}-{frames_key(order)}"
+
+
+def _candidates(root: Path, spec: FeatureSpec) -> list[Path]:
+    """Every cache directory of `spec` under `root`, finished or not (and one of the older unhashed name)."""
+    if not root.is_dir():
+        return []
+    legacy = [root / spec.key()] if (root / spec.key()).is_dir() else []
+    return legacy + sorted(p for p in root.glob(f"{spec.key()}-*") if p.is_dir())
+
+
+def _finished(root: Path, spec: FeatureSpec) -> list[FeatureCache]:
+    """The finished caches of `spec` under `root`, each checked (another backbone's manifest is refused)."""
+    return [FeatureCache._open_directory(d, spec) for d in _candidates(root, spec) if (d / MANIFEST).is_file()]
+
+
+def _holding(root: Path, spec: FeatureSpec, order: list[list[Any]]) -> FeatureCache | None:
+    """The finished cache of `spec` under `root` that holds every frame of `order`: its own directory, else the
+    smallest cache of more frames (a run serving a subset shares it); None when there is none."""
+    keys = _keys(order)
+    own = root / _name(spec, order)
+    if (own / MANIFEST).is_file():
+        cache = FeatureCache._open_directory(own, spec)
+        if not all(key in cache for key in keys):  # 8 hex chars of two frame sets agreeing: never in practice
+            raise NavmemError(f"feature cache {own} holds other frames than its name says; {REBUILD}")
+        return cache
+    holders = [c for c in _finished(root, spec) if all(key in c for key in keys)]
+    return min(holders, key=len) if holders else None
+
+
+def _unfinished(directory: Path) -> str:
+    return f"feature cache {directory} is unfinished (no {MANIFEST}); rerun the build to finish it"
+
+
+def _missing(root: Path, spec: FeatureSpec, frames: int | None = None) -> str:
     """The message for a cache not there, naming the towers whose caches `root` does hold."""
     others = []
     if root.is_dir():
@@ -208,7 +276,8 @@ def _missing(root: Path, spec: FeatureSpec) -> str:
             if saved.get("encoder") == spec.encoder and saved.get("backbone_sha256") != spec.backbone_sha256:
                 others.append(str(saved.get("backbone_sha256")))
     held = f"; it holds features of other backbones ({', '.join(others)})" if others else ""
-    return (f"no feature cache of backbone {spec.backbone_sha256} ({spec.encoder}) under {root}{held}; "
+    what = "" if frames is None else f" holding these {frames} frames"
+    return (f"no feature cache of backbone {spec.backbone_sha256} ({spec.encoder}){what} under {root}{held}; "
             "build it first")
 
 
@@ -224,28 +293,27 @@ def build_feature_cache(
     log: Callable[[str], None] | None = None,
     shard_frames: int = 2048,
 ) -> FeatureCache:
-    """Compute and store `encode(frames)` for every frame of `episodes` under ``root/<spec.key()>/`` (see the
-    module docstring); resumes an unfinished build, opens a finished one without recomputing anything.
+    """Compute and store `encode(frames)` for every frame of `episodes` under ``root/<spec.key()>-<frames>/``
+    (see the module docstring); resumes an unfinished build, and opens without recomputing anything a finished
+    cache of `spec` under `root` that holds every frame asked for (this frame set's own, or one of more frames).
 
     `frames_of(episode_id, frames)` gives (n, H, W, 3) uint8; `encode` maps those to (n, *spec.shape) float32
-    and runs under `torch.inference_mode()`. A finished cache lacking some requested frame is refused.
+    and runs under `torch.inference_mode()`.
     """
     if batch < 1 or shard_frames < 1:
         raise NavmemError(f"feature cache: batch and shard_frames must be >= 1, got {batch} and {shard_frames}")
     root = Path(root)
-    directory = root / spec.key()
     order = canonical_frames(episodes)
+    cache = _holding(root, spec, order)
+    if cache is not None:
+        return cache
+    directory = root / _name(spec, order)
     plan = {"format": FORMAT, "spec": spec.to_json(), "shard_frames": shard_frames, "batch": batch,
             "episodes": order}
     root.mkdir(parents=True, exist_ok=True)
-    with file_lock(root / f".{spec.key()}.lock", f"another process is building the feature cache {directory}"):
-        if (directory / MANIFEST).is_file():
-            cache = FeatureCache.open(root, spec)
-            missing = [key for key in _keys(order) if key not in cache]
-            if missing:
-                raise NavmemError(f"feature cache {directory} lacks {len(missing)} of the requested frames (e.g. "
-                                  f"frame {missing[0][1]} of episode {missing[0][0]!r}); {REBUILD}")
-            return cache
+    with file_lock(root / f".{directory.name}.lock", f"another process is building the feature cache {directory}"):
+        if (directory / MANIFEST).is_file():  # finished by another process since the look above
+            return FeatureCache._open_directory(directory, spec)
         _start(directory, plan, spec, log)
         keys = _keys(order)
         n_shards = -(-len(keys) // shard_frames)
@@ -272,7 +340,7 @@ def build_feature_cache(
                    "bytes": (directory / name).stat().st_size, "sha256": file_sha256(directory / name)}
                   for k, name in enumerate(files)]
         atomic_write_json(directory / MANIFEST, {**plan, "frames": len(keys), "shards": shards})
-        return FeatureCache.open(root, spec)
+        return FeatureCache._open_directory(directory, spec)
 
 
 def _start(directory: Path, plan: dict[str, Any], spec: FeatureSpec, log: Callable[[str], None] | None) -> None:

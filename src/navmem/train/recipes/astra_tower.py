@@ -8,10 +8,12 @@ tower instead (``--set policy.backbone=``).
 A frozen tower gives a frame the same features at every epoch, so with ``data.cache_features`` they
 are computed once (`feature_caches`): for each dataset, over exactly the (episode, frame) pairs its
 train and val decision samples show (memory frames are banked every ``bank_every`` steps, so far fewer
-than the frames stored), into ``<dataset dir>/features/<key>/`` (`navmem.policies.feature_cache`: keyed
-by the tower's sha256, resumable, checked). The features are those of the frames as a sample serves
-them: the stored frame, resized to ``policy.frame_size`` as the dataset resizes it, through the tower.
-The samples then skip decoding their frames, and the collator hands the navigator ``backbone_features``.
+than the frames stored), into ``<dataset dir>/features/<key>-<frames>/`` (`navmem.policies.feature_cache`:
+keyed by the tower's sha256 and the frame set, so runs of another ``data.memory`` or ``data.bank_every``
+on one dataset each get theirs, or share a finished cache of more frames; resumable, checked). The
+features are those of the frames as a sample serves them: the stored frame, resized to
+``policy.frame_size`` as the dataset resizes it, through the tower. The samples then skip decoding
+their frames, and the collator hands the navigator ``backbone_features``.
 """
 
 from __future__ import annotations
