@@ -158,7 +158,7 @@ def test_a_missing_default_tower_stops_the_run_saying_how_to_make_it(tmp_path, m
 
     monkeypatch.chdir(tmp_path)
     with pytest.raises(NavmemError, match=r"runs/vision-dinov3/backbone: no vision tower there .*navmem train "
-                                          r"vision-cpu .*policy.patch_size=16.*--set policy.backbone=") as err:
+                                          r"vision-cpu --out runs/vision-dinov3`.*--set policy.backbone=") as err:
         build_data(RECIPE.data, RECIPE.policy, None, tmp_path / "data")
     assert "\n" not in str(err.value) and not (tmp_path / "data").exists()  # nothing generated
 

@@ -181,8 +181,8 @@ def test_kill_9_then_the_same_command_resumes_bit_equal(frames, tmp_path):
 
 @pytest.mark.parametrize("setting,words", [
     ("policy.kind=vit", ["policy.kind=vit", "dinov3", "siglip"]),
-    ("policy.image_size=30", ["policy.image_size 30 is not divisible by policy.patch_size 8"]),
-    ("policy.image_height=36", ["policy.image_height 36 is not divisible by policy.patch_size 8"]),
+    ("policy.image_size=30", ["policy.image_size 30 is not divisible by policy.patch_size 16"]),
+    ("policy.image_height=36", ["policy.image_height 36 is not divisible by policy.patch_size 16"]),
 ])
 def test_bad_settings_are_one_line_and_write_nothing(setting, words, tmp_path, capsys):
     run = tmp_path / "run"
@@ -227,3 +227,17 @@ def test_a_siglip_tower_refuses_frames_that_are_not_square():
 
     with pytest.raises(NavmemError, match="square position embeddings"):
         VisionPretrainConfig(kind="siglip", image_size=32, image_height=40, patch_size=8)
+
+
+@pytest.mark.parametrize("kind,sets,size", [
+    ("dinov3", {}, (208, 176, 16)),  # half astra-cpu's 400 x 352
+    ("siglip", {}, (96, 96, 8)),
+    ("dinov3", {"image_size": 96}, (96, 96, 16)),  # a width alone: square
+    ("dinov3", {"image_size": 96, "image_height": 112, "patch_size": 8}, (112, 96, 8)),
+])
+def test_each_kind_fills_its_frame_size_and_patch_where_none_is_set(kind, sets, size):
+    from navmem.policies.vision.configuration import VisionPretrainConfig
+
+    config = VisionPretrainConfig(kind=kind, **sets).resolved()
+    assert (*config.frame_size, config.patch_size) == size
+    assert config.resolved() == config  # resolving twice changes nothing

@@ -29,15 +29,25 @@ TOWER_NORMALISATION: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {
     "siglip": ((0.5, 0.5, 0.5), (0.5, 0.5, 0.5)),
 }
 
+# Each kind's frames and patch when none are set (docs/results.md, "Vision backbone probes"). DINOv3
+# trains at half of astra-cpu's 400 x 352, 4x cheaper a step, and its RoPE positions carry it to the
+# full size (the probes pass at both). SigLIP's learned positions fix one square size, which is then
+# hiermem-cpu's frame size: 96 px, whose ~300,000 frames still fit in memory (192 px would not).
+TOWER_GEOMETRY: dict[str, dict[str, int]] = {
+    "dinov3": {"image_height": 208, "image_size": 176, "patch_size": 16},
+    "siglip": {"image_height": 0, "image_size": 96, "patch_size": 8},
+}
+
 
 @dataclass(frozen=True)
 class VisionPretrainConfig:
     """The tower's architecture and size, and the weights of the pretraining losses."""
 
     kind: Literal["dinov3", "siglip"] = "dinov3"
-    image_size: int = 96  # width of the frames the tower trains on (and records in preprocessor_config.json)
-    image_height: int = 0  # their height; 0: square frames (SigLIP's learned positions are square)
-    patch_size: int = 8
+    # None: the kind's (TOWER_GEOMETRY); a width set alone means square frames
+    image_size: int | None = None  # width of the frames the tower trains on (recorded in preprocessor_config.json)
+    image_height: int | None = None  # their height; 0: square (SigLIP's learned positions are square)
+    patch_size: int | None = None
     hidden_size: int = 128
     num_hidden_layers: int = 4
     num_attention_heads: int = 4
@@ -45,7 +55,7 @@ class VisionPretrainConfig:
     num_register_tokens: int = 0  # dinov3 only (the published ViT-B/16 has 4; the tiny one needs none)
     num_categories: int = 56  # the vision pipeline's category vocabulary, "<none>" included
     category_weight: float = 1.0
-    depth_weight: float = 1.0
+    depth_weight: float = 3.0  # three times the others': depth AbsRel 0.177 -> 0.162 for DINOv3 (docs/log.md)
     inview_weight: float = 1.0
     inview_threshold: float = 0.01  # share of the frame a category must cover to count as in view
     min_depth: float = 0.05  # metres: depth is clamped here before its log (the near plane, "nothing hit")
@@ -53,9 +63,12 @@ class VisionPretrainConfig:
     init_seed: int = 0  # the tower's and heads' random initialisation
 
     def __post_init__(self) -> None:
-        """Refuse settings the towers cannot take, naming the field."""
+        """Refuse settings the towers cannot take, naming the field (the geometry as `resolved` fills it)."""
         if self.kind not in TOWER_KINDS:
             raise NavmemError(f"policy.kind {self.kind!r} is not a tower kind; choose one of: {', '.join(TOWER_KINDS)}")
+        if None in (self.image_size, self.image_height, self.patch_size):
+            self.resolved()  # checks the filled-in geometry
+            return
         for name in ("image_size", "patch_size", "hidden_size", "num_hidden_layers", "num_attention_heads",
                      "intermediate_size", "num_categories"):
             value = getattr(self, name)
@@ -84,16 +97,31 @@ class VisionPretrainConfig:
         if not self.min_depth > 0:
             raise NavmemError(f"policy.min_depth must be > 0, got {self.min_depth}")
 
+    def resolved(self) -> VisionPretrainConfig:
+        """This config with the kind's geometry (TOWER_GEOMETRY) where none is set; a width set alone
+        means square frames. What a run records and trains (the recipe resolves it before hashing)."""
+        from dataclasses import replace
+
+        geometry = TOWER_GEOMETRY[self.kind]
+        height = self.image_height
+        if height is None:
+            height = geometry["image_height"] if self.image_size is None else 0
+        width = geometry["image_size"] if self.image_size is None else self.image_size
+        patch = geometry["patch_size"] if self.patch_size is None else self.patch_size
+        return replace(self, image_size=width, image_height=height, patch_size=patch)
+
     @property
     def frame_size(self) -> tuple[int, int]:
         """(height, width) of the frames the tower trains on."""
-        return (self.image_height or self.image_size, self.image_size)
+        c = self.resolved()
+        return (int(c.image_height or c.image_size), int(c.image_size))  # type: ignore[arg-type]
 
     @property
     def grid(self) -> tuple[int, int]:
         """Patches down and across a frame."""
         height, width = self.frame_size
-        return height // self.patch_size, width // self.patch_size
+        patch = int(self.resolved().patch_size)  # type: ignore[arg-type]
+        return height // patch, width // patch
 
 
 def tower_config(config: VisionPretrainConfig) -> object:

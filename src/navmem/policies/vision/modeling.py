@@ -63,6 +63,7 @@ class VisionPretrainer(nn.Module):
     def __init__(self, config: VisionPretrainConfig) -> None:
         """Build the tower (random, seeded by ``config.init_seed``) and the heads; the tower trains."""
         super().__init__()
+        config = config.resolved()  # the kind's frame size and patch where the config leaves them open
         self.config = config
         mean, std = TOWER_NORMALISATION[config.kind]
         with torch.random.fork_rng(devices=[]):

@@ -26,8 +26,8 @@ from typing import Any
 from navmem.errors import NavmemError
 
 DEFAULT_TOWER = "runs/vision-dinov3/backbone"  # relative to the working directory, as --out paths are
-MAKE_TOWER = ("navmem train vision-cpu --out runs/vision-dinov3 --set policy.kind=dinov3 --set policy.patch_size=16 "
-              "--set policy.image_size=352 --set policy.image_height=400")
+# the recipe's DINOv3 defaults: patch 16, trained at 208 x 176 (half these frames; it probes as well at 400 x 352)
+MAKE_TOWER = "navmem train vision-cpu --out runs/vision-dinov3"
 
 
 def run_tower(policy: Any) -> Path | None:

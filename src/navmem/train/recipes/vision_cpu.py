@@ -46,7 +46,7 @@ class VisionDataConfig:
     """Which views the recipe renders when no ``--data`` is given."""
 
     houses: str = "0:250"  # house seeds A:B (B excluded): 200 train houses, 50 val_unseen held out
-    frames_per_house: int = 64  # views of each train house
+    frames_per_house: int = 128  # views of each train house (64 at first: twice as many helped every probe)
     val_frames_per_house: int = 8  # views of each val_unseen house (held-out loss and evaluation only)
     seed: int = 0
 
@@ -201,10 +201,11 @@ RECIPE = Recipe(
     policy=VisionPretrainConfig(),
     build_data=build_data,
     data=VisionDataConfig(),
-    train=TrainConfig(steps=1200, batch_size=64, lr=1e-3, weight_decay=0.05, warmup_steps=50, min_lr_ratio=0.05,
+    train=TrainConfig(steps=1400, batch_size=64, lr=1e-3, weight_decay=0.05, warmup_steps=50, min_lr_ratio=0.05,
                       checkpoint_every=100, eval_every=200, eval_batches=2),
     evaluate=evaluate,
     export=export,
+    prepare_policy=VisionPretrainConfig.resolved,  # the run records the frame size and patch it trains at
     # non-square frames came after the first towers, which were square
     later_defaults={"policy": {"image_height": 0}},
 )
