@@ -47,7 +47,8 @@ def measure(rate: int, frames: int, repeats: int) -> dict[str, Any]:
     from navmem.policies.astra.trainable import TrainableAstra
     from navmem.train.recipes.astra_cpu import RECIPE
 
-    config = replace(RECIPE.policy, rate=rate)
+    # the random tiny tower, as the recorded tables: a bench runs on a fresh clone, where no pretrained one is
+    config = replace(RECIPE.policy, rate=rate, backbone="")
     with PeakMemory(torch.device("cpu")) as peak:
         policy = TrainableAstra(config).train()
         collate = AstraCollator(policy.tokenizer, policy.tokens_per_frame())
