@@ -127,6 +127,7 @@ def test_eval_from_the_checkpoint_works_and_refuses_another_tower(run, tmp_path,
     assert main([*argv, "--out", str(tmp_path / "b")]) == 2
     errors = [line for line in capsys.readouterr().err.splitlines() if "error" in line]  # besides the progress line
     assert len(errors) == 1 and "trained on tower sha256" in errors[0] and str(run.tower) in errors[0]
+    assert not (tmp_path / "b").exists()  # refused before the run directory is made
     make_tower(run.tower, seed=0)  # the tower again, for the other tests
 
 

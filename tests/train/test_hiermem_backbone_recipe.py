@@ -116,8 +116,7 @@ def test_navmem_eval_runs_the_checkpoint_and_refuses_another_tower(run, tower, t
         errors = [ln for ln in capsys.readouterr().err.splitlines() if "error" in ln]
         assert len(errors) == 1 and "navmem eval: error: policy.backbone" in errors[0]
         assert "trained on tower sha256" in errors[0] and str(tower.absolute()) in errors[0]
-        assert not (tmp_path / "other" / "results.jsonl").is_file() or \
-            not (tmp_path / "other" / "results.jsonl").read_text().strip()
+        assert not (tmp_path / "other").exists()  # refused before the run directory is made
     finally:
         shutil.rmtree(tower)
         shutil.copytree(keep, tower)

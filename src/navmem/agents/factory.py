@@ -170,6 +170,10 @@ def check_spec(spec: AgentSpec | str) -> None:
         _no_checkpoint(spec.name, spec.checkpoint)
     elif spec.checkpoint is not None and not Path(spec.checkpoint).exists():
         raise NavmemError(f"--checkpoint {spec.checkpoint}: no such file or directory")
+    elif spec.checkpoint is not None:
+        from navmem.policies.loading import check_saved_tower
+
+        check_saved_tower(spec.checkpoint)  # the tower it was trained on, before any worker or file
     if entry.precheck is not None:
         entry.precheck(spec)
     if entry.fields is not None:

@@ -138,11 +138,18 @@ class VisionBackbone(nn.Module):
         model_cls = _model_class(config.model_type)
         from safetensors import SafetensorError
 
+        from transformers.utils import logging as hf_logging
+
         kwargs = {"dtype": dtype} if dtype is not None else {}
+        bar = hf_logging.is_progress_bar_enabled()
+        hf_logging.disable_progress_bar()  # a "Loading weights" bar per evaluation worker is noise in its log
         try:
             model, info = model_cls.from_pretrained(source, output_loading_info=True, **kwargs)
         except (OSError, ValueError, SafetensorError) as exc:  # SafetensorError: truncated or damaged weights
             raise NavmemError(f"cannot load backbone weights from {source!r}: {exc}") from exc
+        finally:
+            if bar:
+                hf_logging.enable_progress_bar()
         # transformers fills tensors the file lacks with random ones and only warns: refuse instead,
         # or a half-empty file would pass for a pretrained tower.
         if info.get("missing_keys"):

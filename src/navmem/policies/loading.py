@@ -131,6 +131,25 @@ def saved_policy_dir(path: str | Path) -> Path:
     return p
 
 
+def check_saved_tower(path: str | Path) -> None:
+    """Refuse, without building the policy, a saved policy whose recorded vision tower (``backbone`` and
+    ``backbone_sha256`` in its config) is no longer the tower at that path: so an evaluation stops in
+    one line before it writes anything, rather than in a worker."""
+    from navmem.policies.backbone_ref import check_backbone
+    from navmem.policies.pretrained import is_pretrained, read_pretrained_config
+
+    directory = saved_policy_dir(path)
+    if not is_pretrained(directory):
+        return
+    config = read_pretrained_config(directory)["config"]
+    tower, sha = config.get("backbone"), config.get("backbone_sha256")
+    if isinstance(tower, str) and isinstance(sha, str) and sha and Path(tower).is_dir():
+        check_backbone(tower, sha)
+    elif isinstance(tower, str) and isinstance(sha, str) and sha:
+        raise NavmemError(f"policy.backbone {tower}: no such directory, but the policy was trained on the tower "
+                          f"of sha256 {sha} there")
+
+
 def load_policy(path: str | Path, policy: str | None = None, device: str | None = None) -> Any:
     """The policy an agent acts with, from any of the forms `saved_policy_dir` accepts (eval mode).
 
