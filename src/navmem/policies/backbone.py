@@ -158,7 +158,7 @@ class VisionBackbone(nn.Module):
                 f"backbone weights in {source!r} lack {len(missing)} tensors of a {config.model_type} model "
                 f"(e.g. {missing[0]!r})"
             )
-        mean, std = _load_normalisation(source, config.model_type)
+        mean, std = load_normalisation(source, config.model_type)
         return cls(model, mean, std, micro_batch=micro_batch)
 
     def save_pretrained(self, path: str | Path) -> None:
@@ -211,8 +211,9 @@ class VisionBackbone(nn.Module):
         return torch.cat(outs, dim=0)
 
 
-def _load_normalisation(source: str, model_type: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
+def load_normalisation(source: str | Path, model_type: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """Mean/std from `save_pretrained`'s backbone.json, else the image processor, else the family's defaults."""
+    source = str(source)
     saved = Path(source) / "backbone.json"
     if saved.is_file():
         try:

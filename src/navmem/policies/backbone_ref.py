@@ -87,8 +87,7 @@ def resolve_backbone(config: Any, key: str = KEY) -> Any:
     if not (Path(path) / WEIGHTS_FILE).is_file():
         raise NavmemError(f"{key} {path}: no {WEIGHTS_FILE}, so not a backbone directory")
     sha = weights_sha256(path)
-    if config.backbone_sha256 and config.backbone_sha256 != sha:
-        raise NavmemError(_other_tower(path, config.backbone_sha256, sha, key))
+    check_sha(path, config.backbone_sha256, sha, key)
     return dataclasses.replace(config, backbone=path, backbone_sha256=sha)
 
 
@@ -102,11 +101,13 @@ def check_backbone(path: str | Path, expected_sha: str, key: str = KEY) -> str:
         raise NavmemError(f"{key} {path}: no {WEIGHTS_FILE} there, but the policy was trained on the tower of "
                           f"sha256 {expected_sha}")
     sha = weights_sha256(path)
-    if sha != expected_sha:
-        raise NavmemError(_other_tower(path, expected_sha, sha, key))
+    check_sha(path, expected_sha, sha, key)
     return sha
 
 
-def _other_tower(path: str | Path, expected: str, found: str, key: str) -> str:
-    return (f"{key} {path}: trained on tower sha256 {expected}, but {path} holds sha256 {found}; "
-            "give the tower it was trained on")
+def check_sha(path: str | Path, expected: str, found: str, key: str = KEY) -> None:
+    """Refuse, naming both hashes, a tower at `path` whose weights' sha256 `found` is not the `expected` one a
+    policy recorded ("" records nothing): for callers that hashed the weights already (`backbone_info`)."""
+    if expected and expected != found:
+        raise NavmemError(f"{key} {path}: trained on tower sha256 {expected}, but {path} holds sha256 {found}; "
+                          "give the tower it was trained on")

@@ -143,11 +143,11 @@ def check_saved_tower(path: str | Path) -> None:
         return
     config = read_pretrained_config(directory)["config"]
     tower, sha = config.get("backbone"), config.get("backbone_sha256")
-    if isinstance(tower, str) and isinstance(sha, str) and sha and Path(tower).is_dir():
+    if isinstance(tower, str) and isinstance(sha, str) and sha:
+        if not Path(tower).is_dir():
+            raise NavmemError(f"policy.backbone {tower}: no such directory, but the policy was trained on the tower "
+                              f"of sha256 {sha} there")
         check_backbone(tower, sha)
-    elif isinstance(tower, str) and isinstance(sha, str) and sha:
-        raise NavmemError(f"policy.backbone {tower}: no such directory, but the policy was trained on the tower "
-                          f"of sha256 {sha} there")
 
 
 def load_policy(path: str | Path, policy: str | None = None, device: str | None = None) -> Any:

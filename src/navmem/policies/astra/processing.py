@@ -118,18 +118,16 @@ def _shared_keys(items: Sequence[dict[str, Any]]) -> tuple[list[tuple[str, int]]
 
 def _shared_frames(items: Sequence[dict[str, Any]]) -> tuple[Any, Any]:
     """Each distinct frame of the batch once, and the index of every row's frame among them (row order)."""
+    first: dict[tuple[str, int], Any] = {}  # each key's frame, in first-seen order (the keys' order)
     for it in items:
         if len(it["frame_keys"]) != int(it["frames"].shape[0]):
             raise NavmemError(f"sample {it['sample_id']!r}: {len(it['frame_keys'])} frame keys for "
                               f"{it['frames'].shape[0]} frames")
-    keys, index = _shared_keys(items)
-    if not keys:
-        return None, None
-    first = {}
-    for it in items:
         for k, key in enumerate(it["frame_keys"]):
             first.setdefault((str(key[0]), int(key[1])), it["frames"][k])
-    return torch.stack([first[key] for key in keys]), index
+    if not first:
+        return None, None
+    return torch.stack(list(first.values())), _shared_keys(items)[1]
 
 
 class NavProcessor:

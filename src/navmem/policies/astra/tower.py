@@ -55,7 +55,7 @@ def check_tower(directory: str | Path, base: str, sha256: str = "") -> dict[str,
     """The tower directory's description (`navmem.policies.backbone_ref.backbone_info`: model_type, patch_size,
     hidden_size, sha256), refused in one line unless it is a tower this base runs on (family, patch 16) and,
     when `sha256` is given, holds exactly those weights."""
-    from navmem.policies.backbone_ref import backbone_info, check_backbone
+    from navmem.policies.backbone_ref import backbone_info, check_sha
 
     families = BASES_TOWERS[base]
     info = backbone_info(directory, families, f"the astra navigator ({base} base) takes a DINOv3 tower, as "
@@ -64,5 +64,5 @@ def check_tower(directory: str | Path, base: str, sha256: str = "") -> dict[str,
         raise NavmemError(f"policy.backbone {directory}: a tower of {info['patch_size']}-pixel patches, but the astra "
                           f"compressor cuts {BACKBONE_PATCH}-pixel ones (DINOv3's); train one with "
                           "--set policy.patch_size=16")
-    check_backbone(directory, sha256)
+    check_sha(directory, sha256, info["sha256"])
     return info

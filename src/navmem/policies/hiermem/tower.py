@@ -4,8 +4,8 @@ Move-to-Anything freezes LLaVA-Video's pretrained SigLIP. Here the tower is a di
 ``navmem train vision-cpu --set policy.kind=siglip`` writes (RUN/backbone), or any stock Hugging Face
 `SiglipVisionModel` directory: config.json, model.safetensors, and the normalisation in backbone.json
 or preprocessor_config.json. `read_tower` checks it is one (a DINOv3 directory, a directory that is no
-model: each refused in one line, by `navmem.policies.backbone_ref`; truncated weights when they are read) and gives what the tiny LLaVA-OneVision is built
-from: the tower's own `SiglipVisionConfig`, its mean/std and the sha256 of its weights.
+model: each refused in one line, by `navmem.policies.backbone_ref`; truncated weights when they are
+read) and gives what the tiny LLaVA-OneVision is built from: the tower's own `SiglipVisionConfig`, its mean/std and the sha256 of its weights.
 `load_tower_weights` puts the weights into ``llava.model.vision_tower`` strictly — every tensor present
 and none left over — since LLaVA-OneVision would otherwise keep random values for what is missing.
 
@@ -32,8 +32,8 @@ class SiglipTower:
     vision_config: dict[str, Any]  # the tower's SiglipVisionConfig.to_dict()
     image_size: int
     patch_size: int
-    image_mean: tuple[float, float, float]
-    image_std: tuple[float, float, float]
+    image_mean: tuple[float, ...]
+    image_std: tuple[float, ...]
     sha256: str  # of model.safetensors
 
 
@@ -50,29 +50,11 @@ def read_tower(directory: str | Path) -> SiglipTower:
         config = SiglipVisionConfig.from_pretrained(str(path), local_files_only=True)
     except (OSError, ValueError, TypeError) as exc:
         raise NavmemError(f"{KEY} {path}: config.json is not a SigLIP tower's ({exc})") from None
-    mean, std = _normalisation(path, KEY)
+    from navmem.policies.backbone import load_normalisation
+
+    mean, std = load_normalisation(path, SIGLIP_TYPE)  # backbone.json, else the image processor, else 0.5 / 0.5
     return SiglipTower(path=path, vision_config=config.to_dict(), image_size=int(config.image_size),
                        patch_size=int(config.patch_size), image_mean=mean, image_std=std, sha256=info["sha256"])
-
-
-def _normalisation(path: Path, where: str) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-    """Mean/std from backbone.json, else preprocessor_config.json, else SigLIP's published 0.5 / 0.5."""
-    import json
-
-    for name in ("backbone.json", "preprocessor_config.json"):
-        file = path / name
-        if not file.is_file():
-            continue
-        try:
-            meta = json.loads(file.read_text())
-            mean = tuple(float(v) for v in meta["image_mean"])
-            std = tuple(float(v) for v in meta["image_std"])
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise NavmemError(f"{where} {file}: no image_mean / image_std ({type(exc).__name__})") from None
-        if len(mean) != 3 or len(std) != 3 or min(std) <= 0:
-            raise NavmemError(f"{where} {file}: image_mean and image_std must be 3 numbers, std > 0")
-        return mean, std  # type: ignore[return-value]
-    return (0.5, 0.5, 0.5), (0.5, 0.5, 0.5)
 
 
 def check_frame_size(tower: SiglipTower, image_size: int) -> None:
@@ -112,6 +94,6 @@ def load_tower_weights(vision_tower: Any, tower: SiglipTower) -> None:
 
 def check_tower_sha256(tower: SiglipTower, recorded: str) -> None:
     """Refuse a tower whose weights are not the ones a run recorded (`recorded` "" records nothing yet)."""
-    from navmem.policies.backbone_ref import check_backbone
+    from navmem.policies.backbone_ref import check_sha
 
-    check_backbone(tower.path, recorded)
+    check_sha(tower.path, recorded, tower.sha256)  # read_tower hashed them already

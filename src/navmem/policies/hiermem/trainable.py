@@ -129,8 +129,9 @@ class TrainableHierMem(nn.Module):
         super().__init__()
         if not isinstance(config, HierMemTrainConfig):
             raise NavmemError(f"hiermem policy: expected a HierMemTrainConfig, got {type(config).__name__}")
-        self.config = resolve_config(config)
-        self.policy = build_policy(self.config)
+        # the tower is read (and its weights hashed) once, for the config it records and the policy alike
+        self.config, tower = _resolved(config)
+        self.policy = _build_resolved(self.config, tower)
 
     @property
     def processor(self) -> Any:
@@ -180,7 +181,11 @@ class TrainableHierMem(nn.Module):
 def build_policy(config: HierMemTrainConfig) -> Any:
     """The `HierMemPolicy` of `config`: tiny random weights (seeded) — with a pretrained SigLIP tower's
     config and weights when `backbone` names one — or a stock LLaVA-OneVision directory."""
-    config, tower = _resolved(config)
+    return _build_resolved(*_resolved(config))
+
+
+def _build_resolved(config: HierMemTrainConfig, tower: SiglipTower | None) -> Any:
+    """`build_policy` of a config `_resolved` already, with the tower it read."""
     if config.base == "tiny":
         from navmem.policies.hiermem.tiny import tiny_policy
         from navmem.policies.hiermem.tower import load_tower_weights

@@ -110,17 +110,21 @@ class VisionPretrainConfig:
         patch = geometry["patch_size"] if self.patch_size is None else self.patch_size
         return replace(self, image_size=width, image_height=height, patch_size=patch)
 
+    def _geometry(self) -> VisionPretrainConfig:
+        """This config when its geometry is set (a resolved one: what runs train with), else `resolved()`."""
+        return self if None not in (self.image_size, self.image_height, self.patch_size) else self.resolved()
+
     @property
     def frame_size(self) -> tuple[int, int]:
         """(height, width) of the frames the tower trains on."""
-        c = self.resolved()
+        c = self._geometry()
         return (int(c.image_height or c.image_size), int(c.image_size))  # type: ignore[arg-type]
 
     @property
     def grid(self) -> tuple[int, int]:
         """Patches down and across a frame."""
         height, width = self.frame_size
-        patch = int(self.resolved().patch_size)  # type: ignore[arg-type]
+        patch = int(self._geometry().patch_size)  # type: ignore[arg-type]
         return height // patch, width // patch
 
 
