@@ -183,7 +183,7 @@ def test_bad_settings_are_refused():
 def test_pushed_rollouts_reach_states_the_follower_avoids_and_the_follower_labels_them(tmp_path):
     from navmem.data.loaders.imitation import ImitationDataset
     from navmem.sim.semantic_labels import semantic_classes
-    from navmem.train.recipes.hiermem_cpu import _drop_noisy
+    from navmem.train.recipes.hiermem_bundle import _drop_noisy
     from navmem.data.pipelines.house_cache import CachedReader, generate_cache
     from navmem.data.pipelines.perturbed import forward_pusher
     from navmem.train.recipes.hiermem_data import HierMemDataConfig
@@ -283,15 +283,24 @@ def test_init_from_starts_a_fresh_run_from_the_checkpoints_weights(trained, tmp_
         train(small_recipe().with_sections(bad), tmp_path / "ft2", data_dir=trained / "data", progress=False)
 
 
-def test_navmem_calibrate_stop_prints_the_table_and_writes_the_best_f1(trained, capsys):
+def _run_copy(trained: Path, where: Path) -> Path:
+    """A copy of the trained run (its latest link kept), so that what a test writes into it stays there."""
+    import shutil
+
+    shutil.copytree(trained, where, symlinks=True)
+    return where
+
+
+def test_navmem_calibrate_stop_prints_the_table_and_writes_the_best_f1(trained, tmp_path, capsys):
     from navmem.cli.main import main
     from navmem.policies.hiermem.calibration import THRESHOLDS
 
-    checkpoint = trained / "checkpoints" / "latest"
-    assert main(["calibrate", "stop", str(checkpoint), str(trained / "data"), "--exclude-houses", "0:1"]) == 0
+    run = _run_copy(trained, tmp_path / "run")
+    checkpoint = run / "checkpoints" / "latest"
+    assert main(["calibrate", "stop", str(checkpoint), str(run / "data"), "--exclude-houses", "0:1"]) == 0
     lines = capsys.readouterr().out.splitlines()
     result = json.loads(lines[-1])
-    written = json.loads((trained / "calibration_stop.json").read_text())
+    written = json.loads((run / "calibration_stop.json").read_text())
     assert written == {**result, "calibrate": "stop", "checkpoint": str(checkpoint.resolve())}
     rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines[3:-1]]
     assert [float(r[0]) for r in rows] == list(THRESHOLDS)
@@ -300,8 +309,70 @@ def test_navmem_calibrate_stop_prints_the_table_and_writes_the_best_f1(trained, 
     assert float(rows[f1.index(max(f1))][0]) == result["stop_threshold"]  # the lowest T of the best F1
     assert lines[0].startswith(f"{result['samples']} held-out samples ({result['stops']} STOP)")
     # every val_unseen house excluded: nothing left to calibrate on, one line
-    assert main(["calibrate", "stop", str(checkpoint), str(trained / "data"), "--exclude-houses", "0:5"]) == 2
+    assert main(["calibrate", "stop", str(checkpoint), str(run / "data"), "--exclude-houses", "0:5"]) == 2
     assert "no held-out chunk outside houses 0:5" in capsys.readouterr().err
+
+
+def test_the_recipe_calibrates_its_last_step_into_the_run(trained, tmp_path):
+    from navmem.agents.hiermem import calibrated_stop_threshold
+    from navmem.train.recipe import DataBundle, EvalContext
+    from navmem.train.recipes.hiermem_cpu import calibrate_run
+    from navmem.train.recipes.hiermem_data import HierMemDataConfig
+
+    run = _run_copy(trained, tmp_path / "run")
+    latest = run / "checkpoints" / "latest"
+    ctx = EvalContext(run_dir=run, data=DataBundle(train=[], collate=list, sources=(str(run / "data"),)),
+                      device="cpu", config={})
+    result = calibrate_run(latest, ctx, HierMemDataConfig(**{**DATA, "eval_houses": "0:1"}))
+    written = json.loads((run / "calibration_stop.json").read_text())
+    assert written == {**result, "calibrate": "stop", "checkpoint": str(latest.resolve())}
+    assert calibrated_stop_threshold(run) == (result["stop_threshold"], run / "calibration_stop.json")
+    assert calibrated_stop_threshold(latest) == calibrated_stop_threshold(latest.resolve())
+
+
+def test_a_plain_eval_of_the_calibrated_step_uses_the_runs_stop_threshold(trained, tmp_path, capsys):
+    import shutil
+
+    from navmem.cli.main import main
+
+    run = _run_copy(trained, tmp_path / "run")
+    step = (run / "checkpoints" / "latest").resolve()
+    # a threshold low enough that some first step stops on it, so that using it shows in the actions
+    (run / "calibration_stop.json").write_text(json.dumps({"calibrate": "stop", "checkpoint": str(step),
+                                                           "stop_threshold": 0.05}))
+    episodes = tmp_path / "ep"
+    assert main(["episodes", "--houses", "0:10", "--per-house", "1", "--split", "val_unseen", "--size", "64",
+                 "--out", str(episodes)]) == 0
+
+    def evaluate(name: str, checkpoint: Path, *sets: str) -> tuple[dict, list]:
+        out = tmp_path / name
+        extra = [a for s in sets for a in ("--set", s)]
+        assert main(["eval", "--agent", "hiermem", "--checkpoint", str(checkpoint), "--episodes",
+                     str(episodes / "episodes.json.gz"), "--out", str(out), "--max-steps", "3", "--workers", "1",
+                     *extra]) == 0
+        rows = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+        return json.loads((out / "metrics.json").read_text())["agent"]["options"], [r["steps"] for r in rows]
+
+    plain = evaluate("plain", run)
+    assert f"stop_threshold 0.05 from {run / 'calibration_stop.json'}" in capsys.readouterr().err
+    assert plain == evaluate("explicit", run, "stop_threshold=0.05")  # recorded and acted as if given
+    assert plain[0] == {"stop_threshold": "0.05"}
+    wins = evaluate("wins", step, "stop_threshold=0.9")  # an explicit value still wins
+    assert wins[0] == {"stop_threshold": "0.9"} and wins[1] != plain[1]
+    argmax = evaluate("argmax", _run_copy(trained, tmp_path / "uncalibrated"))
+    assert argmax[0] == {} and argmax[1] != plain[1]
+    # a saved policy outside its run, or a calibration of another step, gives the plain argmax
+    bare = tmp_path / "saved"
+    shutil.copytree(step / "pretrained_model", bare)
+    assert evaluate("bare", bare) == argmax
+    (run / "calibration_stop.json").write_text(json.dumps({"checkpoint": str(run / "checkpoints" / "00000002"),
+                                                           "stop_threshold": 0.05}))
+    assert evaluate("stale", run)[0] == {}
+    (run / "calibration_stop.json").write_text(json.dumps({"checkpoint": str(step), "stop_threshold": "low"}))
+    assert main(["eval", "--agent", "hiermem", "--checkpoint", str(run), "--episodes",
+                 str(episodes / "episodes.json.gz"), "--out", str(tmp_path / "bad")]) == 2
+    assert "calibration_stop.json: stop_threshold must be a number in (0, 1], got 'low'" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
 
 
 def test_navmem_eval_takes_the_run_its_step_checkpoint_or_the_saved_policy(trained, tmp_path, capsys):

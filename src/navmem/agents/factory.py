@@ -118,6 +118,17 @@ def _hiermem_precheck(spec: AgentSpec) -> None:
     parse_settings(_hiermem_module().OPTION_TYPES, spec.options, where=f"agent {spec.name!r}: ")
 
 
+def _hiermem_run_defaults(spec: AgentSpec) -> tuple[dict[str, str], str]:
+    # the stop threshold calibrated on this step of its run, unless the command sets one
+    if spec.checkpoint is None or "stop_threshold" in spec.options:
+        return {}, ""
+    found = _hiermem_module().calibrated_stop_threshold(spec.checkpoint)
+    if found is None:
+        return {}, ""
+    value, path = found
+    return {"stop_threshold": repr(value)}, f"stop_threshold {value} from {path} (--set stop_threshold=T overrides)"
+
+
 def _hiermem(sim: Simulator, seed: int, checkpoint: str | None, options: Mapping[str, str]) -> Agent:
     # Move-to-Anything's hierarchical-memory policy, imported only when asked.
     return _hiermem_module().build_hiermem_agent(sim, seed, checkpoint, options)
@@ -131,6 +142,8 @@ class _Entry:
     takes_checkpoint: bool
     # Checks a policy agent's spec (its module imports, its options parse) without loading a model.
     precheck: Callable[[AgentSpec], object] | None = None
+    # Options a checkpoint's run supplies when the command leaves them out, and a line saying so.
+    run_defaults: Callable[[AgentSpec], tuple[dict[str, str], str]] | None = None
 
 
 _AGENTS: dict[str, _Entry] = {
@@ -138,7 +151,7 @@ _AGENTS: dict[str, _Entry] = {
     "oracle": _Entry(_oracle, dict, False),
     **{name: _Entry(_frontier_builder(name), _frontier_fields, False) for name in FRONTIER_PRESETS},
     "astra": _Entry(_astra, None, True, _astra_precheck),
-    "hiermem": _Entry(_hiermem, None, True, _hiermem_precheck),
+    "hiermem": _Entry(_hiermem, None, True, _hiermem_precheck, _hiermem_run_defaults),
 }
 
 AGENT_NAMES: tuple[str, ...] = tuple(_AGENTS)
@@ -180,6 +193,20 @@ def check_spec(spec: AgentSpec | str) -> None:
         parse_options(spec.name, spec.options, entry.fields())
         if spec.name in FRONTIER_PRESETS:  # the choices of its string settings, before any worker starts
             _frontier_config(spec.name, spec.options)
+
+
+def with_run_defaults(spec: AgentSpec | str) -> tuple[AgentSpec, str]:
+    """`spec` with the options its checkpoint's run supplies (a hiermem run's calibrated stop threshold)
+    where the spec leaves them out, and a line saying what was taken ("" when nothing): an evaluation
+    records them as if they had been given, so its run key and report say which threshold it used."""
+    spec = _as_spec(spec)
+    entry = _AGENTS.get(canonical_name(spec.name))
+    if entry is None or entry.run_defaults is None:
+        return spec, ""
+    extra, note = entry.run_defaults(spec)
+    if not extra:
+        return spec, ""
+    return AgentSpec(spec.name, spec.checkpoint, {**spec.options, **extra}), note
 
 
 def build_agent(spec: AgentSpec | str, sim: Simulator, seed: int = 0) -> Agent:

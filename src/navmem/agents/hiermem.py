@@ -7,7 +7,9 @@ With `stop_threshold` T the agent stops as soon as P(stop) >= T and otherwise ta
 STOP is the rarest label (about 8 % of the follower's), so a policy that ranks the goal's states
 above the rest can still leave P(stop) below the argmax's bar everywhere and never stop. T is
 calibrated on held-out samples of houses outside the evaluation's, never on its episodes
-(`navmem calibrate stop`).
+(`navmem calibrate stop`, which the hiermem-cpu recipe runs after training): the result,
+RUN/calibration_stop.json beside RUN/checkpoints/, names the step it was calibrated on, and an
+evaluation of that step without an explicit ``--set stop_threshold=T`` uses it (`calibrated_stop_threshold`).
 Multi-step episodes keep the memory across sub-goals: a new sub-goal's instruction (its own, or the
 episode's when it has none) only rebuilds the prefix cache.
 
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 from navmem.agents.base import Agent, GoalSpec
@@ -31,6 +34,7 @@ from navmem.sim.base import Action, Observation
 OPTION_TYPES: dict[str, type] = {"device": str, "stop_threshold": float, "window": int, "long_term": int,
                                  "image_size": int}
 OPTIONS = tuple(OPTION_TYPES)
+CALIBRATION_FILE = "calibration_stop.json"  # RUN/<this>: `navmem calibrate stop`'s result for one of RUN's steps
 
 
 class HierMemAgent:
@@ -122,6 +126,30 @@ def build_hiermem_agent(sim: Any, seed: int = 0, checkpoint: str | None = None,
         config = HierMemConfig(window=ints["window"], long_term=ints["long_term"], frame_size=ints["image_size"])
         policy = tiny_policy(config, seed=int(seed), image_size=ints["image_size"]).to(device)
     return HierMemAgent(policy, seed=seed, stop_threshold=stop_threshold)
+
+
+def calibrated_stop_threshold(checkpoint: str | Path) -> tuple[float, Path] | None:
+    """The stop threshold calibrated on this very step of a run (RUN/calibration_stop.json), and that file;
+    None for a checkpoint outside a run, a run without the file, or a file calibrated on another step.
+    A file that exists but cannot be read is refused by name."""
+    from navmem.jsonfile import read_json
+    from navmem.policies.loading import saved_policy_dir
+
+    step = saved_policy_dir(checkpoint).parent
+    if step.parent.name != "checkpoints":
+        return None  # a bare saved policy: no run around it
+    path = step.parent.parent / CALIBRATION_FILE
+    if not path.is_file():
+        return None
+    record = read_json(path)
+    value = record.get("stop_threshold") if isinstance(record, dict) else None
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not 0.0 < float(value) <= 1.0:
+        raise NavmemError(f"{path}: stop_threshold must be a number in (0, 1], got {value!r}")
+    calibrated = Path(str(record.get("checkpoint", "")))
+    # the step it was calibrated on: a later step of the same run has other weights, and so another P(stop)
+    if not calibrated.is_dir() or calibrated.resolve() != step.resolve():
+        return None
+    return float(value), path
 
 
 def _check_stop_threshold(value: float) -> float:

@@ -56,8 +56,7 @@ def result_path(checkpoint: Path, what: str) -> Path:
 
 def run(args: argparse.Namespace) -> int:
     """Calibrate, print, write the JSON result."""
-    from navmem.files import atomic_write_json
-    from navmem.train.calibrate import calibrate_stop, calibrate_target
+    from navmem.train.calibrate import calibrate_stop, calibrate_target, write_calibration
 
     checkpoint = Path(args.checkpoint)
     for name, path in (("checkpoint", checkpoint), ("data", Path(args.data))):
@@ -71,6 +70,6 @@ def run(args: argparse.Namespace) -> int:
         calibration = calibrate_stop(checkpoint, args.data, args.exclude_houses, args.chunks)
     else:
         calibration = calibrate_target(checkpoint, args.data, args.split, args.chunks, args.stride)
-    atomic_write_json(out, {"calibrate": args.what, "checkpoint": str(checkpoint.resolve()), **calibration.result})
+    write_calibration(out, args.what, checkpoint, calibration)
     print("\n".join(calibration.lines))
     return 0

@@ -93,6 +93,20 @@ def _validate(config: EvalConfig, backend: Backend, report_samples: int) -> None
         raise NavmemError(f"--report-samples must be >= 0, got {report_samples}")
 
 
+def _with_run_defaults(config: EvalConfig, log: Callable[[str], None] | None) -> EvalConfig:
+    """`config` with the options the checkpoint's run supplies (`navmem.agents.factory.with_run_defaults`)."""
+    from dataclasses import replace
+
+    from navmem.agents.factory import with_run_defaults
+
+    spec, note = with_run_defaults(config.agent)
+    if not note:
+        return config
+    if log is not None:
+        log(note)
+    return replace(config, agent=spec)
+
+
 def evaluate(
     episodes_path: str | Path,
     out_dir: str | Path,
@@ -122,6 +136,7 @@ def evaluate(
     if not episodes:
         raise NavmemError(f"{episodes_path}: the episode list is empty")
     _validate(config, backend, report_samples)
+    config = _with_run_defaults(config, log)
     if backend.episode_check is not None:
         backend.episode_check(episodes, config.sim)
     if out.exists() and not out.is_dir():

@@ -34,9 +34,26 @@ class Calibration:
     result: dict[str, Any]
 
 
+def calibrated_step(checkpoint: str | Path) -> Path:
+    """The step directory a calibration of `checkpoint` (RUN, RUN/checkpoints/latest or a step) is for, as its
+    result records it (an evaluation uses the result only for that step); a bare saved policy stands for itself."""
+    from navmem.policies.loading import PRETRAINED_DIR, saved_policy_dir
+
+    saved = saved_policy_dir(checkpoint)
+    return saved.parent if saved.name == PRETRAINED_DIR else saved
+
+
 def calibration_path(run: Path, what: str) -> Path:
     """Where a run's calibration result lives: RUN/calibration_<what>.json, beside RUN/checkpoints/."""
     return Path(run) / f"calibration_{what}.json"
+
+
+def write_calibration(path: Path, what: str, checkpoint: str | Path, calibration: Calibration) -> None:
+    """`calibration` of `checkpoint` as RUN/calibration_<what>.json records it (atomically): what, the step, the result."""
+    from navmem.files import atomic_write_json
+
+    atomic_write_json(Path(path), {"calibrate": what, "checkpoint": str(calibrated_step(checkpoint)),
+                                   **calibration.result})
 
 
 def _train_config(checkpoint: Path) -> tuple[Path, dict[str, Any]]:
@@ -61,7 +78,7 @@ def calibrate_stop(checkpoint: str | Path, data: str | Path, exclude_houses: str
     from navmem.policies.hiermem.trainable import HierMemTrainConfig
     from navmem.policies.loading import load_policy
     from navmem.scene.splits import parse_house_range
-    from navmem.train.recipes.hiermem_cpu import build_data
+    from navmem.train.recipes.hiermem_bundle import build_data
     from navmem.train.recipes.hiermem_data import HierMemDataConfig
 
     checkpoint, data = Path(checkpoint), Path(data)

@@ -79,6 +79,26 @@ def test_memory_tokens_match_a_hand_computation(policy_of, frames, aggregator: s
     assert torch.equal(embeds[text], policy.llava.get_input_embeddings()(ids[text]))
 
 
+def test_earlier_short_term_frames_pool_to_the_history_grid(policy_of, frames) -> None:
+    # history_grid 1: each of the W earlier frames is its tokens' mean, the current frame keeps its 2x2 grid
+    policy = policy_of(BASE.replace(history_grid=1))
+    fr = frames(5, seed=6)  # 3 short-term (2 earlier + current), 2 older in 2 groups
+    batch = policy.processor.collate([{"frames": fr, "instruction": "go to the bed"}])
+    with torch.no_grad():
+        embeds = policy.embed(batch)[0]
+        per_frame = policy.llava.model.get_video_features(policy.processor.preprocess(fr)[:, None],
+                                                          return_dict=True).pooler_output[:, :-1]
+    time, seg = policy.time_embedding.weight, policy.segment_embedding.weight[0]
+    earlier = [per_frame[2 + k].mean(dim=0, keepdim=True) + time[2 - k] + seg for k in range(2)]
+    current = per_frame[4] + time[0] + seg
+    want = torch.cat([*earlier, current, policy.llava.model.image_newline[None]])
+    got = embeds[batch["input_ids"][0] == policy.processor.short_term_token_id]
+    assert got.shape == (2 * 1 + 4 + 1, want.shape[-1])
+    assert torch.allclose(got, want, atol=1e-5)
+    with pytest.raises(NavmemError, match="history_grid 3 exceeds"):
+        policy_of(BASE.replace(history_grid=3))
+
+
 def test_embeddings_switch_off_independently(policy_of, frames) -> None:
     fr = frames(6, seed=5)
     outs = {}

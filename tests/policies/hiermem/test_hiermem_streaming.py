@@ -14,6 +14,7 @@ CONFIGS = {
     "none": HierMemConfig(window=2, long_term=3, frame_size=32, aggregator="none"),
     "tokens-grid2": HierMemConfig(window=1, long_term=8, long_term_unit="tokens", slot_grid=2, frame_size=32),
     "no-memory": HierMemConfig(window=0, long_term=0, frame_size=32),
+    "history-grid1": HierMemConfig(window=3, long_term=3, frame_size=32, history_grid=1),
 }
 
 

@@ -4,6 +4,9 @@ Move-to-Anything (§4.1–4.2) keeps two memories next to the instruction:
 
 * **short-term** (`<image>`): the current frame and the last `window` (W) frames, each through the
   vision tower, the projector and LLaVA-OneVision's stock 2×2 pooling (196 tokens a frame at 384²);
+* the W previous short-term frames can be pooled further, to a `history_grid`² grid each (0: the
+  current frame's grid), as LLaVA-Video pools its video frames: the current frame keeps its detail
+  (the auxiliary heads read it), the frames before it cost the language model fewer tokens;
 * **long-term** (`<history>`): every older frame globally pooled into one per-frame feature (or a
   `slot_grid`² grid of them), grouped in order into at most `num_slots` groups, each slot an MLP of
   its group's mean (`aggregator="mean_mlp"`), or the group's last frame as it is (`"none"`,
@@ -68,6 +71,7 @@ class HierMemConfig:
     long_term: int = 1568  # M, in `long_term_unit`s
     long_term_unit: str = "slots"  # "slots" | "tokens" (see module doc; the default reads M as slots)
     slot_grid: int = 1  # per-frame pooling grid side for long-term features: 1 = global pooling
+    history_grid: int = 0  # grid side of the W previous short-term frames; 0 = the current frame's
     aggregator: str = "mean_mlp"  # "mean_mlp" (Move-to-Anything's) | "none" (the "N/A" ablation)
     temporal_embedding: bool = True
     segment_embedding: bool = True
@@ -89,7 +93,7 @@ class HierMemConfig:
 
     def __post_init__(self) -> None:
         """Refuse impossible settings with a one-line message naming the field."""
-        for name in ("window", "long_term", "aux_target_bins"):
+        for name in ("window", "long_term", "aux_target_bins", "history_grid"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise NavmemError(f"hiermem config: {name} must be an int >= 0, got {value!r}")

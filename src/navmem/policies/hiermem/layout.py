@@ -5,8 +5,9 @@ emit), the batch model and the streaming state (which must agree with it exactly
 
 A history of T frames, oldest first, the last one current:
 
-* the last `min(T, W + 1)` frames are short-term, each `tokens_per_frame` tokens, followed by one
-  newline token (LLaVA-OneVision's video layout);
+* the last `min(T, W + 1)` frames are short-term: the current one `tokens_per_frame` tokens, each
+  earlier one `history_tokens` (fewer when the config pools them further), then one newline token
+  (LLaVA-OneVision's video layout);
 * the `n = T - (W + 1)` older ones (if any) fill K = min(n, slots) long-term groups, contiguous and in
   order, group k holding frames [floor(k n / K), floor((k + 1) n / K)): sizes differ by at most one,
   every older frame is in exactly one group, so the slots summarise the whole past evenly.
@@ -48,11 +49,12 @@ class HistoryLayout:
     groups: tuple[tuple[int, int], ...]  # long-term groups over the older frames [0, T - short_frames)
     tokens_per_frame: int
     slot_tokens: int
+    history_tokens: int  # tokens of each short-term frame before the current one
 
     @property
     def short_tokens(self) -> int:
         """Tokens at `<image>`: every short-term frame's tokens, then the newline."""
-        return self.short_frames * self.tokens_per_frame + 1
+        return self.tokens_per_frame + (self.short_frames - 1) * self.history_tokens + 1
 
     @property
     def long_tokens(self) -> int:
@@ -65,8 +67,10 @@ class HistoryLayout:
         return self.frames - self.short_frames
 
 
-def history_layout(frames: int, window: int, slots: int, tokens_per_frame: int, slot_tokens: int) -> HistoryLayout:
-    """The layout of a `frames`-long history under window W and `slots` long-term slots."""
+def history_layout(frames: int, window: int, slots: int, tokens_per_frame: int, slot_tokens: int,
+                   history_tokens: int | None = None) -> HistoryLayout:
+    """The layout of a `frames`-long history under window W and `slots` long-term slots (the earlier
+    short-term frames `history_tokens` tokens each; None: as many as the current one)."""
     if frames < 1:
         raise NavmemError(f"a history needs at least the current frame, got {frames} frames")
     short = min(frames, window + 1)
@@ -76,4 +80,5 @@ def history_layout(frames: int, window: int, slots: int, tokens_per_frame: int, 
         groups=tuple(group_bounds(frames - short, slots)),
         tokens_per_frame=tokens_per_frame,
         slot_tokens=slot_tokens,
+        history_tokens=tokens_per_frame if history_tokens is None else history_tokens,
     )

@@ -190,8 +190,14 @@ class HierMemPolicy(nn.Module):
 
     def pool_frames(self, features: Tensor) -> Tensor:
         """(N, tokens_per_frame, D) → (N, slot_grid², D): each frame pooled to its long-term feature."""
+        return self._pool_grid(features, self.config.slot_grid)
+
+    def _pool_grid(self, features: Tensor, g: int) -> Tensor:
+        """(N, tokens_per_frame, D) → (N, g², D): each frame's token grid average-pooled to g × g."""
         n, _, dim = features.shape
-        side, g = self.grid_side, self.config.slot_grid
+        side = self.grid_side
+        if g == side:
+            return features
         grid = features.reshape(n, side, side, dim).permute(0, 3, 1, 2)
         return F.adaptive_avg_pool2d(grid, g).permute(0, 2, 3, 1).reshape(n, g * g, dim)
 
@@ -210,22 +216,39 @@ class HierMemPolicy(nn.Module):
     def visual_tokens(self, short: Tensor, slots: Tensor) -> tuple[Tensor, Tensor]:
         """Short-term frame features (n_st, S', D), slots (K, g², D) → the `<image>` and `<history>` runs.
 
-        Adds E_time / E_seg (see the configuration's doc for t and s) and the stock newline after the
-        short-term frames.
+        Pools the frames before the current one to `history_grid`² tokens (when set), adds E_time /
+        E_seg (see the configuration's doc for t and s) and the stock newline after the short-term frames.
         """
         n_st, k = short.shape[0], slots.shape[0]
+        parts = [short]
+        if self.config.history_grid and n_st > 1:
+            parts = [self._pool_grid(short[:-1], self.config.history_grid), short[-1:]]
+        runs, age = [], n_st - 1
+        for frames in parts:
+            runs.append(self._with_short_embeddings(frames, first_age=age).reshape(-1, short.shape[-1]))
+            age -= frames.shape[0]
+        return self._short_and_long(runs, slots, k)
+
+    def _with_short_embeddings(self, frames: Tensor, first_age: int) -> Tensor:
+        """Short-term frames (n, tokens, D) of ages first_age, first_age - 1, ... with E_time and E_seg added."""
         if self.time_embedding is not None:
-            ages = torch.arange(n_st - 1, -1, -1, device=short.device)
-            short = short + self.time_embedding(ages)[:, None, :]
-            if k:
-                # slot j from the newest is row W + 1 + j
-                rows = self.config.window + 1 + torch.arange(k - 1, -1, -1, device=short.device)
-                slots = slots + self.time_embedding(rows)[:, None, :]
+            ages = torch.arange(first_age, first_age - frames.shape[0], -1, device=frames.device)
+            frames = frames + self.time_embedding(ages)[:, None, :]
         if self.segment_embedding is not None:
-            short = short + self.segment_embedding.weight[SHORT_TERM]
+            frames = frames + self.segment_embedding.weight[SHORT_TERM]
+        return frames
+
+    def _short_and_long(self, runs: list[Tensor], slots: Tensor, k: int) -> tuple[Tensor, Tensor]:
+        """The `<image>` run (the short-term tokens, then the newline) and the `<history>` run (slots with
+        their E_time / E_seg)."""
+        if k and self.time_embedding is not None:
+            # slot j from the newest is row W + 1 + j
+            rows = self.config.window + 1 + torch.arange(k - 1, -1, -1, device=slots.device)
+            slots = slots + self.time_embedding(rows)[:, None, :]
+        if self.segment_embedding is not None:
             slots = slots + self.segment_embedding.weight[LONG_TERM]
-        newline = self.llava.model.image_newline.to(short.dtype)[None]
-        return torch.cat([short.reshape(-1, short.shape[-1]), newline]), slots.reshape(-1, slots.shape[-1])
+        newline = self.llava.model.image_newline.to(runs[0].dtype)[None]
+        return torch.cat([*runs, newline]), slots.reshape(-1, slots.shape[-1])
 
     def sample_tokens(
         self, features: Tensor, pooled: Tensor | None, index: Tensor, layout: HistoryLayout

@@ -71,6 +71,12 @@ class HierMemProcessor:
                 f"image_size {self.image_size}"
             )
         self.tokens_per_frame = tokens_per_frame(self.image_size, self.patch_size)
+        side = pooled_side(self.image_size, self.patch_size)
+        if config.history_grid > side:
+            raise NavmemError(f"hiermem config: history_grid {config.history_grid} exceeds a frame's token grid "
+                              f"side {side}")
+        # the earlier short-term frames' tokens: pooled to history_grid² (0: the current frame's grid)
+        self.history_tokens = config.history_grid ** 2 if config.history_grid else self.tokens_per_frame
         self.short_term_token_id = int(llava_config.video_token_id)
         self.long_term_token_id = int(llava_config.image_token_id)
         vocab = int(llava_config.text_config.vocab_size)
@@ -116,7 +122,8 @@ class HierMemProcessor:
     def layout(self, frames: int) -> HistoryLayout:
         """The layout of a `frames`-long history under this config."""
         c = self.config
-        return history_layout(frames, c.window, c.num_slots, self.tokens_per_frame, c.slot_tokens)
+        return history_layout(frames, c.window, c.num_slots, self.tokens_per_frame, c.slot_tokens,
+                              self.history_tokens)
 
     def input_ids(self, instruction: str, layout: HistoryLayout) -> list[int]:
         """The whole prompt with `layout`'s placeholder runs."""

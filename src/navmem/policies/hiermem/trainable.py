@@ -31,7 +31,7 @@ from navmem.policies.weights import load_trainable_safetensors, save_trainable_s
 
 POLICY_NAME = "hiermem"
 TINY_IMAGE_SIZE = 48  # the tiny random tower's frames (docs/log.md: hiermem-cpu's runs 2-3)
-_HIERMEM_FIELDS = ("window", "long_term", "long_term_unit", "slot_grid", "aggregator", "temporal_embedding",
+_HIERMEM_FIELDS = ("window", "long_term", "long_term_unit", "slot_grid", "history_grid", "aggregator", "temporal_embedding",
                    "segment_embedding", "train_vision_tower", "train_projector", "train_language_model",
                    "system_prompt", "task_text", "question_text", "aux_target_bins", "aux_weight",
                    "aux_semantic_weight", "aux_semantic_tied")
@@ -52,6 +52,7 @@ class HierMemTrainConfig:
     long_term: int = 8  # M (in long_term_unit)
     long_term_unit: str = "slots"
     slot_grid: int = 1
+    history_grid: int = 0  # the W previous frames pooled to this grid side (HierMemConfig's doc); 0 = not
     aggregator: str = "mean_mlp"
     temporal_embedding: bool = True
     segment_embedding: bool = True

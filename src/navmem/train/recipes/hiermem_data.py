@@ -58,6 +58,8 @@ class HierMemDataConfig:
     eval_per_house: int = 2
     eval_min_distance: float = 3.0
     eval_workers: int = 2
+    # held-out chunks the stop threshold is calibrated on before it (`navmem calibrate stop`); 0 = argmax stops
+    eval_calibrate_chunks: int = 200
 
     def __post_init__(self) -> None:
         from navmem.scene.splits import parse_house_range
@@ -68,8 +70,9 @@ class HierMemDataConfig:
         for name in ("episodes_per_house", "chunk", "render_size", "eval_workers", "workers"):
             if int(getattr(self, name)) < 1:
                 raise NavmemError(f"data.{name} must be >= 1, got {getattr(self, name)!r}")
-        if self.noisy_rollouts < 0 or self.eval_per_house < 0 or self.max_history < 0:
-            raise NavmemError("data.noisy_rollouts, data.eval_per_house and data.max_history must be >= 0")
+        if min(self.noisy_rollouts, self.eval_per_house, self.max_history, self.eval_calibrate_chunks) < 0:
+            raise NavmemError("data.noisy_rollouts, data.eval_per_house, data.max_history and "
+                              "data.eval_calibrate_chunks must be >= 0")
         if self.sources not in ("all", "rnav", "vlmb"):
             raise NavmemError(f"data.sources must be all, rnav or vlmb, got {self.sources!r}")
         for name in ("noise", "push_noise", "dagger_beta"):
