@@ -241,3 +241,23 @@ def test_each_kind_fills_its_frame_size_and_patch_where_none_is_set(kind, sets, 
     config = VisionPretrainConfig(kind=kind, **sets).resolved()
     assert (*config.frame_size, config.patch_size) == size
     assert config.resolved() == config  # resolving twice changes nothing
+
+
+def test_sincos_positions_match_a_hand_computation_and_start_a_siglip_table():
+    import math
+
+    from navmem.errors import NavmemError
+    from navmem.policies.vision.configuration import VisionPretrainConfig
+    from navmem.policies.vision.modeling import VisionPretrainer, sincos_positions
+
+    # width 8: two frequencies (1 and 1/100) per axis; patch (r, c) row-major
+    want = [[math.sin(r * w) for w in (1.0, 0.01)] + [math.cos(r * w) for w in (1.0, 0.01)]
+            + [math.sin(c * w) for w in (1.0, 0.01)] + [math.cos(c * w) for w in (1.0, 0.01)]
+            for r in range(3) for c in range(3)]
+    assert torch.allclose(sincos_positions(3, 8), torch.tensor(want), atol=1e-6)
+    config = VisionPretrainConfig(kind="siglip", image_size=32, patch_size=8, hidden_size=32, num_hidden_layers=1,
+                                  num_attention_heads=2, intermediate_size=64, position_init="sincos")
+    table = VisionPretrainer(config).backbone.model.embeddings.position_embedding.weight
+    assert table.requires_grad and torch.equal(table.detach(), sincos_positions(4, 32))
+    with pytest.raises(NavmemError, match="position_init"):
+        VisionPretrainConfig(kind="dinov3", position_init="sincos")

@@ -60,6 +60,10 @@ class VisionPretrainConfig:
     inview_threshold: float = 0.01  # share of the frame a category must cover to count as in view
     min_depth: float = 0.05  # metres: depth is clamped here before its log (the near plane, "nothing hit")
     flip: bool = True  # horizontal-flip augmentation of training batches (labels flipped alike)
+    # siglip only: its learned position table starts as "random" (transformers' init) or as fixed 2-D
+    # sine-cosine positions ("sincos", as MAE starts its ViT), which then train on: DINOv3's RoPE knows where
+    # a patch is from the first step, a random table must learn it first, and depth depends on the row
+    position_init: str = "random"
     init_seed: int = 0  # the tower's and heads' random initialisation
 
     def __post_init__(self) -> None:
@@ -85,6 +89,9 @@ class VisionPretrainConfig:
         if self.hidden_size % self.num_attention_heads:
             raise NavmemError(f"policy.hidden_size {self.hidden_size} is not divisible by "
                               f"policy.num_attention_heads {self.num_attention_heads}")
+        if self.position_init not in ("random", "sincos") or (self.kind != "siglip" and self.position_init != "random"):
+            raise NavmemError(f"policy.position_init must be random or sincos (sincos for a siglip tower only), "
+                              f"got {self.position_init!r}")
         if self.num_register_tokens < 0 or (self.kind == "siglip" and self.num_register_tokens):
             raise NavmemError(f"policy.num_register_tokens must be >= 0, and 0 for a siglip tower, "
                               f"got {self.num_register_tokens}")

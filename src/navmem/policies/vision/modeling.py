@@ -41,6 +41,23 @@ def patch_targets(category: Tensor, depth: Tensor, patch: int, classes: int) -> 
     return _histograms(patches(category), classes), patches(depth.float()).mean(2)
 
 
+def sincos_positions(side: int, dim: int) -> Tensor:
+    """(side², dim) fixed 2-D sine-cosine position codes, row-major: half the channels code the row, half the
+    column, each as sines and cosines of geometrically spaced frequencies (MAE's ViT positions)."""
+    if dim % 4:
+        raise NavmemError(f"sine-cosine positions need a width divisible by 4, got {dim}")
+    quarter = dim // 4
+    freq = 1.0 / (10000 ** (torch.arange(quarter, dtype=torch.float64) / quarter))
+    coords = torch.arange(side, dtype=torch.float64)
+    rows, cols = torch.meshgrid(coords, coords, indexing="ij")
+
+    def code(x: Tensor) -> Tensor:
+        angle = x.reshape(-1, 1) * freq
+        return torch.cat([angle.sin(), angle.cos()], dim=1)
+
+    return torch.cat([code(rows), code(cols)], dim=1).float()
+
+
 def coverage(category: Tensor, classes: int) -> Tensor:
     """The share of each frame's pixels (B, classes) that each category covers."""
     return _histograms(category.reshape(category.shape[0], 1, -1), classes)[:, 0]
@@ -73,6 +90,11 @@ class VisionPretrainer(nn.Module):
             self.category_head = nn.Linear(hidden, config.num_categories)
             self.depth_head = nn.Linear(hidden, 1)
             self.inview_head = nn.Linear(hidden, config.num_categories)
+        if config.position_init == "sincos":
+            table = backbone.model.embeddings.position_embedding.weight
+            side = int(round(table.shape[0] ** 0.5))
+            with torch.no_grad():
+                table.copy_(sincos_positions(side, table.shape[1]).to(table.dtype))
         # the family's published statistics, also when a future transformers changes its defaults
         backbone.image_mean.copy_(torch.tensor(mean).view(1, 3, 1, 1))
         backbone.image_std.copy_(torch.tensor(std).view(1, 3, 1, 1))

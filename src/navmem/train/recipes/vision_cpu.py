@@ -207,5 +207,5 @@ RECIPE = Recipe(
     export=export,
     prepare_policy=VisionPretrainConfig.resolved,  # the run records the frame size and patch it trains at
     # non-square frames came after the first towers, which were square
-    later_defaults={"policy": {"image_height": 0}},
+    later_defaults={"policy": {"image_height": 0, "position_init": "random"}},
 )
