@@ -123,3 +123,28 @@ def test_stop_threshold_stops_when_p_stop_reaches_it_else_the_likeliest_move(sim
                        ("half", "stop_threshold=half: expected a finite number")):
         with pytest.raises(NavmemError, match=words):
             build_hiermem_agent(sim, 0, None, {"stop_threshold": bad})
+
+
+def test_sampling_draws_from_the_policys_probabilities_seeded_by_episode(sim, episodes) -> None:
+    """`sample=true`: frequencies follow the softmax (over the moves alone under a threshold); the draws
+    depend only on (seed, episode id)."""
+    import torch
+
+    logits = torch.tensor([0.0, 1.0, 0.5, -1.0])
+    probs = logits.softmax(-1)
+
+    def draws(seed: int, episode: Episode, options: dict[str, str], n: int = 4000) -> list[Action]:
+        agent = build_hiermem_agent(sim, seed=seed, checkpoint=None, options={"sample": "true", **options})
+        agent.reset(GoalSpec.from_episode(episode))
+        return [agent._choose(logits) for _ in range(n)]
+
+    got = draws(3, episodes[0], {})
+    share = torch.tensor([got.count(a) for a in Action]) / len(got)
+    assert (share - probs).abs().max() < 0.03
+    assert got == draws(3, episodes[0], {}) != draws(3, episodes[1], {}) != draws(4, episodes[1], {})
+    moves = draws(3, episodes[0], {"stop_threshold": "0.9"})
+    share = torch.tensor([moves.count(a) for a in Action]) / len(moves)
+    assert share[Action.STOP] == 0 and (share[1:] - probs[1:] / probs[1:].sum()).abs().max() < 0.03
+    assert set(draws(3, episodes[0], {"stop_threshold": "0.1"}, n=20)) == {Action.STOP}  # P(stop) 0.21 >= 0.1
+    with pytest.raises(NavmemError, match="sample"):
+        build_hiermem_agent(sim, 0, None, {"sample": "maybe"})

@@ -31,8 +31,8 @@ from navmem.errors import NavmemError
 from navmem.sim.base import Action, Observation
 
 # option -> type, read by `navmem.config` (the one settings parser); the last three only for the tiny policy
-OPTION_TYPES: dict[str, type] = {"device": str, "stop_threshold": float, "window": int, "long_term": int,
-                                 "image_size": int}
+OPTION_TYPES: dict[str, type] = {"device": str, "stop_threshold": float, "sample": bool, "window": int,
+                                 "long_term": int, "image_size": int}
 OPTIONS = tuple(OPTION_TYPES)
 CALIBRATION_FILE = "calibration_stop.json"  # RUN/<this>: `navmem calibrate stop`'s result for one of RUN's steps
 
@@ -40,9 +40,10 @@ CALIBRATION_FILE = "calibration_stop.json"  # RUN/<this>: `navmem calibrate stop
 class HierMemAgent:
     """A `HierMemPolicy` behind the Agent protocol (see module doc)."""
 
-    def __init__(self, policy: Any, seed: int = 0, stop_threshold: float | None = None) -> None:
-        """`policy` in eval mode; `seed` is kept for the factory's signature (argmax needs none);
-        `stop_threshold`: stop when P(stop) reaches it (module doc), None for the plain argmax."""
+    def __init__(self, policy: Any, seed: int = 0, stop_threshold: float | None = None, sample: bool = False) -> None:
+        """`policy` in eval mode; `stop_threshold`: stop when P(stop) reaches it (module doc), None for the plain
+        argmax; `sample`: draw the action from the policy's probabilities instead of taking the likeliest
+        (with `seed` and the episode id, so a run is the same bytes on any number of workers)."""
         from navmem.policies.hiermem.streaming import HierMemState
 
         if stop_threshold is not None:
@@ -50,6 +51,8 @@ class HierMemAgent:
         self.policy = policy.eval()
         self.seed = int(seed)
         self.stop_threshold = stop_threshold
+        self.sample = bool(sample)
+        self._rng = torch_generator(self.seed, "")
         self.state = HierMemState(self.policy)
         self.goal: GoalSpec | None = None
         self._subgoal = -1
@@ -62,6 +65,7 @@ class HierMemAgent:
         if not goal.goals:
             raise NavmemError(f"episode {goal.episode_id}: no goals")
         self.goal = goal
+        self._rng = torch_generator(self.seed, goal.episode_id)
         self._subgoal = 0
         self.state.reset(self._instruction(0, ""))
         self.stats["episodes"] += 1
@@ -85,13 +89,20 @@ class HierMemAgent:
         return self._choose(logits)
 
     def _choose(self, logits: Any) -> Action:
-        """The argmax, or with a stop threshold: STOP when P(stop) reaches it, else the likeliest move."""
-        if self.stop_threshold is None:
-            return Action(int(logits.argmax()))
+        """The argmax, or with a stop threshold: STOP when P(stop) reaches it, else the likeliest move;
+        with `sample`, a draw from the same probabilities (over the moves alone under a threshold)."""
         probs = logits.float().softmax(-1)
-        if float(probs[Action.STOP]) >= self.stop_threshold:
-            return Action.STOP
-        return Action(int(probs[Action.STOP + 1:].argmax()) + Action.STOP + 1)  # the moves follow STOP
+        first = 0
+        if self.stop_threshold is not None:
+            if float(probs[Action.STOP]) >= self.stop_threshold:
+                return Action.STOP
+            first = Action.STOP + 1  # the moves follow STOP
+        probs = probs[first:]
+        if self.sample:
+            import torch
+
+            return Action(int(torch.multinomial(probs, 1, generator=self._rng)) + first)
+        return Action(int(probs.argmax()) + first)
 
     def _instruction(self, index: int, fallback: str) -> str:
         assert self.goal is not None
@@ -109,6 +120,7 @@ def build_hiermem_agent(sim: Any, seed: int = 0, checkpoint: str | None = None,
     opts = parse_settings(OPTION_TYPES, options or {}, where="agent 'hiermem': ")
     device = opts.pop("device", "cpu")
     stop_threshold = opts.pop("stop_threshold", None)
+    sample = bool(opts.pop("sample", False))
     if stop_threshold is not None:
         _check_stop_threshold(stop_threshold)  # before any loading
     if checkpoint is not None:
@@ -125,7 +137,17 @@ def build_hiermem_agent(sim: Any, seed: int = 0, checkpoint: str | None = None,
         ints = {"window": 4, "long_term": 8, "image_size": 32, **opts}
         config = HierMemConfig(window=ints["window"], long_term=ints["long_term"], frame_size=ints["image_size"])
         policy = tiny_policy(config, seed=int(seed), image_size=ints["image_size"]).to(device)
-    return HierMemAgent(policy, seed=seed, stop_threshold=stop_threshold)
+    return HierMemAgent(policy, seed=seed, stop_threshold=stop_threshold, sample=sample)
+
+
+def torch_generator(seed: int, episode_id: str) -> Any:
+    """A CPU torch Generator that depends only on (seed, episode id): stable across processes and run orders."""
+    import zlib
+
+    import torch
+
+    # one 32-bit value: torch's CPU generator (mt19937) keeps only a seed's low 32 bits
+    return torch.Generator().manual_seed(zlib.crc32(f"{int(seed)}:{episode_id}".encode("utf-8")))
 
 
 def calibrated_stop_threshold(checkpoint: str | Path) -> tuple[float, Path] | None:
