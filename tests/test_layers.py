@@ -29,7 +29,7 @@ FLOORS: dict[int, tuple[str, ...]] = {
     4: ("navmem.sim",),
     5: ("navmem.tasks",),
     6: ("navmem.policies",),
-    7: ("navmem.agents",),
+    7: ("navmem.agents", "navmem.client"),
     8: ("navmem.data", "navmem.workers"),
     9: ("navmem.interop",),
     10: ("navmem.eval", "navmem.train", "navmem.serve", "navmem.bench"),

@@ -49,7 +49,8 @@ def test_random_is_seeded_per_episode() -> None:
 
 
 def test_factory_names_and_error() -> None:
-    assert AGENT_NAMES == ("random", "oracle", "frontier", "frontier-memory", "frontier-random", "astra", "hiermem")
+    assert AGENT_NAMES == ("random", "oracle", "frontier", "frontier-memory", "frontier-random", "astra", "hiermem",
+                           "remote")
     assert ACCEPTED_NAMES == (*AGENT_NAMES, "vlm") and canonical_name("vlm") == "astra"
     assert isinstance(build_agent("random", None, 0), RandomAgent)
     with pytest.raises(NavmemError, match=r"random, oracle, frontier.*\(vlm is an alias of astra\)"):

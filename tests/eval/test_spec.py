@@ -142,7 +142,7 @@ def test_missing_checkpoint_is_refused_before_anything_is_written(episodes_file,
     "spec, message",
     [
         (AgentSpec("greedy"), r"unknown agent 'greedy'; choose one of: random, oracle, frontier, frontier-memory, frontier-random, astra, "
-                                r"hiermem \(vlm is an alias of astra\)"),
+                                r"hiermem, remote \(vlm is an alias of astra\)"),
         (AgentSpec("random", "ckpt"), "agent 'random' takes no checkpoint"),
         (AgentSpec("oracle", None, {"x": "1"}), r"agent 'oracle': --set x=1: unknown key \(valid keys: none\)"),
         (AgentSpec("random", None, {"p_stop": "abc"}), "--set p_stop=abc: expected a finite number, got 'abc'"),

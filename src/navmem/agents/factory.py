@@ -134,6 +134,19 @@ def _hiermem(sim: Simulator, seed: int, checkpoint: str | None, options: Mapping
     return _hiermem_module().build_hiermem_agent(sim, seed, checkpoint, options)
 
 
+def _remote_precheck(spec: AgentSpec) -> None:
+    from navmem.agents.remote import remote_options
+
+    remote_options(spec.options)
+
+
+def _remote(sim: Simulator, seed: int, checkpoint: str | None, options: Mapping[str, str]) -> Agent:
+    # an agent served by `navmem serve` elsewhere; only the client is imported, nothing of the server
+    from navmem.agents.remote import build_remote_agent
+
+    return build_remote_agent(sim, seed, checkpoint, options)
+
+
 @dataclass(frozen=True)
 class _Entry:
     build: Builder
@@ -152,6 +165,7 @@ _AGENTS: dict[str, _Entry] = {
     **{name: _Entry(_frontier_builder(name), _frontier_fields, False) for name in FRONTIER_PRESETS},
     "astra": _Entry(_astra, None, True, _astra_precheck),
     "hiermem": _Entry(_hiermem, None, True, _hiermem_precheck, _hiermem_run_defaults),
+    "remote": _Entry(_remote, None, False, _remote_precheck),
 }
 
 AGENT_NAMES: tuple[str, ...] = tuple(_AGENTS)

@@ -72,6 +72,12 @@ class HierMemAgent:
 
     def act(self, obs: Observation) -> Action:
         """Remember the view, then the most likely of the four actions."""
+        self._begin(obs)
+        self.state.push(obs.rgb)
+        return self._finish()
+
+    def _begin(self, obs: Observation) -> None:
+        """Check the step and follow a change of sub-goal (its instruction into the cached prefix)."""
         if self.goal is None:
             raise NavmemError("agent.act called before agent.reset(goal)")
         index = int(obs.subgoal)
@@ -83,7 +89,10 @@ class HierMemAgent:
             before = self.state.stats.prefix_builds
             self.state.set_instruction(self._instruction(index, obs.instruction))
             self.stats["instruction_changes"] += int(self.state.stats.prefix_builds != before)
-        logits = self.state.step(obs.rgb)
+
+    def _finish(self) -> Action:
+        """The action for the frames pushed so far."""
+        logits = self.state.action_logits()
         self.last_logits = logits
         self.stats["steps"] += 1
         return self._choose(logits)
@@ -107,6 +116,27 @@ class HierMemAgent:
     def _instruction(self, index: int, fallback: str) -> str:
         assert self.goal is not None
         return self.goal.goals[index].instruction or fallback or self.goal.instruction
+
+
+def act_many(agents: list[HierMemAgent], observations: list[Observation]) -> list[Action | NavmemError]:
+    """`agent.act(obs)` for each pair, with one vision-tower call for all the frames (`push_many`); the
+    agents share one policy (the episodes open on a server). Each action equals its own `act`'s; a step its agent
+    refuses (a sub-goal out of range) is that NavmemError, and the others still act."""
+    from navmem.policies.hiermem.streaming import push_many
+
+    out: list[Action | NavmemError] = []
+    ready: list[int] = []
+    for i, (agent, obs) in enumerate(zip(agents, observations, strict=True)):
+        try:
+            agent._begin(obs)
+            ready.append(i)
+            out.append(Action.STOP)  # replaced below
+        except NavmemError as exc:
+            out.append(exc)
+    push_many([agents[i].state for i in ready], [observations[i].rgb for i in ready])
+    for i in ready:
+        out[i] = agents[i]._finish()
+    return out
 
 
 def build_hiermem_agent(sim: Any, seed: int = 0, checkpoint: str | None = None,

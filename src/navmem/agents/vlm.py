@@ -76,16 +76,20 @@ class VLMAgent:
         sim: Simulator | None = None,
         config: VLMAgentConfig = VLMAgentConfig(),
         seed: int = 0,
+        camera: SimConfig | None = None,
     ) -> None:
         """`navigator` is a QwenNavigator, `tokenizer` its tokenizer; `sim` gives intrinsics and the follower.
 
-        Decoding is greedy, so `seed` changes nothing today; it is kept for the factory's signature.
+        Without a simulator `camera` gives the intrinsics and body (a served agent: the robot's camera;
+        default `SimConfig()`). Decoding is greedy, so `seed` changes nothing today; it is kept for the
+        factory's signature.
         """
         from navmem.policies.astra.memory import StreamingMemory
 
         self.navigator = navigator.eval()
         self.tokenizer = tokenizer
         self.sim = sim
+        self.camera = camera if camera is not None else SimConfig()
         self.config = config
         self.seed = int(seed)
         end_id = tokenizer.convert_tokens_to_ids("<|im_end|>")
@@ -347,7 +351,7 @@ class VLMAgent:
         return self.episode
 
     def _sim_config(self) -> SimConfig:
-        return self.sim.config if self.sim is not None else SimConfig()
+        return self.sim.config if self.sim is not None else self.camera
 
 
 def build_vlm_agent(

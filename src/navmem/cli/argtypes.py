@@ -62,6 +62,18 @@ def key_value(text: str) -> tuple[str, str]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def agent_options(pairs: list[tuple[str, str]]) -> dict[str, str]:
+    """The `--set key=value` pairs of an agent as a dict; a key given twice is a NavmemError."""
+    from navmem.errors import NavmemError
+
+    options: dict[str, str] = {}
+    for key, value in pairs:
+        if key in options:
+            raise NavmemError(f"--set {key}: given twice ({options[key]!r} and {value!r})")
+        options[key] = value
+    return options
+
+
 def check_number(flag: str, value: object) -> str | None:
     """Why a parsed flag value is unusable (NaN, infinite, far out of range), or None when it is fine.
 

@@ -7,7 +7,7 @@ import json
 import sys
 import time
 
-from navmem.cli.argtypes import int_in, key_value
+from navmem.cli.argtypes import agent_options, int_in, key_value
 
 HELP = "evaluate an agent on episodes (resumable, parallel); writes results.jsonl, metrics.json, report.md"
 
@@ -16,7 +16,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of the verb."""
     parser.add_argument("--agent", required=True,
                         help="agent name: random, oracle, frontier, frontier-memory, frontier-random, "
-                             "astra (AstraNav-Memory's navigator; vlm is an alias), hiermem (Move-to-Anything's)")
+                             "astra (AstraNav-Memory's navigator; vlm is an alias), hiermem (Move-to-Anything's), "
+                             "remote (a navmem serve server: --set url=... [--set token_file=...])")
     parser.add_argument("--checkpoint", default=None,
                         help="checkpoint of a trained policy (astra, hiermem); run.json records it with a content hash")
     parser.add_argument("--set", dest="options", metavar="KEY=VALUE", type=key_value, action="append", default=[],
@@ -49,13 +50,17 @@ def run(args: argparse.Namespace) -> int:
     from navmem.eval.runner import evaluate
     from navmem.sim.base import SimConfig
 
-    options: dict[str, str] = {}
-    for key, value in args.options:
-        if key in options:
-            raise NavmemError(f"--set {key}: given twice ({options[key]!r} and {value!r})")
-        options[key] = value
+    options = agent_options(args.options)
+    spec, sha, backend = AgentSpec(args.agent, args.checkpoint, options), None, None
+    if args.agent == "remote":  # the server's agent, recorded as it would be in-process (navmem.eval.remote)
+        from navmem.eval.remote import remote_setup
+
+        if args.checkpoint is not None:
+            raise NavmemError(f"--agent remote takes no --checkpoint (got {args.checkpoint}): the server has it")
+        spec, sha, backend = remote_setup(options)
     config = EvalConfig(
-        agent=AgentSpec(args.agent, args.checkpoint, options),
+        agent=spec,
+        checkpoint_sha256=sha,
         seed=args.seed,
         max_steps=args.max_steps,
         max_steps_per_subgoal=args.max_steps_per_subgoal,
@@ -69,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
         workers=args.workers,
         ray=args.ray,
         report_samples=args.report_samples,
+        backend=backend,
         log=lambda msg: print(f"navmem eval: {msg}", file=sys.stderr, flush=True),
     )
     assert metrics is not None  # None only for stop_after runs, which the CLI does not make

@@ -43,6 +43,7 @@ VERBS: dict[str, str] = {
     "calibrate": "navmem.cli.calibrate",
     "sweep": "navmem.cli.sweep",
     "report": "navmem.cli.report",
+    "serve": "navmem.cli.serve",
 }
 
 EXIT_BAD_INPUT = 2

@@ -49,6 +49,9 @@ class EvalConfig:
     max_steps: int = 500
     sim: SimConfig = field(default_factory=SimConfig)
     max_steps_per_subgoal: int | None = None  # a sub-goal's own budget (lifelong); None: only `max_steps`
+    # the checkpoint's content hash when the checkpoint is not on this machine (a served agent: the
+    # server's hash of it); None: hashed here from `agent.checkpoint`
+    checkpoint_sha256: str | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.agent, str):
@@ -100,12 +103,15 @@ def checkpoint_sha256(checkpoint: str | os.PathLike[str]) -> str:
     return digest.hexdigest()
 
 
-def spec_record(spec: AgentSpec) -> dict[str, Any]:
-    """The spec's fields of run.json: name, checkpoint as given, its content hash, sorted options."""
+def spec_record(spec: AgentSpec, sha256: str | None = None) -> dict[str, Any]:
+    """The spec's fields of run.json: name, checkpoint as given, its content hash (`sha256` when the
+    checkpoint lies elsewhere, else hashed here), sorted options."""
+    if sha256 is None and spec.checkpoint is not None:
+        sha256 = checkpoint_sha256(spec.checkpoint)
     return {
         "agent": spec.name,
         "checkpoint": spec.checkpoint,
-        "checkpoint_sha256": None if spec.checkpoint is None else checkpoint_sha256(spec.checkpoint),
+        "checkpoint_sha256": sha256 if spec.checkpoint is not None else None,
         "options": dict(sorted(spec.options.items())),
     }
 
@@ -121,7 +127,7 @@ def run_key(record: Mapping[str, Any]) -> str:
 def run_config_record(config: EvalConfig, digest: str, num_episodes: int) -> dict[str, Any]:
     """The `run.json` payload; every compared field is checked on resume (the version is not)."""
     record: dict[str, Any] = {
-        **spec_record(config.agent),
+        **spec_record(config.agent, config.checkpoint_sha256),
         "seed": config.seed,
         "max_steps": config.max_steps,
         "sim": asdict(config.sim),

@@ -155,6 +155,8 @@ def run_episode(sim: Simulator, agent: Agent, episode: Episode, max_steps: int =
 
 
 def _agent_stats(agent: Agent) -> dict[str, int] | None:
-    """The agent's `decision_stats()` (policy agents report their answers), or None."""
+    """The agent's `decision_stats()` (policy agents report their answers), or None (a remote agent's
+    server may keep none)."""
     report = getattr(agent, "decision_stats", None)
-    return None if not callable(report) else {str(k): int(v) for k, v in report().items()}
+    stats = report() if callable(report) else None
+    return None if stats is None else {str(k): int(v) for k, v in stats.items()}

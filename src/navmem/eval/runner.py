@@ -76,8 +76,13 @@ def episode_tasks(episodes: Sequence[Episode]) -> list[Task]:
 def _evaluate_one(backend: Backend, config: EvalConfig, sim: Any, episode: Episode) -> dict[str, Any]:
     """One episode with a freshly seeded agent, as a results.jsonl record (runs in a worker)."""
     agent = backend.agent_factory(config.agent, sim, episode_seed(config.seed, episode.episode_id))
-    return run_episode(sim, agent, episode, max_steps=config.max_steps,
-                       max_steps_per_subgoal=config.max_steps_per_subgoal).to_record()
+    try:
+        return run_episode(sim, agent, episode, max_steps=config.max_steps,
+                           max_steps_per_subgoal=config.max_steps_per_subgoal).to_record()
+    finally:
+        close = getattr(agent, "close", None)  # an agent holding a resource (an episode open on a server) lets it go
+        if callable(close):
+            close()
 
 
 def _validate(config: EvalConfig, backend: Backend, report_samples: int) -> None:

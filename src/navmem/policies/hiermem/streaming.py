@@ -93,8 +93,16 @@ class HierMemState:
             raise NavmemError("HierMemState.push called before reset(instruction)")
         with torch.no_grad():
             features = self.policy.encode_frames(self.processor.preprocess([frame]))
-            self._pooled.append(self.policy.pool_frames(features)[0])
-        self._short.append(features[0])
+            pooled = self.policy.pool_frames(features)
+        self.push_encoded(features[0], pooled[0])
+
+    def push_encoded(self, features: Tensor, pooled: Tensor) -> None:
+        """Add the newest frame from its tower output: `features` (S', D) and `pooled` (g², D), one row of
+        `encode_frames` / `pool_frames` (a batch of several episodes' frames: `push_many`)."""
+        if self._instruction is None:
+            raise NavmemError("HierMemState.push called before reset(instruction)")
+        self._pooled.append(pooled)
+        self._short.append(features)
         keep = self.policy.config.window + 1
         if len(self._short) > keep:
             del self._short[: len(self._short) - keep]
@@ -145,6 +153,22 @@ class HierMemState:
             self.stats.slots_computed += len(missing)
         self._slots = {g: self._slots[g] for g in groups}
         return torch.stack([self._slots[g] for g in groups])
+
+
+def push_many(states: list[HierMemState], frames: list[Any]) -> None:
+    """`state.push(frame)` for each pair with one vision-tower call for all the frames (episodes served
+    together). All states share one policy; each row of a batch equals its own call (the tests compare
+    bits), so batching changes no action."""
+    if not states:
+        return
+    policy = states[0].policy
+    if any(s.policy is not policy for s in states):
+        raise NavmemError("push_many: the states belong to different policies")
+    with torch.no_grad():
+        features = policy.encode_frames(policy.processor.preprocess(list(frames)))
+        pooled = policy.pool_frames(features)
+    for i, state in enumerate(states):
+        state.push_encoded(features[i].clone(), pooled[i].clone())  # a row alone: the batch is freed
 
 
 def _crop(cache: Any, length: int) -> None:
