@@ -38,7 +38,9 @@ def _eval(agent_args: list[str], episodes, out, steps: int) -> bytes:
 
 @pytest.mark.parametrize(
     "agent, episodes, options",
-    [("hiermem", "moveto", []), ("vlm", "objectnav", ["--set", "planner=map", "--set", "max_new_tokens=6"])],
+    [("hiermem", "moveto", []), ("hiermem", "moveto", ["--set", "sample=true"]),
+     ("vlm", "objectnav", ["--set", "planner=map", "--set", "max_new_tokens=6"])],
+    ids=["hiermem", "hiermem-sampled", "vlm"],
 )
 def test_remote_eval_writes_the_bytes_of_the_in_process_eval(data, tmp_path, agent, episodes, options) -> None:
     spec = ["--agent", agent, "--checkpoint", str(data[agent]), *options]

@@ -120,8 +120,8 @@ class HierMemAgent:
 
 def act_many(agents: list[HierMemAgent], observations: list[Observation]) -> list[Action | NavmemError]:
     """`agent.act(obs)` for each pair, with one vision-tower call for all the frames (`push_many`); the
-    agents share one policy (the episodes open on a server). Each action equals its own `act`'s; a step its agent
-    refuses (a sub-goal out of range) is that NavmemError, and the others still act."""
+    agents share one policy (the episodes open on a server). Each action equals its own `act`'s; a
+    step its agent refuses (a sub-goal out of range) is that NavmemError, and the others still act."""
     from navmem.policies.hiermem.streaming import push_many
 
     out: list[Action | NavmemError] = []

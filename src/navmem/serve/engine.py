@@ -73,7 +73,9 @@ class AgentMaker:
         if self.name == "hiermem":
             from navmem.agents.hiermem import HierMemAgent
 
-            return HierMemAgent(self._template.policy, seed=seed, stop_threshold=self._template.stop_threshold)
+            template = self._template
+            return HierMemAgent(template.policy, seed=seed, stop_threshold=template.stop_threshold,
+                                sample=template.sample)  # fmt: skip
         return self._with_camera(self._template, seed, camera)
 
     @staticmethod
