@@ -100,3 +100,32 @@ def serving(*args: str) -> Iterator[Server]:
         except subprocess.TimeoutExpired:
             server.proc.kill()
             server.proc.wait()
+
+
+@contextlib.contextmanager
+def in_process(service, token: str | None = None, max_body: int | None = None) -> Iterator[str]:
+    """The app of `service` on uvicorn in a thread of this process (loopback, a free port); yields its url."""
+    import socket
+
+    import uvicorn
+
+    from navmem.serve.app import create_app
+
+    app = create_app(service, token, **({} if max_body is None else {"max_body": max_body}))
+    config = uvicorn.Config(app, host="127.0.0.1", port=0, log_level="critical", lifespan="on")
+    server = uvicorn.Server(config)
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    sock.listen(128)
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 60
+    while not server.started:
+        assert time.monotonic() < deadline and thread.is_alive(), "the in-process server did not start"
+        time.sleep(0.02)
+    try:
+        yield f"http://127.0.0.1:{sock.getsockname()[1]}"
+    finally:
+        server.should_exit = True
+        thread.join(timeout=30)
+        sock.close()

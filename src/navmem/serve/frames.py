@@ -12,6 +12,7 @@ from __future__ import annotations
 import base64
 import binascii
 import io
+import struct
 
 import numpy as np
 
@@ -39,25 +40,35 @@ def decode_rgb(image: Image, field: str, size: tuple[int, int]) -> np.ndarray:
         raise ServeError(422, f"{field}.shape", f"{field}: shape and dtype are for raw frames only")
     if not data.startswith(_MAGIC[image.encoding]):
         raise ServeError(400, f"{field}.data", f"{field}.data: not a {image.encoding.upper()} file")
+    if image.encoding == "png" and data[12:16] == b"IHDR" and len(data) >= 24:
+        # the declared size straight from the header, before PIL (which refuses bombs with its own error)
+        declared = struct.unpack(">II", data[16:24])
+        if declared != (width, height):
+            raise _wrong_size(field, declared, (width, height))
     from PIL import Image as PILImage
 
     try:
         with PILImage.open(io.BytesIO(data), formats=["PNG" if image.encoding == "png" else "JPEG"]) as pic:
             # the header's size, read before any pixel is decoded
             if pic.size != (width, height):
-                raise ServeError(422, f"{field}.data",
-                                 f"{field}.data: the picture is {pic.size[0]}x{pic.size[1]}, "
-                                 f"the episode's camera {width}x{height}")  # fmt: skip
+                raise _wrong_size(field, pic.size, (width, height))
             if pic.mode not in ("RGB", "RGBA", "L", "P"):
                 raise ServeError(422, f"{field}.data", f"{field}.data: pixel mode {pic.mode} is not RGB")
             pic.load()
             rgb = np.asarray(pic.convert("RGB"), dtype=np.uint8)
     except ServeError:
         raise
+    except PILImage.DecompressionBombError:
+        raise ServeError(422, f"{field}.data", f"{field}.data: the picture declares too many pixels") from None
     except Exception as exc:  # PIL raises many kinds for a truncated or corrupt file
         raise ServeError(400, f"{field}.data", f"{field}.data: truncated or corrupt "
                                               f"{image.encoding.upper()} ({type(exc).__name__})") from None
     return np.ascontiguousarray(rgb)
+
+
+def _wrong_size(field: str, size: tuple[int, int], camera: tuple[int, int]) -> ServeError:
+    return ServeError(422, f"{field}.data", f"{field}.data: the picture is {size[0]}x{size[1]}, the camera "
+                                            f"{camera[0]}x{camera[1]}")  # fmt: skip
 
 
 def decode_depth(image: Image, field: str, size: tuple[int, int]) -> np.ndarray:

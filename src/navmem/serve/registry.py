@@ -79,6 +79,11 @@ class EpisodeRegistry:
             self._episodes.move_to_end(eid)
             return episode
 
+    def ids(self) -> list[str]:
+        """The ids of the open episodes, least recently used first."""
+        with self._lock:
+            return list(self._episodes)
+
     def require(self, eid: str) -> None:
         """404/410 unless episode `eid` is open."""
         with self._lock:
