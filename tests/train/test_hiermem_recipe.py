@@ -301,7 +301,7 @@ def test_navmem_calibrate_stop_prints_the_table_and_writes_the_best_f1(trained, 
     lines = capsys.readouterr().out.splitlines()
     result = json.loads(lines[-1])
     written = json.loads((run / "calibration_stop.json").read_text())
-    assert written == {**result, "calibrate": "stop", "checkpoint": str(checkpoint.resolve())}
+    assert written == {**result, "calibrate": "stop", "checkpoint": str(checkpoint.resolve()), "sample": False}
     rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines[3:-1]]
     assert [float(r[0]) for r in rows] == list(THRESHOLDS)
     f1 = [float(r[4]) for r in rows]
@@ -314,7 +314,7 @@ def test_navmem_calibrate_stop_prints_the_table_and_writes_the_best_f1(trained, 
 
 
 def test_the_recipe_calibrates_its_last_step_into_the_run(trained, tmp_path):
-    from navmem.agents.hiermem import calibrated_stop_threshold
+    from navmem.agents.hiermem import run_decision
     from navmem.train.recipe import DataBundle, EvalContext
     from navmem.train.recipes.hiermem_cpu import calibrate_run
     from navmem.train.recipes.hiermem_data import HierMemDataConfig
@@ -325,9 +325,10 @@ def test_the_recipe_calibrates_its_last_step_into_the_run(trained, tmp_path):
                       device="cpu", config={})
     result = calibrate_run(latest, ctx, HierMemDataConfig(**{**DATA, "eval_houses": "0:1"}))
     written = json.loads((run / "calibration_stop.json").read_text())
-    assert written == {**result, "calibrate": "stop", "checkpoint": str(latest.resolve())}
-    assert calibrated_stop_threshold(run) == (result["stop_threshold"], run / "calibration_stop.json")
-    assert calibrated_stop_threshold(latest) == calibrated_stop_threshold(latest.resolve())
+    assert written == {**result, "calibrate": "stop", "checkpoint": str(latest.resolve()), "sample": True}
+    options = {"stop_threshold": repr(float(result["stop_threshold"])), "sample": "true"}
+    assert run_decision(run) == (options, run / "calibration_stop.json")
+    assert run_decision(latest) == run_decision(latest.resolve())
 
 
 def test_a_plain_eval_of_the_calibrated_step_uses_the_runs_stop_threshold(trained, tmp_path, capsys):
@@ -354,11 +355,16 @@ def test_a_plain_eval_of_the_calibrated_step_uses_the_runs_stop_threshold(traine
         return json.loads((out / "metrics.json").read_text())["agent"]["options"], [r["steps"] for r in rows]
 
     plain = evaluate("plain", run)
-    assert f"stop_threshold 0.05 from {run / 'calibration_stop.json'}" in capsys.readouterr().err
+    assert f"stop_threshold=0.05 from {run / 'calibration_stop.json'}" in capsys.readouterr().err
     assert plain == evaluate("explicit", run, "stop_threshold=0.05")  # recorded and acted as if given
     assert plain[0] == {"stop_threshold": "0.05"}
-    wins = evaluate("wins", step, "stop_threshold=0.9")  # an explicit value still wins
-    assert wins[0] == {"stop_threshold": "0.9"} and wins[1] != plain[1]
+    # a run that draws its moves: both options come from the file, each one the command sets wins
+    (run / "calibration_stop.json").write_text(json.dumps({"checkpoint": str(step), "stop_threshold": 0.05,
+                                                           "sample": True}))
+    assert evaluate("drawn", run)[0] == {"stop_threshold": "0.05", "sample": "true"}
+    assert evaluate("argmax-moves", run, "sample=false")[0] == {"stop_threshold": "0.05", "sample": "false"}
+    wins = evaluate("wins", step, "stop_threshold=0.9", "sample=false")  # explicit values still win
+    assert wins[0] == {"stop_threshold": "0.9", "sample": "false"} and wins[1] != plain[1]
     argmax = evaluate("argmax", _run_copy(trained, tmp_path / "uncalibrated"))
     assert argmax[0] == {} and argmax[1] != plain[1]
     # a saved policy outside its run, or a calibration of another step, gives the plain argmax

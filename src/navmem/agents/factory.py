@@ -119,14 +119,19 @@ def _hiermem_precheck(spec: AgentSpec) -> None:
 
 
 def _hiermem_run_defaults(spec: AgentSpec) -> tuple[dict[str, str], str]:
-    # the stop threshold calibrated on this step of its run, unless the command sets one
-    if spec.checkpoint is None or "stop_threshold" in spec.options:
+    # the decision rule recorded for this step of its run (calibrated stop threshold, sampling) where the
+    # command sets none of it
+    if spec.checkpoint is None:
         return {}, ""
-    found = _hiermem_module().calibrated_stop_threshold(spec.checkpoint)
+    found = _hiermem_module().run_decision(spec.checkpoint)
     if found is None:
         return {}, ""
-    value, path = found
-    return {"stop_threshold": repr(value)}, f"stop_threshold {value} from {path} (--set stop_threshold=T overrides)"
+    options, path = found
+    extra = {k: v for k, v in options.items() if k not in spec.options}
+    if not extra:
+        return {}, ""
+    said = ", ".join(f"{k}={v}" for k, v in extra.items())
+    return extra, f"{said} from {path} (--set {next(iter(extra))}=... overrides)"
 
 
 def _hiermem(sim: Simulator, seed: int, checkpoint: str | None, options: Mapping[str, str]) -> Agent:

@@ -9,7 +9,11 @@ above the rest can still leave P(stop) below the argmax's bar everywhere and nev
 calibrated on held-out samples of houses outside the evaluation's, never on its episodes
 (`navmem calibrate stop`, which the hiermem-cpu recipe runs after training): the result,
 RUN/calibration_stop.json beside RUN/checkpoints/, names the step it was calibrated on, and an
-evaluation of that step without an explicit ``--set stop_threshold=T`` uses it (`calibrated_stop_threshold`).
+evaluation of that step uses it where the command sets no ``stop_threshold`` (`run_decision`).
+With `sample` the agent draws its action from the policy's probabilities (the moves alone under a
+threshold) instead of taking the likeliest: an argmax policy that walks into a wall it cannot see sees
+the same frame again, makes the same choice, and stays there; a draw leaves. The recipe records it in
+the same file (``"sample": true``), so a plain evaluation of its step decides as the recipe's did.
 Multi-step episodes keep the memory across sub-goals: a new sub-goal's instruction (its own, or the
 episode's when it has none) only rebuilds the prefix cache.
 
@@ -180,10 +184,11 @@ def torch_generator(seed: int, episode_id: str) -> Any:
     return torch.Generator().manual_seed(zlib.crc32(f"{int(seed)}:{episode_id}".encode("utf-8")))
 
 
-def calibrated_stop_threshold(checkpoint: str | Path) -> tuple[float, Path] | None:
-    """The stop threshold calibrated on this very step of a run (RUN/calibration_stop.json), and that file;
-    None for a checkpoint outside a run, a run without the file, or a file calibrated on another step.
-    A file that exists but cannot be read is refused by name."""
+def run_decision(checkpoint: str | Path) -> tuple[dict[str, str], Path] | None:
+    """The decision rule a run recorded for this very step (RUN/calibration_stop.json): the agent options
+    ``stop_threshold`` and, when the file says so, ``sample``, and the file; None for a checkpoint outside a
+    run, a run without the file, or a file calibrated on another step. A file that exists but cannot be
+    read is refused by name."""
     from navmem.jsonfile import read_json
     from navmem.policies.loading import saved_policy_dir
 
@@ -194,14 +199,22 @@ def calibrated_stop_threshold(checkpoint: str | Path) -> tuple[float, Path] | No
     if not path.is_file():
         return None
     record = read_json(path)
-    value = record.get("stop_threshold") if isinstance(record, dict) else None
+    if not isinstance(record, dict):
+        raise NavmemError(f"{path}: expected a JSON object")
+    value = record.get("stop_threshold")
     if not isinstance(value, (int, float)) or isinstance(value, bool) or not 0.0 < float(value) <= 1.0:
         raise NavmemError(f"{path}: stop_threshold must be a number in (0, 1], got {value!r}")
+    sample = record.get("sample", False)
+    if not isinstance(sample, bool):
+        raise NavmemError(f"{path}: sample must be true or false, got {sample!r}")
     calibrated = Path(str(record.get("checkpoint", "")))
     # the step it was calibrated on: a later step of the same run has other weights, and so another P(stop)
     if not calibrated.is_dir() or calibrated.resolve() != step.resolve():
         return None
-    return float(value), path
+    options = {"stop_threshold": repr(float(value))}
+    if sample:
+        options["sample"] = "true"
+    return options, path
 
 
 def _check_stop_threshold(value: float) -> float:

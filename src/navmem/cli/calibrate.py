@@ -37,6 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     stop.add_argument("--exclude-houses", default="0:100", help="house seeds A:B left out (the evaluation's)")
     stop.add_argument("--chunks", type=int_in(1, 1_000_000), default=200,
                       help="held-out chunks read, spread over the split")
+    stop.add_argument("--sample", action="store_true",
+                      help="record that the agent draws its moves from the policy (else the likeliest move)")
     target.add_argument("--split", choices=("train", "val"), default="val")
     target.add_argument("--chunks", type=int_in(1, 1_000_000), default=60, help="chunks read at most")
     target.add_argument("--stride", type=int_in(1, 1_000_000), default=1, help="read every K-th chunk")
@@ -70,6 +72,6 @@ def run(args: argparse.Namespace) -> int:
         calibration = calibrate_stop(checkpoint, args.data, args.exclude_houses, args.chunks)
     else:
         calibration = calibrate_target(checkpoint, args.data, args.split, args.chunks, args.stride)
-    write_calibration(out, args.what, checkpoint, calibration)
+    write_calibration(out, args.what, checkpoint, calibration, sample=getattr(args, "sample", False))
     print("\n".join(calibration.lines))
     return 0

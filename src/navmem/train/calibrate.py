@@ -48,12 +48,16 @@ def calibration_path(run: Path, what: str) -> Path:
     return Path(run) / f"calibration_{what}.json"
 
 
-def write_calibration(path: Path, what: str, checkpoint: str | Path, calibration: Calibration) -> None:
-    """`calibration` of `checkpoint` as RUN/calibration_<what>.json records it (atomically): what, the step, the result."""
+def write_calibration(path: Path, what: str, checkpoint: str | Path, calibration: Calibration,
+                      sample: bool = False) -> None:
+    """`calibration` of `checkpoint` as RUN/calibration_<what>.json records it (atomically): what, the step, the
+    result, and for the stop whether the agent draws its moves (``sample``; the hiermem agent's module doc)."""
     from navmem.files import atomic_write_json
 
-    atomic_write_json(Path(path), {"calibrate": what, "checkpoint": str(calibrated_step(checkpoint)),
-                                   **calibration.result})
+    record = {"calibrate": what, "checkpoint": str(calibrated_step(checkpoint)), **calibration.result}
+    if what == "stop":
+        record["sample"] = bool(sample)
+    atomic_write_json(Path(path), record)
 
 
 def _train_config(checkpoint: Path) -> tuple[Path, dict[str, Any]]:

@@ -20,7 +20,8 @@ by `navmem generate`.
 
 Evaluation at the end: the stop threshold calibrated on held-out chunks of val_unseen houses outside
 ``data.eval_houses`` (``data.eval_calibrate_chunks`` of them; `navmem calibrate stop`) into
-RUN/calibration_stop.json, which every plain `navmem eval --checkpoint` of that step then uses; then
+RUN/calibration_stop.json with ``data.eval_sample`` (the agent draws its moves: the hiermem agent's
+`sample`), which every plain `navmem eval --checkpoint` of that step then uses; then
 closed loop, `navmem.eval` with the `hiermem` agent on RUN/checkpoints/latest,
 over ``data.eval_per_house`` move-to episodes (A.1's band, ``data.eval_min_distance`` m and up) of
 each val_unseen house of ``data.eval_houses``; SR and SPL with their 95% intervals and the
@@ -111,7 +112,7 @@ def calibrate_run(checkpoint: Path, ctx: EvalContext, cfg: HierMemDataConfig) ->
 
     data = ctx.data.sources[0] if ctx.data.sources else ctx.data.source
     calibration = calibrate_stop(checkpoint, data, cfg.eval_houses, cfg.eval_calibrate_chunks)
-    write_calibration(calibration_path(ctx.run_dir, "stop"), "stop", checkpoint, calibration)
+    write_calibration(calibration_path(ctx.run_dir, "stop"), "stop", checkpoint, calibration, sample=cfg.eval_sample)
     return calibration.result
 
 
@@ -129,7 +130,7 @@ def prepare_policy(policy: HierMemTrainConfig) -> HierMemTrainConfig:
 # Settings added after the first hiermem-cpu runs, at their values then, so those runs still resume and
 # their checkpoints still evaluate (the from-scratch tower: no backbone; nothing cached without one).
 LATER_DEFAULTS = {"policy": {"backbone": "", "backbone_sha256": "", "history_grid": 0},
-                  "data": {"cache_features": True, "eval_calibrate_chunks": 0}}
+                  "data": {"cache_features": True, "eval_calibrate_chunks": 0, "eval_sample": False}}
 
 RECIPE = Recipe(
     name="hiermem-cpu",

@@ -60,6 +60,8 @@ class HierMemDataConfig:
     eval_workers: int = 2
     # held-out chunks the stop threshold is calibrated on before it (`navmem calibrate stop`); 0 = argmax stops
     eval_calibrate_chunks: int = 200
+    # the agent draws its moves from the policy (recorded with the threshold; the hiermem agent's `sample`)
+    eval_sample: bool = True
 
     def __post_init__(self) -> None:
         from navmem.scene.splits import parse_house_range
