@@ -140,6 +140,25 @@ def test_the_expert_reaches_every_goal(sim, shard, episodes) -> None:
                           ["info_json"])["success"]
 
 
+def test_a_stop_radius_makes_the_follower_stop_that_much_deeper(sim, shard, episodes) -> None:
+    """stop_radius 2 m: the same episodes (their 3 m goal kept in the rows), each rollout ending within 2 m,
+    and longer by the steps from the 3 m edge inward."""
+    deeper = generate_shard(SCENE, dataclasses.replace(CONFIG, stop_radius=2.0), sim)
+    ids = [item.episode.episode_id for item in episodes]
+    assert sorted(r["episode_id"] for r in deeper.episodes) == sorted(ids)
+    longer = 0
+    for item in bc_episodes(ShardReader([deeper])):
+        goal = item.episode.goals[0]
+        assert goal.radius == 3.0  # the episode is the evaluation's; only its labels stop deeper
+        steps = _steps(deeper, item.episode.episode_id)
+        last = (steps[-1]["x"], steps[-1]["y"], steps[-1]["z"])
+        assert steps[-1]["action"] == int(Action.STOP) and sim.geodesic_distance(last, goal.position) <= 2.0
+        longer += len(steps) > len(_steps(shard, item.episode.episode_id))
+    assert longer >= 1
+    with pytest.raises(NavmemError, match="stop_radius"):
+        BcConfig(stop_radius=-1.0)
+
+
 def test_generation_is_deterministic(sim, shard) -> None:
     again = generate_shard(SCENE, CONFIG, sim)
     assert again.episodes == shard.episodes and again.steps == shard.steps and again.samples == shard.samples

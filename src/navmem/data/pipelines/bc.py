@@ -69,6 +69,8 @@ class BcConfig:
     min_target_pixels: int = field(default=20, metadata={"help": "fewest target pixels in the first frame"})
     attempts_per_episode: int = field(default=40, metadata={"help": "Stage-1 start poses tried per requested episode"})
     step_cap: int = field(default=FOLLOWER_STEP_CAP, metadata={"help": "expert rollout step cap per episode"})
+    stop_radius: float = field(default=0.0, metadata={
+        "help": "the follower's STOP within this many metres of the goal, if less than its radius (0: the radius)"})
 
     def __post_init__(self) -> None:
         if self.instructions not in INSTRUCTION_CHOICES:
@@ -77,6 +79,8 @@ class BcConfig:
         for name in ("episodes_per_house", "step_cap", "attempts_per_episode"):
             if int(getattr(self, name)) < 1:
                 raise NavmemError(f"bc config: {name} must be >= 1, got {getattr(self, name)!r}")
+        if not (math.isfinite(self.stop_radius) and self.stop_radius >= 0):
+            raise NavmemError(f"bc config: stop_radius must be a finite number of metres >= 0, got {self.stop_radius!r}")
         self.vlmb_config()  # the enricher, frame size and thresholds are checked there
 
     @property
@@ -127,6 +131,16 @@ class BcEpisode:
         return dataclasses.replace(self.episode, instruction=self.instructions[source])
 
 
+def stop_within(episode: Episode, radius: float) -> Episode:
+    """`episode` with every goal's radius at most `radius` (0: as they are), for the follower that labels it:
+    its STOP comes that close, so a policy that learns it stops inside the success radius, not on its edge
+    (the start lies just outside that radius, and 3.1 m looks much like 2.9 m)."""
+    if not radius:
+        return episode
+    goals = tuple(dataclasses.replace(g, radius=min(g.radius, float(radius))) for g in episode.goals)
+    return dataclasses.replace(episode, goals=type(episode.goals)(goals))
+
+
 def generate_shard(scene_id: str, config: BcConfig, sim: Any) -> Shard:
     """One house's behaviour-cloning data (module doc): vlmb's kept episodes, rolled out by the follower."""
     if not isinstance(config, BcConfig):
@@ -136,7 +150,7 @@ def generate_shard(scene_id: str, config: BcConfig, sim: Any) -> Shard:
     shard.rejected.update(source_shard.rejected)
     for row in source_shard.episodes:
         item = bc_episode_of_vlmb_row(row)
-        rollout = expert_rollout(sim, item.episode, config.step_cap)
+        rollout = expert_rollout(sim, stop_within(item.episode, config.stop_radius), config.step_cap)
         if not rollout.success:
             shard.rejected[EXPERT_FAILED] += 1
             continue
@@ -169,7 +183,7 @@ def dagger_shard(
         if item.episode.scene_id != scene_id:
             raise NavmemError(f"episode {item.episode.episode_id} is in {item.episode.scene_id}, not {scene_id}")
         for source in config.sources:
-            episode = item.with_source(source)
+            episode = stop_within(item.with_source(source), config.stop_radius)
             rng = np.random.default_rng([int(config.seed), house, int(round_index), k])
             k += 1
             policy = make_policy(episode) if beta < 1.0 else None

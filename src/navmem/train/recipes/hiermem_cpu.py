@@ -130,7 +130,8 @@ def prepare_policy(policy: HierMemTrainConfig) -> HierMemTrainConfig:
 # Settings added after the first hiermem-cpu runs, at their values then, so those runs still resume and
 # their checkpoints still evaluate (the from-scratch tower: no backbone; nothing cached without one).
 LATER_DEFAULTS = {"policy": {"backbone": "", "backbone_sha256": "", "history_grid": 0},
-                  "data": {"cache_features": True, "eval_calibrate_chunks": 0, "eval_sample": False}}
+                  "data": {"cache_features": True, "eval_calibrate_chunks": 0, "eval_sample": False,
+                           "stop_radius": 0.0}}
 
 RECIPE = Recipe(
     name="hiermem-cpu",

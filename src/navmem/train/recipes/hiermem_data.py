@@ -46,6 +46,8 @@ class HierMemDataConfig:
     cache_features: bool = True
     seed: int = 0
     workers: int = 2  # generation processes (one simulator each); the data does not depend on it
+    # the follower's STOP this close to the goal (m; 0: the goal's 3 m radius), deeper than the success radius
+    stop_radius: float = 0.0
     # DAgger (navmem.data.pipelines.dagger): rollouts driven by this checkpoint, labelled by the follower
     dagger_checkpoint: str = ""  # "" = off
     dagger_houses: str = "0:400"  # its train houses are rolled out
@@ -94,13 +96,16 @@ class HierMemDataConfig:
 
         return BcConfig(seed=self.seed, episodes_per_house=self.episodes_per_house, frame_size=self.render_size,
                         instructions=self.instructions, cross_validate=self.cross_validate,
-                        min_target_pixels=self.min_target_pixels)
+                        min_target_pixels=self.min_target_pixels, stop_radius=self.stop_radius)
 
     def generation_record(self, image_size: int) -> dict[str, Any]:
         """The fields that decide the cached data (the serving and evaluation ones do not)."""
         keep = ("houses", "episodes_per_house", "render_size", "min_target_pixels", "instructions",
                 "cross_validate", "noisy_rollouts", "noise", "push_rollouts", "push_noise", "seed")
-        return {"format": FORMAT, "image_size": int(image_size), **{k: getattr(self, k) for k in keep}}
+        record = {"format": FORMAT, "image_size": int(image_size), **{k: getattr(self, k) for k in keep}}
+        if self.stop_radius:  # recorded only when set, so the caches made before it still match
+            record["stop_radius"] = self.stop_radius
+        return record
 
 
 # ----------------------------------------------------------------------------- serving
