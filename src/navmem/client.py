@@ -173,7 +173,12 @@ class Client:
     def _connection(self) -> http.client.HTTPConnection:
         if self._conn is None:
             kind = http.client.HTTPSConnection if self._parts.scheme == "https" else http.client.HTTPConnection
-            self._conn = kind(self._parts.hostname, self._parts.port, timeout=self.timeout)  # type: ignore[arg-type]
+            conn = kind(self._parts.hostname, self._parts.port, timeout=self.timeout)  # type: ignore[arg-type]
+            conn.connect()
+            # http.client writes a body over 2,000 bytes apart from its headers: without TCP_NODELAY,
+            # Nagle's algorithm holds it until the server's delayed ACK, 40 ms a step
+            conn.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self._conn = conn
         return self._conn
 
     def disconnect(self) -> None:

@@ -35,6 +35,8 @@ def test_a_short_token_and_an_unservable_agent_are_refused(tmp_path, capsys) -> 
     assert "at least 16 printable characters" in capsys.readouterr().err
     assert main(["serve", "--agent", "oracle", "--port", "0"]) == 2
     assert "cannot be served" in capsys.readouterr().err
+    assert main(["bench", "serve", "--clients", "0"]) == 2
+    assert "--clients must lie in 1..256" in capsys.readouterr().err
 
 
 @pytest.fixture(scope="module")

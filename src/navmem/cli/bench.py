@@ -1,4 +1,4 @@
-"""`navmem bench {sim,memory,train,gpu,frames,probe}`: print benchmark figures as JSON.
+"""`navmem bench {sim,memory,train,gpu,frames,probe,serve}`: print benchmark figures as JSON.
 
 Each benchmark module of `navmem.bench` defines `add_arguments(parser)` and `run(args) -> int`;
 they import torch and transformers only inside `run`. Before a benchmark runs, its numeric
@@ -23,6 +23,7 @@ BENCHMARKS = {
     "gpu": "navmem.bench.gpu",
     "frames": "navmem.bench.frames",
     "probe": "navmem.bench.probe",
+    "serve": "navmem.bench.serve",
 }
 
 # benchmark -> flag dest -> (lowest, highest) accepted value; None values (defaults) are not checked.
@@ -63,6 +64,8 @@ BOUNDS: dict[str, dict[str, tuple[float, float]]] = {
         "time_limit": (1, 86_400),
     },
     "frames": {"houses": (1, 1000), "episodes": (1, 1000), "size": (16, 2048), "steps": (1, 100_000)},
+    "serve": {"clients": (1, 256), "steps": (1, 100_000), "rounds": (1, 100), "soak_steps": (1_000, 1_000_000),
+              "size": (16, 512)},
     "probe": {
         "frames": (1, 100_000),
         "fit_frames": (1, 100_000),
