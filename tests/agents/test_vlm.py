@@ -348,3 +348,33 @@ def test_current_views_turn_in_place_then_decide_once(sim, episodes) -> None:
     assert offsets == pytest.approx([0.0, 90.0, 180.0, 270.0], abs=1e-6)
     with pytest.raises(NavmemError, match="current_views must lie in 0..12"):
         VLMAgentConfig(current_views=20)
+
+
+@pytest.mark.parametrize("answer", ["goal", "frontier", "none"])
+def test_map_planner_reusing_its_fields_acts_as_one_that_always_replans(sim, episodes, answer) -> None:
+    """Replanning only when the map changes near the path: the same actions, step for step."""
+    runs = []
+    for reuse in (False, True):
+        agent = build_vlm_agent(sim, seed=0, options={"rate": "4", "decide_every": "6", "planner": "map",
+                                                      "max_frontiers": "4", "answer_mode": "choice"})
+        episode = episodes[1]
+        if answer == "goal":
+            x, y = world_to_map(episode.goals[0].position)
+            _script(agent, format_answer("target", x, y))
+        elif answer == "none":
+            _script(agent, "no idea")  # every step explores the nearest frontier
+        reset = agent.reset
+
+        def reset_with(goal, reset=reset, agent=agent, reuse=reuse) -> None:
+            reset(goal)
+            agent.map.reuse_fields = reuse
+
+        agent.reset = reset_with  # type: ignore[method-assign]
+        actions: list[Action] = []
+        act = agent.act
+        agent.act = lambda obs, act=act, actions=actions: actions.append(act(obs)) or actions[-1]  # type: ignore[method-assign]
+        rollout.run_episode(sim, agent, episode, max_steps=60)
+        runs.append((actions, agent.map.reused_fields))
+    (always, none_reused), (reusing, reused) = runs
+    assert reusing == always and none_reused == 0
+    assert reused > 0

@@ -49,6 +49,10 @@ class CostField:
         out[ok] = self.cost[r[ok], c[ok]]
         return out
 
+    def cost_at(self, cell: tuple[int, int]) -> float:
+        """Cost at one map cell (inf outside the crop)."""
+        return float(self.at(np.array([cell[0]]), np.array([cell[1]]))[0])
+
     def nearest(self, targets: np.ndarray) -> tuple[int, int] | None:
         """The target cell (map indices, from a full-size mask) with the lowest finite cost."""
         sub = targets[self.rs, self.cs]
@@ -63,7 +67,7 @@ class CostField:
 
     def plan_to(self, target: tuple[int, int], lookahead: float) -> Plan | None:
         """Steering waypoint `lookahead` metres along the cheapest path to a map cell; None if unreachable."""
-        cost = float(self.at(np.array([target[0]]), np.array([target[1]]))[0])
+        cost = self.cost_at(target)
         if not np.isfinite(cost):
             return None
         local = (target[0] - self.rs.start, target[1] - self.cs.start)

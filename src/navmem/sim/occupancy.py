@@ -20,7 +20,8 @@ This is the perception-and-planning half of the classical modular baseline (`Fro
 * **Planning** (`navmem.sim.map_planning`). Fast marching (scikit-fmm) from a set of target cells over a cost map, on the crop of
   the grid that holds what is known (plus a margin), then steepest descent from the agent's cell to a
   look-ahead waypoint. Unknown cells may be allowed at a higher cost (optimistic planning towards a goal
-  seen in the distance); obstacles inflated by the agent radius are never entered.
+  seen in the distance); obstacles inflated by the agent radius are never entered. A plan reuses the
+  last field while the map changed only beyond the path's reach (`navmem.sim.field_reuse`).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from scipy import ndimage
 
 from navmem.sim.base import AgentState, SimConfig
 from navmem.sim.camera import backproject, camera_focal
+from navmem.sim.field_reuse import FieldInputs, FieldMemo
 from navmem.sim.map_planning import CostField, Plan, cost_to_targets
 
 UNKNOWN = np.int8(0)
@@ -68,6 +70,11 @@ class OccupancyMap:
         self._bumps: list[tuple[int, int]] = []  # cells made obstacles by `mark_occupied`
         self._traversable: np.ndarray | None = None  # caches, dropped whenever the grid changes
         self._blocked: dict[float, np.ndarray] = {}
+        # `plan` reuses its last field while the map changes only beyond the path (`field_reuse`);
+        # False marches at every call (the reference the tests compare against)
+        self.reuse_fields = True
+        self.reused_fields = 0  # plans answered from a kept field
+        self._fields = FieldMemo()
 
     # --- coordinates -------------------------------------------------------------------------
     def world_to_cell(self, x: float | np.ndarray, z: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -241,6 +248,13 @@ class OccupancyMap:
         planning) outside the obstacles inflated by `inflation` (default `config.inflation`). The agent's own footprint is always passable, so a
         slide that left it inside the inflation band cannot strand the planner.
         """
+        inputs = self._field_inputs(position, allow_unknown, inflation)
+        return None if inputs is None else self._march(inputs)
+
+    def _field_inputs(
+        self, position: tuple[float, float, float], allow_unknown: bool, inflation: float | None = None
+    ) -> FieldInputs | None:
+        """The crop, passable and slow masks and agent cell that `cost_field` marches over (None: off the map)."""
         row, col = self.world_to_cell(position[0], position[2])
         row, col = int(row), int(col)
         if not (0 <= row < self.size and 0 <= col < self.size):
@@ -257,11 +271,15 @@ class OccupancyMap:
         keep = (rr >= 0) & (rr < grid.shape[0]) & (cc >= 0) & (cc < grid.shape[1])
         keep &= (rr - r0) ** 2 + (cc - c0) ** 2 <= rad * rad
         passable[rr[keep], cc[keep]] |= grid[rr[keep], cc[keep]] != OCCUPIED
-        source = np.zeros_like(passable)
-        source[r0, c0] = True
         slow = (grid == UNKNOWN) if allow_unknown else None
-        cost = cost_to_targets(passable, source, self.config.cell, slow=slow)
-        return CostField(cost, rs, cs, (row, col), self)
+        return FieldInputs(rs, cs, passable, slow, (row, col))
+
+    def _march(self, inputs: FieldInputs) -> CostField:
+        """Fast marching from the agent's cell over `inputs` (`cost_field`)."""
+        source = np.zeros_like(inputs.passable)
+        source[inputs.agent[0] - inputs.rs.start, inputs.agent[1] - inputs.cs.start] = True
+        cost = cost_to_targets(inputs.passable, source, self.config.cell, slow=inputs.slow)
+        return CostField(cost, inputs.rs, inputs.cs, inputs.agent, self)
 
     def plan(
         self,
@@ -270,12 +288,27 @@ class OccupancyMap:
         allow_unknown: bool = False,
         lookahead: float = 0.6,
     ) -> Plan | None:
-        """The cheapest path from `position` to the nearest target cell (full-size mask); None if unreachable."""
+        """The cheapest path from `position` to the nearest target cell (full-size mask); None if unreachable.
+
+        With `reuse_fields` (the default) the last field of the same mode is reused while the map
+        changed only beyond the path's reach (`navmem.sim.field_reuse`): the same plan, without
+        marching again.
+        """
         if not targets.any():
             return None
-        field = self.cost_field(position, allow_unknown=allow_unknown)
-        target = None if field is None else field.nearest(targets)
-        return None if target is None else field.plan_to(target, lookahead)  # type: ignore[union-attr]
+        inputs = self._field_inputs(position, allow_unknown)
+        if inputs is None:
+            return None
+        if self.reuse_fields:
+            kept, bound = self._fields.reusable(allow_unknown, inputs)
+            target = None if kept is None else kept.nearest(targets)
+            if kept is not None and target is not None and kept.cost_at(target) < bound:
+                self.reused_fields += 1
+                return kept.plan_to(target, lookahead)
+        field = self._march(inputs)
+        self._fields.store(allow_unknown, inputs, field)
+        target = field.nearest(targets)
+        return None if target is None else field.plan_to(target, lookahead)
 
     def standing_cell(
         self,
