@@ -22,6 +22,9 @@ positions are shift-invariant (a segment that starts at `s` has the positions it
 never the vision backbone. `full_sequence()` returns the whole memory as one sequence: the
 reference that a cached decision must match (tests) and the cost of a full recompute (bench).
 
+Every entry point runs under `torch.inference_mode` (no autograd bookkeeping at all, ~10 % of a
+small model's decision on CPU); the numbers are those of `torch.no_grad`.
+
 Memory tensors are ``(1, L, D)`` embeddings with ``(3, 1, L)`` positions, batch size one: one
 agent, one memory.
 """
@@ -142,6 +145,7 @@ class StreamingMemory:
         self.next_position = 0
         self.rebuilds = 0  # how many times the cache was re-prefilled (eviction or new prefix)
         self.evicted_frames = 0
+        self._first_parameter: Tensor | None = None
 
     # ---- state -------------------------------------------------------------------------------
 
@@ -157,8 +161,11 @@ class StreamingMemory:
         return prefix + sum(s.length for s in self.segments)
 
     def _device_dtype(self) -> tuple[torch.device, torch.dtype]:
-        p = next(iter(self.navigator.parameters()))
-        return p.device, p.dtype
+        # the first parameter, found once (walking the modules cost ~0.1 ms per generated token); a
+        # module moved later keeps its Parameter objects, so this still reads its device and dtype
+        if self._first_parameter is None:
+            self._first_parameter = next(iter(self.navigator.parameters()))
+        return self._first_parameter.device, self._first_parameter.dtype
 
     def _embed(self, input_ids: Tensor, frames: Tensor | None, start: int) -> tuple[Segment, Tensor, Tensor]:
         """Embed one piece at `start`; returns its Segment and the absolute (1,L,D)/(3,1,L) tensors."""
@@ -183,7 +190,7 @@ class StreamingMemory:
         )
         return seg, embeds, positions
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def embed(self, input_ids: Tensor, frames: Tensor | None = None) -> Segment:
         """Embed one piece (text, or a segment with frames) without adding it: for `load`."""
         return self._embed(input_ids, frames, 0)[0]
@@ -210,7 +217,7 @@ class StreamingMemory:
 
     # ---- building the memory -----------------------------------------------------------------
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def reset(self, prefix_ids: Tensor) -> None:
         """Forget everything and start a memory with this prefix (system prompt + instruction)."""
         self.segments = []
@@ -220,7 +227,7 @@ class StreamingMemory:
         self._rebuild()
         self.rebuilds = 0
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def set_prefix(self, prefix_ids: Tensor) -> None:
         """Replace the prefix (a new instruction in a lifelong episode), keeping the frames; one rebuild."""
         if self.prefix is None:
@@ -241,7 +248,7 @@ class StreamingMemory:
             start += seg.span
         return torch.cat(embeds)[None], torch.cat(positions, dim=1)[:, None]
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def load(self, prefix: Segment, segments: list[Segment]) -> None:
         """Set the memory to already-embedded pieces and prefill once (benchmarks, resuming a memory)."""
         if self.max_frames is not None and sum(s.frames for s in segments) > self.max_frames:
@@ -250,7 +257,7 @@ class StreamingMemory:
         self.segments = list(segments)
         self._rebuild()
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def rebuild(self) -> None:
         """Prefill the cache again from scratch: what a memory-less agent pays before every decision."""
         if self.prefix is None:
@@ -265,7 +272,7 @@ class StreamingMemory:
         self.next_position = self.prefix.span + sum(s.span for s in self.segments)  # type: ignore[union-attr]
         self.rebuilds += 1
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def append(self, segment_ids: Tensor, frames: Tensor) -> None:
         """Add one (pose, frame) segment: its ids hold the image placeholders that `frames` (N,3,H,W) fill."""
         if self.prefix is None or self.cache is None:
@@ -298,7 +305,7 @@ class StreamingMemory:
             # negative = "remove this many" in transformers 4.x and 5.x alike
             self.cache.crop(-extra)
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def query_logits(self, query_ids: Tensor) -> Tensor:
         """Logits ``(Lq, V)`` at every query token, read from the cached memory; the memory is left unchanged."""
         if self.prefix is None or self.cache is None:
@@ -309,7 +316,7 @@ class StreamingMemory:
         finally:
             self._crop_to_memory()
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def decide(self, query_ids: Tensor, max_new_tokens: int = 32) -> Decision:
         """Append the query, generate greedily up to a stop token or `max_new_tokens`, crop back to the memory."""
         if self.prefix is None or self.cache is None:
@@ -339,7 +346,7 @@ class StreamingMemory:
             self._crop_to_memory()
         return Decision(token_ids=tokens, logits=torch.stack(step_logits))
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def score(self, query_ids: Tensor, continuations: Sequence[Sequence[int]]) -> list[float]:
         """Log-probability of each continuation (token ids) after the query, teacher-forced; memory unchanged.
 
@@ -369,7 +376,7 @@ class StreamingMemory:
         finally:
             self._crop_to_memory()
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def recompute_logits(self, query_ids: Tensor) -> Tensor:
         """Logits ``(Lq, V)`` at the query tokens from a full forward of memory + query, without any cache.
 
