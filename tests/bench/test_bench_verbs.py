@@ -55,3 +55,22 @@ def test_gpu_without_cuda_says_it_skipped(capsys: pytest.CaptureFixture[str],
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     assert [json.loads(ln) for ln in _run(capsys, "bench", "gpu")] == [
         {"skipped": "no CUDA device (use --dry-run to check the code path on CPU)"}]
+
+
+def test_agent_step_cost_by_phase_and_replanning_compared(capsys: pytest.CaptureFixture[str], tmp_path) -> None:
+    from navmem.data.pipelines.moveto import MoveToConfig, sample_moveto
+    from navmem.episode import save_episodes
+
+    path = tmp_path / "episodes.json.gz"
+    save_episodes(path, sample_moveto([14], 1, 1, seed=5, config=MoveToConfig(size=32)).episodes)
+    out = [json.loads(ln) for ln in _run(capsys, "bench", "agent", "--episodes", str(path), "--size", "32",
+                                         "--height", "32", "--max-steps", "12", "--compare-replanning",
+                                         "--set", "planner=map", "--set", "rate=4", "--set", "decide_every=4")]
+    always, reuse, summary = out
+    assert (always["replanning"], reuse["replanning"]) == ("always", "reuse")
+    assert always["steps"] == reuse["steps"] == 12 and always["decisions"] >= 3  # the first step and every 4th
+    for line in (always, reuse):
+        assert line["step_ms"] >= max(line["decide_ms"], line["bank_ms"], line["plan_ms"], line["map_ms"]) > 0
+    assert summary["same_actions"] is True and summary["step_reuse_over_always"] > 0
+    assert main(["bench", "agent", "--episodes", str(path), "--episode", "3"]) == 2
+    assert "--episode 3: the file holds 1 episode(s)" in capsys.readouterr().err

@@ -14,7 +14,7 @@ import torch
 from safetensors.torch import load_file
 
 from navmem.errors import NavmemError
-from navmem.policies.loading import load_policy, saved_policy_dir
+from navmem.policies.loading import load_policy, saved_policy_dir, shared_policy
 from navmem.policies.pretrained import save_pretrained
 
 # a toy run written by `navmem train` in the flat layout of earlier versions (tests/train/fixtures)
@@ -55,6 +55,23 @@ def test_a_damaged_step_or_another_family_is_refused_by_name(run):
     weights.write_bytes(weights.read_bytes()[:-10])
     with pytest.raises(NavmemError, match="model.safetensors: truncated"):
         load_policy(run)
+
+
+def test_a_shared_policy_is_built_once_until_its_files_change(run, tmp_path):
+    first = shared_policy(run)
+    assert shared_policy(run / "checkpoints" / "latest") is first  # the same saved policy, another form
+    saved = load_file(str(run / "checkpoints" / "00000002" / "pretrained_model" / "model.safetensors"))
+    own = _weights(first)
+    assert all(torch.equal(own[k], saved[k]) for k in saved) and not first.training
+    with pytest.raises(NavmemError, match="not 'hiermem'"):
+        shared_policy(run, policy="hiermem")  # another family asked for: loaded anew, and refused
+    bare = tmp_path / "bare"
+    shutil.copytree(run / "checkpoints" / "00000002" / "pretrained_model", bare)
+    again = shared_policy(bare)
+    assert again is not first and shared_policy(bare) is again
+    config = bare / "config.json"
+    config.write_text(config.read_text() + "\n")  # rewritten in place: another size
+    assert shared_policy(bare) is not again
 
 
 def test_the_flat_layout_is_refused_with_the_command_that_converts_it(tmp_path):

@@ -371,10 +371,10 @@ def build_vlm_agent(
         navigator = tiny_navigator(rate=DEFAULT_RATE if rate is None else rate, seed=seed)
     else:
         from navmem.policies.astra.trainable import decision_settings
-        from navmem.policies.loading import load_policy, saved_policy_dir
+        from navmem.policies.loading import saved_policy_dir, shared_policy
 
         directory = saved_policy_dir(checkpoint)  # a run, one of its checkpoints, or a saved navigator
-        navigator = load_policy(directory, policy="astra")
+        navigator = shared_policy(directory, policy="astra")  # built once per process: the episodes share it
         trained = {k: v for k, v in decision_settings(directory).items() if k not in (options or {})}
         config = replace(config, **trained)  # prompt as the model was trained unless told otherwise
         if navigator.tokenizer is None:

@@ -1,4 +1,4 @@
-"""`navmem bench {sim,memory,train,gpu,frames,probe,serve}`: print benchmark figures as JSON.
+"""`navmem bench {sim,memory,train,gpu,frames,probe,serve,agent}`: print benchmark figures as JSON.
 
 Each benchmark module of `navmem.bench` defines `add_arguments(parser)` and `run(args) -> int`;
 they import torch and transformers only inside `run`. Before a benchmark runs, its numeric
@@ -24,6 +24,7 @@ BENCHMARKS = {
     "frames": "navmem.bench.frames",
     "probe": "navmem.bench.probe",
     "serve": "navmem.bench.serve",
+    "agent": "navmem.bench.agent_step",
 }
 
 # benchmark -> flag dest -> (lowest, highest) accepted value; None values (defaults) are not checked.
@@ -66,6 +67,14 @@ BOUNDS: dict[str, dict[str, tuple[float, float]]] = {
     "frames": {"houses": (1, 1000), "episodes": (1, 1000), "size": (16, 2048), "steps": (1, 100_000)},
     "serve": {"clients": (1, 256), "steps": (1, 100_000), "rounds": (1, 100), "soak_steps": (1_000, 1_000_000),
               "size": (16, 512)},
+    "agent": {
+        "episode": (0, 10_000_000),
+        "max_steps": (1, 100_000),
+        "size": (16, 2048),
+        "height": (16, 2048),
+        "repeats": (1, 1000),
+        "threads": (1, 1024),
+    },
     "probe": {
         "frames": (1, 100_000),
         "fit_frames": (1, 100_000),

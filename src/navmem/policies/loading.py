@@ -166,3 +166,33 @@ def load_policy(path: str | Path, policy: str | None = None, device: str | None 
 
         loaded = load_checkpoint(directory, policy=policy)
     return loaded.to(device) if device is not None else loaded
+
+
+# one entry: an evaluation worker plays one checkpoint's episodes (see `shared_policy`)
+_SHARED: dict[tuple[str, str | None], tuple[tuple[Any, ...], Any]] = {}
+
+
+def _files_key(directory: Path) -> tuple[Any, ...]:
+    """Every file below `directory` with its size and modification time: what a rewrite in place changes."""
+    files = sorted(p for p in directory.rglob("*") if p.is_file())
+    return tuple((str(p.relative_to(directory)), p.stat().st_size, p.stat().st_mtime_ns) for p in files)
+
+
+def shared_policy(path: str | Path, policy: str | None = None) -> Any:
+    """`load_policy(path, policy)`, built once per process while the saved policy's files are unchanged.
+
+    Why: an evaluation builds a fresh agent for every episode (its seed derives from the episode),
+    and building the navigator took ~3 s of a 100-step objectnav episode's ~8 s on CPU. At inference
+    the weights are only read, so the agents one worker builds can share them; each agent keeps its
+    own memory. A checkpoint rewritten in place (another size or modification time) is loaded again.
+    """
+    directory = saved_policy_dir(path)
+    key = _files_key(directory)
+    cached = _SHARED.get((str(directory), policy))
+    if cached is not None and cached[0] == key:
+        return cached[1]
+    loaded = load_policy(directory, policy=policy)
+    _SHARED.clear()
+    _SHARED[(str(directory), policy)] = (key, loaded)
+    return loaded
+
