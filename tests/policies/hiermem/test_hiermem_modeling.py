@@ -95,8 +95,11 @@ def test_earlier_short_term_frames_pool_to_the_history_grid(policy_of, frames) -
     got = embeds[batch["input_ids"][0] == policy.processor.short_term_token_id]
     assert got.shape == (2 * 1 + 4 + 1, want.shape[-1])
     assert torch.allclose(got, want, atol=1e-5)
-    with pytest.raises(NavmemError, match="history_grid 3 exceeds"):
-        policy_of(BASE.replace(history_grid=3))
+    # a grid at least the frame's own pools nothing: the tokens of history_grid 0
+    batch0 = policy_of(BASE).processor.collate([{"frames": fr, "instruction": "go to the bed"}])
+    with torch.no_grad():
+        same = policy_of(BASE.replace(history_grid=3)).embed(batch0)
+        assert torch.equal(same, policy_of(BASE).embed(batch0))
 
 
 def test_embeddings_switch_off_independently(policy_of, frames) -> None:

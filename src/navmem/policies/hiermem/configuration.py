@@ -71,7 +71,7 @@ class HierMemConfig:
     long_term: int = 1568  # M, in `long_term_unit`s
     long_term_unit: str = "slots"  # "slots" | "tokens" (see module doc; the default reads M as slots)
     slot_grid: int = 1  # per-frame pooling grid side for long-term features: 1 = global pooling
-    history_grid: int = 0  # grid side of the W previous short-term frames; 0 = the current frame's
+    history_grid: int = 0  # grid side of the W previous short-term frames, at most; 0 = the current frame's
     aggregator: str = "mean_mlp"  # "mean_mlp" (Move-to-Anything's) | "none" (the "N/A" ablation)
     temporal_embedding: bool = True
     segment_embedding: bool = True

@@ -221,8 +221,8 @@ class HierMemPolicy(nn.Module):
         """
         n_st, k = short.shape[0], slots.shape[0]
         parts = [short]
-        if self.config.history_grid and n_st > 1:
-            parts = [self._pool_grid(short[:-1], self.config.history_grid), short[-1:]]
+        if self.processor.history_side < self.grid_side and n_st > 1:
+            parts = [self._pool_grid(short[:-1], self.processor.history_side), short[-1:]]
         runs, age = [], n_st - 1
         for frames in parts:
             runs.append(self._with_short_embeddings(frames, first_age=age).reshape(-1, short.shape[-1]))

@@ -71,12 +71,11 @@ class HierMemProcessor:
                 f"image_size {self.image_size}"
             )
         self.tokens_per_frame = tokens_per_frame(self.image_size, self.patch_size)
+        # the earlier short-term frames' tokens: pooled to history_grid² (0, or a grid as large as the frame's
+        # own: as many as the current frame's)
         side = pooled_side(self.image_size, self.patch_size)
-        if config.history_grid > side:
-            raise NavmemError(f"hiermem config: history_grid {config.history_grid} exceeds a frame's token grid "
-                              f"side {side}")
-        # the earlier short-term frames' tokens: pooled to history_grid² (0: the current frame's grid)
-        self.history_tokens = config.history_grid ** 2 if config.history_grid else self.tokens_per_frame
+        self.history_side = min(config.history_grid, side) if config.history_grid else side
+        self.history_tokens = self.history_side ** 2
         self.short_term_token_id = int(llava_config.video_token_id)
         self.long_term_token_id = int(llava_config.image_token_id)
         vocab = int(llava_config.text_config.vocab_size)

@@ -143,7 +143,10 @@ RECIPE = Recipe(
     policy=HierMemTrainConfig(system_prompt="", task_text="", question_text="", aux_target_bins=5, aux_weight=0.5,
                               aux_semantic_weight=1.0, aux_semantic_tied=True,
                               # a pretrained SigLIP tower, frozen as Move-to-Anything's, at its own frame size
-                              backbone=DEFAULT_BACKBONE, image_size=0),
+                              backbone=DEFAULT_BACKBONE, image_size=0,
+                              # the W earlier frames at 3x3 tokens: the same held-out accuracy (0.544) at half
+                              # the step time (docs/log.md, 2026-12-24)
+                              history_grid=3),
     build_data=build_data,
     # 400 houses x 12 episodes, each rolled out by the follower, with random moves and with forward
     # pushes mixed in (run 6): about 8 minutes of generation on 2 cores, before the training's 15
