@@ -114,7 +114,7 @@ def in_process(service, token: str | None = None, max_body: int | None = None) -
     app = create_app(service, token, **({} if max_body is None else {"max_body": max_body}))
     config = uvicorn.Config(app, host="127.0.0.1", port=0, log_level="critical", lifespan="on")
     server = uvicorn.Server(config)
-    sock = socket.socket()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM, socket.IPPROTO_TCP)  # asyncio's TCP_NODELAY
     sock.bind(("127.0.0.1", 0))
     sock.listen(128)
     thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)

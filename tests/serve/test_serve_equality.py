@@ -119,3 +119,29 @@ def test_batched_steps_of_many_episodes_equal_each_episode_alone(data) -> None:
     alone, calls = asyncio.run(run(1))
     assert calls == episodes * steps and batches < calls  # batching happened, and only with max_batch > 1
     assert batched == alone
+
+
+def test_one_language_model_call_for_equal_shapes_equals_each_state_alone(data) -> None:
+    """`logits_many` against `action_logits` of twin states, bit for bit: two instructions (two prefix
+    lengths), histories of two lengths (two step lengths), so some rows are stacked and some run alone."""
+    import torch
+
+    from navmem.agents.hiermem import build_hiermem_agent
+    from navmem.policies.hiermem.streaming import HierMemState, logits_many
+
+    policy = build_hiermem_agent(None, 0, str(data["hiermem"]), {}).policy
+    plan = [("go to the sofa", 9), ("go to the sofa", 9), ("go to the sofa", 9), ("walk to the red bed now", 9),
+            ("walk to the red bed now", 9), ("go to the sofa", 3)]
+    twins = []
+    for k, (instruction, frames) in enumerate(plan):
+        pair = [HierMemState(policy), HierMemState(policy)]
+        for state in pair:
+            state.reset(instruction)
+            for frame in _frames(frames, 50 + k):
+                state.push(frame)
+        twins.append(pair)
+    batched = logits_many([a for a, _ in twins])
+    alone = [b.action_logits() for _, b in twins]
+    assert all(torch.equal(x, y) for x, y in zip(batched, alone))
+    assert [a.stats for a, _ in twins] == [b.stats for _, b in twins]
+    assert len({(a._prefix_len, int(a.rest_embeds().shape[0])) for a, _ in twins}) == 3  # three shapes, two stacked

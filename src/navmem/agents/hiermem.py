@@ -94,9 +94,9 @@ class HierMemAgent:
             self.state.set_instruction(self._instruction(index, obs.instruction))
             self.stats["instruction_changes"] += int(self.state.stats.prefix_builds != before)
 
-    def _finish(self) -> Action:
-        """The action for the frames pushed so far."""
-        logits = self.state.action_logits()
+    def _finish(self, logits: Any = None) -> Action:
+        """The action for the frames pushed so far (`logits`: already computed for them, by `logits_many`)."""
+        logits = self.state.action_logits() if logits is None else logits
         self.last_logits = logits
         self.stats["steps"] += 1
         return self._choose(logits)
@@ -123,10 +123,11 @@ class HierMemAgent:
 
 
 def act_many(agents: list[HierMemAgent], observations: list[Observation]) -> list[Action | NavmemError]:
-    """`agent.act(obs)` for each pair, with one vision-tower call for all the frames (`push_many`); the
+    """`agent.act(obs)` for each pair, with one vision-tower call for all the frames (`push_many`) and one
+    language-model call for each set of equal shapes (`logits_many`); the
     agents share one policy (the episodes open on a server). Each action equals its own `act`'s; a
     step its agent refuses (a sub-goal out of range) is that NavmemError, and the others still act."""
-    from navmem.policies.hiermem.streaming import push_many
+    from navmem.policies.hiermem.streaming import logits_many, push_many
 
     out: list[Action | NavmemError] = []
     ready: list[int] = []
@@ -138,8 +139,8 @@ def act_many(agents: list[HierMemAgent], observations: list[Observation]) -> lis
         except NavmemError as exc:
             out.append(exc)
     push_many([agents[i].state for i in ready], [observations[i].rgb for i in ready])
-    for i in ready:
-        out[i] = agents[i]._finish()
+    for i, logits in zip(ready, logits_many([agents[i].state for i in ready])):
+        out[i] = agents[i]._finish(logits)
     return out
 
 

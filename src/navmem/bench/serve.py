@@ -5,7 +5,9 @@ started twice per round, once with batching (`--max-batch` = the clients) and on
 (`--max-batch 1`), in alternating order (A B, B A, ...), so each round's ratio sees one state of a
 shared machine. In each run `--clients` threads each open an episode and take `--steps` steps
 over HTTP (random frames, raw, `--size` px): figures are errors (must be 0), p50 / p99 step
-latency seen by the client, and throughput (steps / wall second). A soak then runs against one
+latency seen by the client, throughput (steps / wall second), and from the server's /metrics the
+model thread's milliseconds per step and the mean batch (what batching saves the model, apart
+from what HTTP and the clients cost the machine). A soak then runs against one
 batched server: waves of `--clients` episodes of about 1,000 / clients steps each, closed as they
 end, until `--soak-steps` steps; the server's resident memory (VmRSS) is read after 1,000 steps and at the
 end. Prints one JSON line per run and a summary line: medians, the median of the per-round
@@ -103,10 +105,25 @@ def _load(url: str, clients: int, steps: int, size: int, offset: int = 0) -> dic
     }  # fmt: skip
 
 
+def _server_counters(url: str) -> dict[str, float]:
+    """The server's Prometheus counters (`GET /metrics`), name -> value."""
+    import urllib.request
+
+    with urllib.request.urlopen(f"{url}/metrics", timeout=30) as response:
+        text = response.read().decode()
+    return {line.split()[0]: float(line.split()[1]) for line in text.splitlines() if line and not line.startswith("#")}
+
+
 def _one_run(checkpoint: str, batched: bool, args: argparse.Namespace) -> dict[str, Any]:
     proc, url = _start(checkpoint, args.clients if batched else 1, args.clients)
     try:
-        return {"mode": "batched" if batched else "unbatched", **_load(url, args.clients, args.steps, args.size)}
+        result = _load(url, args.clients, args.steps, args.size)
+        counters = _server_counters(url)
+        steps = max(1.0, counters["navmem_steps_total"])
+        return {"mode": "batched" if batched else "unbatched", **result,
+                "model_ms_per_step": round(1000 * counters["navmem_model_seconds_total"] / steps, 3),
+                "mean_batch": round(counters["navmem_batched_steps_total"] / max(1.0, counters["navmem_batches_total"]),
+                                    2)}  # fmt: skip
     finally:
         proc.terminate()
         proc.wait()
@@ -159,7 +176,7 @@ def run(args: argparse.Namespace) -> int:
         soak = _soak(checkpoint, args)
     summary: dict[str, Any] = {"clients": args.clients, "steps": args.steps, "rounds": args.rounds}
     for mode, results in runs.items():
-        for key in ("p50_ms", "p99_ms", "steps_per_s"):
+        for key in ("p50_ms", "p99_ms", "steps_per_s", "model_ms_per_step", "mean_batch"):
             summary[f"{mode}_{key}"] = round(statistics.median(r[key] for r in results), 3)
         summary[f"{mode}_errors"] = sum(r["errors"] for r in results)
     summary["throughput_ratio_median"] = round(statistics.median(ratios), 3)

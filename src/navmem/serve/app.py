@@ -28,7 +28,7 @@ from typing import Any
 
 from fastapi import FastAPI, Request, WebSocket
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, PlainTextResponse
+from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from starlette.exceptions import HTTPException
 
 from navmem import __version__
@@ -100,11 +100,12 @@ def create_app(service: Service, token: str | None, max_body: int = MAX_BODY_BYT
         return await service.open(body)
 
     @app.post("/v1/episodes/{eid}/step", response_model=StepOut, **errors)
-    async def step(eid: str, body: StepIn) -> StepOut:
+    async def step(eid: str, body: StepIn) -> Response:
         start = time.perf_counter()
         out = await service.step(eid, body)
         service.metrics.latency.observe(time.perf_counter() - start)
-        return out
+        # serialised once, by pydantic's own encoder: FastAPI would validate the reply model again first
+        return Response(out.model_dump_json(), media_type="application/json")
 
     @app.post("/v1/episodes/{eid}/reset", response_model=OpenedOut, **errors)
     async def reset(eid: str, body: OpenEpisode) -> OpenedOut:

@@ -49,6 +49,7 @@ class Batcher:
         self._thread = threading.Thread(target=self._run, name="navmem-serve-model", daemon=True)
         self.batches = 0
         self.batched_steps = 0
+        self.busy_seconds = 0.0  # time spent in act_batch: the model's own cost, whatever the transport's
 
     def start(self) -> None:
         """Start the model thread."""
@@ -103,12 +104,15 @@ class Batcher:
     def _run_steps(self, steps: list[_Step]) -> None:
         self.batches += 1
         self.batched_steps += len(steps)
+        start = time.perf_counter()
         try:
             results = self.act_batch([s.agent for s in steps], [s.obs for s in steps])
         except BaseException as exc:  # a bug: every waiting request hears of it, the thread lives on
             for s in steps:
                 s.future.set_exception(exc)
             return
+        finally:
+            self.busy_seconds += time.perf_counter() - start
         for s, result in zip(steps, results):
             s.future.set_result(result)
 

@@ -48,7 +48,7 @@ class ServeMetrics:
         self.errors: Counter[int] = Counter()
         self.latency = Histogram(LATENCY_BUCKETS)
 
-    def render(self, open_episodes: int, expired: int, batches: int, batched_steps: int) -> str:
+    def render(self, open_episodes: int, expired: int, batches: int, batched_steps: int, model_seconds: float) -> str:
         """The exposition text."""
         lines = [
             "# HELP navmem_episodes Open episodes.", "# TYPE navmem_episodes gauge", f"navmem_episodes {open_episodes}",
@@ -62,6 +62,8 @@ class ServeMetrics:
             "# TYPE navmem_batches_total counter", f"navmem_batches_total {batches}",
             "# HELP navmem_batched_steps_total Steps run in those calls.",
             "# TYPE navmem_batched_steps_total counter", f"navmem_batched_steps_total {batched_steps}",
+            "# HELP navmem_model_seconds_total Seconds the model thread spent stepping agents.",
+            "# TYPE navmem_model_seconds_total counter", f"navmem_model_seconds_total {model_seconds:.6f}",
             "# HELP navmem_errors_total Requests refused, by HTTP status.", "# TYPE navmem_errors_total counter",
         ]  # fmt: skip
         lines += [f'navmem_errors_total{{status="{code}"}} {n}' for code, n in sorted(self.errors.items())]

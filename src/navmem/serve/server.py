@@ -70,7 +70,9 @@ def serve_forever(app: Any, host: str, port: int, log: Any = None) -> None:
                             ws_max_size=MAX_BODY_BYTES, timeout_graceful_shutdown=30, server_header=False)  # fmt: skip
     server = _Server(config)
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    sock = socket.socket(family, socket.SOCK_STREAM)
+    # IPPROTO_TCP named, not 0: asyncio sets TCP_NODELAY only on sockets whose proto says TCP, and
+    # without it each kept-alive reply waits 40 ms for the client's delayed ACK (Nagle)
+    sock = socket.socket(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     try:
         sock.bind((host.strip("[]"), port))

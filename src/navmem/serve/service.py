@@ -147,7 +147,8 @@ class Service:
     def render_metrics(self) -> str:
         """`GET /metrics`."""
         batcher = self.batcher
-        return self.metrics.render(len(self.store), self.store.expired, batcher.batches, batcher.batched_steps)
+        return self.metrics.render(len(self.store), self.store.expired, batcher.batches, batcher.batched_steps,
+                                   batcher.busy_seconds)  # fmt: skip
 
     def _observation(self, episode: LiveEpisode, request: StepIn) -> Observation:
         height, width = episode.size

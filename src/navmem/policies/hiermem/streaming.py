@@ -111,6 +111,17 @@ class HierMemState:
 
     def action_logits(self) -> Tensor:
         """(4,) action logits for the history pushed so far."""
+        policy = self.policy
+        with torch.no_grad():
+            rest = self.rest_embeds()[None]
+            _crop(self._cache, self._prefix_len)
+            out = policy.llava.model.language_model(inputs_embeds=rest, cache=self._cache, use_cache=True)
+            logits = policy.action_head(out.last_hidden_state[0, -1])
+        self._count_step(int(rest.shape[1]))
+        return logits
+
+    def rest_embeds(self) -> Tensor:
+        """(R, D): what runs after the cached prefix this step (long-term slots, the window, the question)."""
         if self.num_frames == 0:
             raise NavmemError("HierMemState.action_logits needs at least one frame (push the current view first)")
         policy = self.policy
@@ -123,15 +134,13 @@ class HierMemState:
             device = policy.action_ids.device
             middle = embed(torch.tensor(self._middle, device=device, dtype=torch.long))
             suffix = embed(torch.tensor(self._suffix, device=device, dtype=torch.long))
-            rest = torch.cat([long_tokens.to(middle.dtype), middle, short_tokens.to(middle.dtype), suffix])[None]
-            _crop(self._cache, self._prefix_len)
-            out = policy.llava.model.language_model(inputs_embeds=rest, cache=self._cache, use_cache=True)
-            logits = policy.action_head(out.last_hidden_state[0, -1])
+            return torch.cat([long_tokens.to(middle.dtype), middle, short_tokens.to(middle.dtype), suffix])
+
+    def _count_step(self, rest_tokens: int) -> None:
         self.stats.steps += 1
-        self.stats.lm_tokens += int(rest.shape[1])
-        self.stats.full_lm_tokens += self._prefix_len + int(rest.shape[1])
+        self.stats.lm_tokens += rest_tokens
+        self.stats.full_lm_tokens += self._prefix_len + rest_tokens
         self.stats.full_vision_frames += self.num_frames
-        return logits
 
     def step(self, frame: Any) -> Tensor:
         """Push `frame`, then the action logits (4,)."""
@@ -169,6 +178,46 @@ def push_many(states: list[HierMemState], frames: list[Any]) -> None:
         pooled = policy.pool_frames(features)
     for i, state in enumerate(states):
         state.push_encoded(features[i].clone(), pooled[i].clone())  # a row alone: the batch is freed
+
+
+def logits_many(states: list[HierMemState]) -> list[Tensor]:
+    """`state.action_logits()` for each state; states whose prefix and step have the same lengths run
+    through the language model as one batch (their prefix caches stacked, nothing padded), each row
+    equal to its own call (the tests compare bits). One policy for all."""
+    out: list[Tensor | None] = [None] * len(states)
+    rests = [s.rest_embeds() for s in states]
+    shapes: dict[tuple[int, int], list[int]] = {}
+    for i, (state, rest) in enumerate(zip(states, rests)):
+        shapes.setdefault((state._prefix_len, int(rest.shape[0])), []).append(i)
+    for indices in shapes.values():
+        group = [states[i] for i in indices]
+        if len(group) == 1 or not _stackable(group):
+            for i in indices:
+                out[i] = states[i].action_logits()
+            continue
+        policy = group[0].policy
+        from transformers import DynamicCache
+
+        with torch.no_grad():
+            cache = DynamicCache(config=policy.llava.config.text_config)
+            length = group[0]._prefix_len
+            for layer in range(len(group[0]._cache.layers)):
+                keys = torch.cat([s._cache.layers[layer].keys[:, :, :length] for s in group])
+                values = torch.cat([s._cache.layers[layer].values[:, :, :length] for s in group])
+                cache.update(keys, values, layer)
+            hidden = policy.llava.model.language_model(inputs_embeds=torch.stack([rests[i] for i in indices]),
+                                                       cache=cache, use_cache=True).last_hidden_state  # fmt: skip
+            for row, i in enumerate(indices):
+                out[i] = policy.action_head(hidden[row, -1])  # a row alone, as the single call takes it
+                states[i]._count_step(int(rests[i].shape[0]))
+    return out  # type: ignore[return-value]
+
+
+def _stackable(states: list[HierMemState]) -> bool:
+    """Whether the states' caches are plain full-attention layers of one policy (what stacking assumes)."""
+    policy = states[0].policy
+    return all(s.policy is policy for s in states) and all(
+        type(layer).__name__ == "DynamicLayer" for s in states for layer in s._cache.layers)
 
 
 def _crop(cache: Any, length: int) -> None:
