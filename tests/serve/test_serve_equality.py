@@ -61,7 +61,7 @@ OPEN = {"episode_id": "e", "goals": [{"instruction": "go to the sofa"}, {"instru
         "start_position": (0.0, 0.0, 0.0), "camera": {"width": 32, "height": 32}, "instruction": "go"}
 
 
-def test_stream_steps_equal_http_steps_and_an_in_process_agent(data) -> None:
+def test_stream_async_and_reset_steps_equal_http_steps_and_an_in_process_agent(data) -> None:
     from navmem.agents.base import GoalSpec
     from navmem.agents.hiermem import build_hiermem_agent
     from navmem.client import Client
@@ -75,6 +75,22 @@ def test_stream_steps_equal_http_steps_and_an_in_process_agent(data) -> None:
         http = [client.step(http_sid, f, subgoal=i // 6)["action"] for i, f in enumerate(frames)]
         with client.stream(ws_sid) as stream:
             replies = [stream.step(f, subgoal=i // 6) for i, f in enumerate(frames)]
+
+        async def through_the_async_client() -> list[int]:
+            from navmem.client import AsyncClient
+
+            aclient = AsyncClient(server.url)
+            eid = await aclient.open_episode(**{**OPEN, "episode_id": "other"}, seed=1)
+            for frame in _frames(5, 99):  # memory the reset must forget
+                await aclient.step(eid, frame)
+            await aclient.reset_episode(eid, **OPEN, seed=4)
+            out = [await aclient.step(eid, f, subgoal=i // 6) for i, f in enumerate(frames)]
+            await aclient.close_episode(eid)
+            await aclient.aclose()
+            assert [r["step"] for r in out] == list(range(12))
+            return [r["action"] for r in out]
+
+        assert asyncio.run(through_the_async_client()) == http
     assert [r["action"] for r in replies] == http and [r["step"] for r in replies] == list(range(12))
     agent = build_hiermem_agent(None, 4, str(data["hiermem"]), {})
     agent.reset(GoalSpec("e", "go", (Goal((0, 0, 0), 3.0, "go to the sofa"), Goal((0, 0, 0), 3.0, "then the bed")),
