@@ -382,3 +382,24 @@ def test_health_needs_no_token_and_metrics_count_the_refusals(server) -> None:
     counts = {line.split()[0]: float(line.split()[1]) for line in text.splitlines() if not line.startswith("#")}
     assert counts['navmem_errors_total{status="422"}'] >= 20 and counts["navmem_steps_total"] >= 1
     assert counts['navmem_step_seconds_bucket{le="+Inf"}'] == counts["navmem_step_seconds_count"]
+
+
+def test_png_and_jpeg_frames_are_served_and_the_schema_is_published(server) -> None:
+    ctx, service, canary = server
+    eid = ctx.open()
+    png = {"encoding": "png", "data": _b64(_png_bytes(_frame(3)))}
+    from navmem.client import encode_image
+
+    jpeg = encode_image(_frame(3), "jpeg")
+    for k, image in enumerate((png, jpeg, _raw(_frame(3)))):
+        status, reply = ctx.post(f"/v1/episodes/{eid}/step", {"rgb": image})
+        assert status == 200 and reply["step"] == k and reply["action_name"] in ("stop", "move_forward", "turn_left",
+                                                                                 "turn_right")  # fmt: skip
+    service.close(eid)
+    conn = http.client.HTTPConnection(ctx.host, int(ctx.port), timeout=30)
+    conn.request("GET", "/openapi.json")  # published without a token, as /healthz
+    schema = json.loads(conn.getresponse().read())
+    conn.close()
+    assert {"/v1/episodes", "/v1/episodes/{eid}/step", "/v1/agent", "/metrics"} <= set(schema["paths"])
+    assert {"StepIn", "StepOut", "OpenEpisode", "ErrorOut"} <= set(schema["components"]["schemas"])
+    _canary_step(ctx, canary, service)

@@ -55,7 +55,7 @@ def decode_rgb(image: Image, field: str, size: tuple[int, int]) -> np.ndarray:
             if pic.mode not in ("RGB", "RGBA", "L", "P"):
                 raise ServeError(422, f"{field}.data", f"{field}.data: pixel mode {pic.mode} is not RGB")
             pic.load()
-            rgb = np.asarray(pic.convert("RGB"), dtype=np.uint8)
+            rgb = np.array(pic.convert("RGB"), dtype=np.uint8)  # a writable copy, as the simulator gives
     except ServeError:
         raise
     except PILImage.DecompressionBombError:
@@ -63,7 +63,7 @@ def decode_rgb(image: Image, field: str, size: tuple[int, int]) -> np.ndarray:
     except Exception as exc:  # PIL raises many kinds for a truncated or corrupt file
         raise ServeError(400, f"{field}.data", f"{field}.data: truncated or corrupt "
                                               f"{image.encoding.upper()} ({type(exc).__name__})") from None
-    return np.ascontiguousarray(rgb)
+    return rgb
 
 
 def _wrong_size(field: str, size: tuple[int, int], camera: tuple[int, int]) -> ServeError:
