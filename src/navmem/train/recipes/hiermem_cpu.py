@@ -150,7 +150,9 @@ RECIPE = Recipe(
     build_data=build_data,
     # 400 houses x 12 episodes, each rolled out by the follower, with random moves and with forward
     # pushes mixed in (run 6): about 8 minutes of generation on 2 cores, before the training's 15
-    data=HierMemDataConfig(houses="0:400", episodes_per_house=12, sources="rnav", noisy_rollouts=1, push_rollouts=1),
+    # the follower's STOP at 2 m, inside the 3 m success radius: A.1 SR 0.305 -> 0.540 (docs/log.md, 2026-12-24)
+    data=HierMemDataConfig(houses="0:400", episodes_per_house=12, sources="rnav", noisy_rollouts=1, push_rollouts=1,
+                           stop_radius=2.0),
     train=TrainConfig(steps=5500, batch_size=2, lr=1e-3, weight_decay=0.01, warmup_steps=100, min_lr_ratio=0.05,
                       clip_norm=1.0, checkpoint_every=500, keep_checkpoints=2, eval_every=500, eval_batches=8),
     evaluate=evaluate,
