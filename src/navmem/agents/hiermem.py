@@ -191,10 +191,10 @@ def run_decision(checkpoint: str | Path) -> tuple[dict[str, str], Path] | None:
     run, a run without the file, or a file calibrated on another step. A file that exists but cannot be
     read is refused by name."""
     from navmem.jsonfile import read_json
-    from navmem.policies.loading import saved_policy_dir
+    from navmem.policies.loading import CHECKPOINTS_DIR, step_dir
 
-    step = saved_policy_dir(checkpoint).parent
-    if step.parent.name != "checkpoints":
+    step = step_dir(checkpoint)  # the loader verifies the files; here only the path matters
+    if step is None or step.parent.name != CHECKPOINTS_DIR:
         return None  # a bare saved policy: no run around it
     path = step.parent.parent / CALIBRATION_FILE
     if not path.is_file():

@@ -108,6 +108,16 @@ def read_manifest(step_dir: str | Path, under: str = "") -> dict[str, Any]:
     return manifest
 
 
+def step_dir(path: str | Path) -> Path | None:
+    """The step directory a checkpoint path names (RUN -> its latest, resolved; `latest` or a step resolved),
+    without reading its files; None for a saved policy directory outside a run's steps."""
+    p = Path(path)
+    if (p / CHECKPOINTS_DIR).is_dir():
+        p = p / CHECKPOINTS_DIR / LATEST
+    p = p.resolve()
+    return p if (p / PRETRAINED_DIR).is_dir() or (p / TRAINING_STATE_DIR).is_dir() else None
+
+
 def saved_policy_dir(path: str | Path) -> Path:
     """The saved policy directory `path` names: RUN, a run's `latest` or step directory, or a bare one.
 

@@ -37,10 +37,10 @@ class Calibration:
 def calibrated_step(checkpoint: str | Path) -> Path:
     """The step directory a calibration of `checkpoint` (RUN, RUN/checkpoints/latest or a step) is for, as its
     result records it (an evaluation uses the result only for that step); a bare saved policy stands for itself."""
-    from navmem.policies.loading import PRETRAINED_DIR, saved_policy_dir
+    from navmem.policies.loading import step_dir
 
-    saved = saved_policy_dir(checkpoint)
-    return saved.parent if saved.name == PRETRAINED_DIR else saved
+    step = step_dir(checkpoint)
+    return step if step is not None else Path(checkpoint).resolve()
 
 
 def calibration_path(run: Path, what: str) -> Path:

@@ -31,6 +31,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from navmem.errors import NavmemError
+from navmem.policies.hiermem.aux_losses import semantic_loss, target_loss
 from navmem.policies.hiermem.configuration import HierMemConfig
 from navmem.policies.hiermem.layout import HistoryLayout, pooled_side
 from navmem.policies.hiermem.parts import SemanticHead, SlotMLP, class_name_ids, zero_embedding
@@ -219,7 +220,7 @@ class HierMemPolicy(nn.Module):
         Pools the frames before the current one to `history_grid`² tokens (when set), adds E_time /
         E_seg (see the configuration's doc for t and s) and the stock newline after the short-term frames.
         """
-        n_st, k = short.shape[0], slots.shape[0]
+        n_st = short.shape[0]
         parts = [short]
         if self.processor.history_side < self.grid_side and n_st > 1:
             parts = [self._pool_grid(short[:-1], self.processor.history_side), short[-1:]]
@@ -227,7 +228,7 @@ class HierMemPolicy(nn.Module):
         for frames in parts:
             runs.append(self._with_short_embeddings(frames, first_age=age).reshape(-1, short.shape[-1]))
             age -= frames.shape[0]
-        return self._short_and_long(runs, slots, k)
+        return self._short_and_long(runs, slots)
 
     def _with_short_embeddings(self, frames: Tensor, first_age: int) -> Tensor:
         """Short-term frames (n, tokens, D) of ages first_age, first_age - 1, ... with E_time and E_seg added."""
@@ -238,9 +239,10 @@ class HierMemPolicy(nn.Module):
             frames = frames + self.segment_embedding.weight[SHORT_TERM]
         return frames
 
-    def _short_and_long(self, runs: list[Tensor], slots: Tensor, k: int) -> tuple[Tensor, Tensor]:
+    def _short_and_long(self, runs: list[Tensor], slots: Tensor) -> tuple[Tensor, Tensor]:
         """The `<image>` run (the short-term tokens, then the newline) and the `<history>` run (slots with
         their E_time / E_seg)."""
+        k = slots.shape[0]
         if k and self.time_embedding is not None:
             # slot j from the newest is row W + 1 + j
             rows = self.config.window + 1 + torch.arange(k - 1, -1, -1, device=slots.device)
@@ -366,40 +368,14 @@ class HierMemPolicy(nn.Module):
         return loss
 
     def target_loss(self, hidden: Tensor, batch: Mapping[str, Any]) -> Tensor:
-        """Cross-entropy of the auxiliary target head (configuration doc); zero without labels.
-
-        Rows labelled -1 (no target record) are ignored. The zero-valued term keeps the head's
-        gradients defined on a batch without labels, as DDP needs.
-        """
+        """The auxiliary target head's loss (`aux_losses.target_loss`)."""
         assert self.target_head is not None
-        logits = self.target_head(hidden).float()
-        bins = batch.get("target_bins")
-        zero = 0.0 * sum(p.sum() for p in self.target_head.parameters())
-        if bins is None:
-            return zero
-        bins = bins.to(logits.device)
-        if not bool((bins >= 0).any()):
-            return zero
-        return F.cross_entropy(logits, bins, ignore_index=-1) + zero
+        return target_loss(self.target_head, hidden, batch)
 
     def semantic_loss(self, features: Tensor, batch: Mapping[str, Any]) -> Tensor:
-        """Cross-entropy of the dense semantic head on each sample's current-frame tokens (configuration doc).
-
-        `features` are the batch's per-frame tokens (U, g², D) in the pooled grid's row-major order;
-        `semantic_grids` (B, g, g) their classes. Zero-valued, with defined gradients, without labels.
-        """
+        """The dense semantic head's loss on each sample's current-frame tokens (`aux_losses.semantic_loss`)."""
         assert self.semantic_head is not None
-        zero = 0.0 * sum(p.sum() for p in self.semantic_head.parameters())
-        grids = batch.get("semantic_grids")
-        if grids is None:
-            return zero
-        current = torch.stack([ix[-1] for ix in batch["frame_index"]]).to(features.device)
-        logits = self.semantic_head(features[current], self.llava.get_input_embeddings()).float()  # (B, g², C)
-        labels = grids.to(features.device).reshape(grids.shape[0], -1)
-        keep = (labels >= 0).all(dim=1)
-        if not bool(keep.any()):
-            return zero
-        return F.cross_entropy(logits[keep].reshape(-1, logits.shape[-1]), labels[keep].reshape(-1)) + zero
+        return semantic_loss(self.semantic_head, self.llava.get_input_embeddings(), features, batch)
 
     def predict(self, batch: Mapping[str, Any]) -> Tensor:
         """(B,) argmax actions as `Action` values."""
